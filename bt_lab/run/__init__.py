@@ -1,0 +1,1 @@
+"""bt_lab.run layer."""
