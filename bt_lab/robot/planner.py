@@ -44,7 +44,8 @@ class Plan:
     names the joint for a joint-limit failure. ``max_deviation_m`` / ``max_deviation_chord`` are the largest
     distance (m) and quaternion chord between the planned tool pose and the ideal screw curve over the
     path; ``final_error_m`` / ``final_error_chord`` the remaining error at the goal. ``segment_ends`` holds,
-    for a plan through several poses, the row of ``joint_path`` where each screw motion ends.
+    for a plan through several poses, the row of ``joint_path`` where each screw motion ends; ``events``
+    (row, action) are things to do on reaching a row, e.g. a skill's gripper ``"close"`` / ``"open"``.
     """
 
     success: bool
@@ -60,6 +61,7 @@ class Plan:
     min_manipulability: float = float("inf")
     segment_ends: list[int] = field(default_factory=list)
     failed_segment: int | None = None
+    events: list[tuple[int, str]] = field(default_factory=list)
 
     @property
     def q_end(self) -> np.ndarray:
