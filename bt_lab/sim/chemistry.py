@@ -1,0 +1,341 @@
+"""Chemistry of the simulated lab: the magnetite titration, the heating mantle, gold reduction.
+
+Every model that depends on time reads an injected clock (an object with ``now() -> seconds``)
+and integrates exactly between two reads, so a simulated clock may jump hours at once.
+
+Units: volumes in mL, amounts in mol, concentrations in mol/L, temperatures in degC, times in s.
+
+Titration of FeSO4 with NaOH (``TitrationModel``)
+-------------------------------------------------
+The paper titrates 100 mL of 0.45 M FeSO4 with 0.45 M NaOH in 4 mL additions and finds two
+inflections, near pH 4.2 and 10.4, and stops at pH 12. The model is a charge balance,
+
+    [Na+] + [H+] = [OH-] + sum_i  P_i / V * f_i(pH),      f_i = 1 / (1 + 10**(pKa_i - pH))
+
+solved for pH by bisection, with V the total volume (100 mL + added NaOH; volumes add). Each
+proton-releasing process is treated as a pool ``P_i`` (mol of OH- it consumes) that behaves as
+a monoprotic acid with an apparent pKa:
+
+- **ferric pool**: the Fe(III) already in an aerated FeSO4 solution hydrolyses to goethite,
+  Fe3+ + 2 H2O -> FeOOH + 3 H+, three OH- per Fe(III). Default 3 % of the iron is Fe(III)
+  (4.05 mmol OH-, 9 mL of base), apparent pKa 2.5. This is the "immediate" first inflection.
+- **ferrous pool**: Fe2+ + 2 OH- -> Fe(OH)2, which with the goethite gives magnetite; two OH-
+  per Fe(II) (87.3 mmol OH-, 194 mL of base), apparent pKa 7.4.
+
+Both pools together take 91.4 mmol OH-, i.e. 203 mL of 0.45 M NaOH: Fe2+ + 2 OH- alone would
+need 200 mL for 0.045 mol of iron; the 3 % Fe(III) takes 3 OH- instead of 2. Past that point,
+free OH- raises the pH to 12 at about 210 mL. With these defaults the maxima of dpH/dV fall at
+pH 4.3 (9 mL) and pH 10.4 (203 mL), and the starting pH is 2.0 (an aged, partly oxidised
+solution; a fresh one is nearer 3, which this two-pool model cannot give together with a first
+inflection at 4.2). Activities are taken as concentrations and
+pKw as 14.0 (25 degC); at 45 degC pKw is nearer 13.4, which would move the pH-12 point later
+by about 20 mL (pass ``pkw=13.4`` to see it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Tuple
+
+import numpy as np
+
+from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
+from bt_lab.clock import WallClock
+
+Lab = Tuple[float, float, float]
+
+WATER_HEAT_CAPACITY_J_PER_ML_K = 4.18  # J / (mL K), water at about 1 g/mL
+
+
+# --------------------------------------------------------------------------- titration
+
+
+@dataclass(frozen=True)
+class TitrationModel:
+    """pH of FeSO4 titrated with NaOH, as a function of the NaOH volume added (mL).
+
+    Defaults are the paper's magnetite run: 100 mL of 0.45 M FeSO4, 0.45 M NaOH. See the module
+    docstring for the pools, their numbers and what the model assumes.
+    """
+
+    iron_volume_ml: float = 100.0
+    iron_concentration_m: float = 0.45
+    base_concentration_m: float = 0.45
+    ferric_fraction: float = 0.03
+    pka_ferric: float = 2.5
+    pka_ferrous: float = 7.4
+    pkw: float = 14.0
+
+    def __post_init__(self):
+        if self.iron_volume_ml <= 0 or self.iron_concentration_m <= 0 or self.base_concentration_m <= 0:
+            raise ValueError("titration volumes and concentrations must be positive")
+        if not 0.0 <= self.ferric_fraction <= 1.0:
+            raise ValueError(f"ferric_fraction must lie in [0, 1], got {self.ferric_fraction}")
+
+    @property
+    def iron_mol(self) -> float:
+        """Total iron in the flask, mol."""
+        return self.iron_volume_ml * 1e-3 * self.iron_concentration_m
+
+    @property
+    def ferric_pool_mol(self) -> float:
+        """OH- taken by hydrolysis of Fe(III) to FeOOH (3 per Fe), mol."""
+        return 3.0 * self.ferric_fraction * self.iron_mol
+
+    @property
+    def ferrous_pool_mol(self) -> float:
+        """OH- taken by Fe(II) -> Fe(OH)2 (2 per Fe), mol."""
+        return 2.0 * (1.0 - self.ferric_fraction) * self.iron_mol
+
+    @property
+    def equivalence_volumes_ml(self) -> Tuple[float, float]:
+        """NaOH volumes (mL) that neutralise the ferric pool, then both pools."""
+        per_ml = self.base_concentration_m * 1e-3
+        first = self.ferric_pool_mol / per_ml
+        return first, (self.ferric_pool_mol + self.ferrous_pool_mol) / per_ml
+
+    def ph(self, naoh_added_ml):
+        """pH after adding ``naoh_added_ml`` mL of base (float or array, >= 0)."""
+        v = np.asarray(naoh_added_ml, dtype=float)
+        if np.any(v < 0) or not np.all(np.isfinite(v)):
+            raise ValueError(f"added NaOH volume must be finite and >= 0 mL, got {naoh_added_ml!r}")
+        volume_l = (self.iron_volume_ml + v) * 1e-3
+        sodium = self.base_concentration_m * v * 1e-3 / volume_l
+        p1 = self.ferric_pool_mol / volume_l
+        p2 = self.ferrous_pool_mol / volume_l
+        lo = np.full(v.shape, -2.0)
+        hi = np.full(v.shape, 16.0)
+        # The residual rises monotonically with pH; 60 halvings give ~1e-17 pH units.
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            residual = (
+                sodium
+                + 10.0**-mid
+                - 10.0 ** (mid - self.pkw)
+                - p1 / (1.0 + 10.0 ** (self.pka_ferric - mid))
+                - p2 / (1.0 + 10.0 ** (self.pka_ferrous - mid))
+            )
+            below = residual > 0
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+        out = 0.5 * (lo + hi)
+        return float(out) if out.ndim == 0 else out
+
+
+@dataclass
+class TitrationFlask:
+    """The round-bottom flask during the titration: a model plus the NaOH added so far (mL).
+
+    ``add_naoh`` is what a simulated dispense into the flask calls; ``ph()`` is the truth a
+    simulated pH probe reads.
+    """
+
+    model: TitrationModel = field(default_factory=TitrationModel)
+    naoh_added_ml: float = 0.0
+
+    def add_naoh(self, volume_ml: float) -> None:
+        if not math.isfinite(volume_ml) or volume_ml < 0:
+            raise ValueError(f"a dispensed volume must be finite and >= 0 mL, got {volume_ml!r}")
+        self.naoh_added_ml += float(volume_ml)
+
+    def ph(self) -> float:
+        return self.model.ph(self.naoh_added_ml)
+
+
+# --------------------------------------------------------------------------- heating
+
+
+class HeatingMantle:
+    """A heating mantle and its flask under the heater relay: a first-order thermal model.
+
+        C dT/dt = P * relay - G (T - T_room)
+
+    ``C`` is the heat capacity of flask, liquid and the mantle's inner shell (J/K), ``P`` the
+    heater power reaching the flask (W), ``G`` the loss conductance to the room (W/K). The time
+    constant is tau = C / G and, with the relay on, T tends to T_room + P / G. Between two clock
+    reads with the relay unchanged the solution is exact:
+    T(t) = T_inf + (T(t0) - T_inf) * exp(-(t - t0) / tau).
+
+    Defaults: 100 mL of solution in a 500 mL flask (C = 1000 J/K: 418 water, ~210 glass, the
+    rest the mantle's shell), G = 0.5 W/K, P = 30 W: tau = 2000 s (33 min), T_inf = 82 degC from
+    22 degC, 1.8 K/min at the start; 45 degC is reached after about 16 min. With the relay off
+    it cools back towards the room with the same tau. ``add_liquid`` mixes in liquid (the NaOH
+    additions) and raises C.
+    """
+
+    def __init__(
+        self,
+        clock=None,
+        room_temperature_c: float = 22.0,
+        heat_capacity_j_per_k: float = 1000.0,
+        loss_w_per_k: float = 0.5,
+        heater_power_w: float = 30.0,
+        temperature_c: float | None = None,
+    ):
+        if heat_capacity_j_per_k <= 0 or loss_w_per_k <= 0 or heater_power_w < 0:
+            raise ValueError("heat capacity and loss conductance must be > 0, heater power >= 0")
+        self._clock = clock if clock is not None else WallClock()
+        self.room_temperature_c = float(room_temperature_c)
+        self.heat_capacity_j_per_k = float(heat_capacity_j_per_k)
+        self.loss_w_per_k = float(loss_w_per_k)
+        self.heater_power_w = float(heater_power_w)
+        self._temperature_c = float(room_temperature_c if temperature_c is None else temperature_c)
+        self._relay_on = False
+        self._t = self._clock.now()
+
+    @property
+    def time_constant_s(self) -> float:
+        """tau = C / G, seconds."""
+        return self.heat_capacity_j_per_k / self.loss_w_per_k
+
+    @property
+    def relay_on(self) -> bool:
+        return self._relay_on
+
+    def _asymptote_c(self, relay_on: bool) -> float:
+        gain = self.heater_power_w / self.loss_w_per_k if relay_on else 0.0
+        return self.room_temperature_c + gain
+
+    def _advance(self, to_s: float | None = None) -> None:
+        now = self._clock.now() if to_s is None else float(to_s)
+        dt = now - self._t
+        if dt > 0:
+            t_inf = self._asymptote_c(self._relay_on)
+            self._temperature_c = t_inf + (self._temperature_c - t_inf) * math.exp(-dt / self.time_constant_s)
+        self._t = max(self._t, now)
+
+    def set_relay(self, on: bool, at_s: float | None = None) -> None:
+        """Switch the heater relay now, or at clock time ``at_s`` (not earlier than the last
+        read: an emulator's relay callback passes the time the firmware switched it).
+        The state until then is integrated with the old setting."""
+        self._advance(at_s)
+        self._relay_on = bool(on)
+
+    def temperature_c(self) -> float:
+        """The flask's temperature now, degC."""
+        self._advance()
+        return self._temperature_c
+
+    def add_liquid(self, volume_ml: float, temperature_c: float | None = None) -> None:
+        """Mix ``volume_ml`` of water-like liquid at ``temperature_c`` (default: room) into the flask."""
+        if not math.isfinite(volume_ml) or volume_ml < 0:
+            raise ValueError(f"volume must be finite and >= 0 mL, got {volume_ml!r}")
+        self._advance()
+        t_in = self.room_temperature_c if temperature_c is None else float(temperature_c)
+        c_in = WATER_HEAT_CAPACITY_J_PER_ML_K * volume_ml
+        total = self.heat_capacity_j_per_k + c_in
+        self._temperature_c = (self.heat_capacity_j_per_k * self._temperature_c + c_in * t_in) / total
+        self.heat_capacity_j_per_k = total
+
+    def time_to_reach_s(self, target_c: float) -> float:
+        """Seconds from now until ``target_c`` with the relay as it is; ``inf`` if never."""
+        t_now = self.temperature_c()
+        t_inf = self._asymptote_c(self._relay_on)
+        if t_now == target_c:
+            return 0.0
+        if (target_c - t_now) * (t_inf - t_now) <= 0 or abs(target_c - t_inf) >= abs(t_now - t_inf):
+            return math.inf
+        return self.time_constant_s * math.log((t_now - t_inf) / (target_c - t_inf))
+
+
+# --------------------------------------------------------------------------- gold
+
+
+#: Colour of KAuCl4 in polysorbate 80 before reduction: pale yellow (CIELAB, D65).
+GOLD_START_LAB: Lab = (92.0, -5.0, 32.0)
+#: Colour of the finished colloid, ~20 nm particles absorbing near 520 nm: ruby red.
+GOLD_END_LAB: Lab = (38.0, 58.0, 30.0)
+
+
+def _absorbance(lab: Lab) -> np.ndarray:
+    transmittance = np.clip(lab_to_linear_rgb(np.asarray(lab, dtype=float)), 1e-4, 1.0)
+    return -np.log10(transmittance)
+
+
+def gold_colour_lab(progress: float, start_lab: Lab = GOLD_START_LAB, end_lab: Lab = GOLD_END_LAB) -> Lab:
+    """Colour (CIELAB) of the gold solution at reaction progress 0..1 (fraction of Au(III) reduced).
+
+    Beer-Lambert: the absorbances (per linear RGB channel, under white light) of Au(III) and of
+    the colloid add in proportion to how much of each there is, so the solution's absorbance is
+    (1 - x) A_start + x A_end and its transmitted colour 10**-A.
+    """
+    x = min(max(float(progress), 0.0), 1.0)
+    absorbance = (1.0 - x) * _absorbance(start_lab) + x * _absorbance(end_lab)
+    lab = linear_rgb_to_lab(10.0**-absorbance)
+    return (float(lab[0]), float(lab[1]), float(lab[2]))
+
+
+class GoldReduction:
+    """Reduction of Au(III) by polysorbate 80 in one vial, with the Finke-Watzky kinetics.
+
+    Slow nucleation A -> B (rate k_nucleation * a) then autocatalytic growth on the particles,
+    A + B -> 2B (rate k_growth * a * (1 - a)), with ``a`` the fraction of Au(III) left. Then
+    1/a obeys a linear ODE, d(1/a)/dt = K (1/a) - k_growth with K = k_nucleation + k_growth, so
+    between two clock reads with the stirring unchanged a is exact:
+    1/a(t) = k_growth/K + (1/a(t0) - k_growth/K) exp(K (t - t0)).
+
+    Stirring brings Au(III) to the growing particles faster (the reaction is diffusion limited,
+    the paper notes); both rates are multiplied by ``stirring_factor``. Defaults: unstirred,
+    half the gold is reduced at 3.0 h and 90 % at 5.3 h; stirred (x2.5), 1.2 h and 2.1 h. So the
+    stirred vial turns first, and both go from pale yellow to ruby red within the 5 h protocol.
+    """
+
+    def __init__(
+        self,
+        clock=None,
+        stirred: bool = False,
+        k_nucleation_per_s: float = 1.5e-5,
+        k_growth_per_s: float = 2.5e-4,
+        stirring_factor: float = 2.5,
+        start_time_s: float | None = None,
+    ):
+        if k_nucleation_per_s <= 0 or k_growth_per_s < 0 or stirring_factor <= 0:
+            raise ValueError("rate constants must be > 0 (growth >= 0), stirring_factor > 0")
+        self._clock = clock if clock is not None else WallClock()
+        self.k_nucleation_per_s = float(k_nucleation_per_s)
+        self.k_growth_per_s = float(k_growth_per_s)
+        self.stirring_factor = float(stirring_factor)
+        self._stirred = bool(stirred)
+        self._t = self._clock.now() if start_time_s is None else float(start_time_s)
+        self._remaining = 1.0  # fraction of Au(III) left, a
+
+    @property
+    def stirred(self) -> bool:
+        return self._stirred
+
+    def _rates(self) -> Tuple[float, float]:
+        f = self.stirring_factor if self._stirred else 1.0
+        return self.k_nucleation_per_s * f, self.k_growth_per_s * f
+
+    def _advance(self, to_s: float | None = None) -> None:
+        now = self._clock.now() if to_s is None else float(to_s)
+        dt = now - self._t
+        if dt <= 0:
+            return
+        k1, k2 = self._rates()
+        total = k1 + k2
+        exponent = total * dt
+        inverse = 1.0 / self._remaining
+        if exponent > 700.0:  # exp overflows: the gold is all reduced
+            self._remaining = 0.0
+        else:
+            inverse = k2 / total + (inverse - k2 / total) * math.exp(exponent)
+            self._remaining = 1.0 / inverse
+        self._remaining = max(self._remaining, 1e-300)
+        self._t = now
+
+    def set_stirred(self, stirred: bool, at_s: float | None = None) -> None:
+        """Start or stop stirring now (or at clock time ``at_s``); the progress until then
+        uses the old setting."""
+        self._advance(at_s)
+        self._stirred = bool(stirred)
+
+    def progress(self) -> float:
+        """Fraction of the gold reduced, 0..1, now (0 before the start time)."""
+        self._advance()
+        return 1.0 - self._remaining
+
+    def colour_lab(self) -> Lab:
+        """The solution's colour now (CIELAB, D65)."""
+        return gold_colour_lab(self.progress())
