@@ -3,7 +3,7 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from bt_lab.geometry import (
@@ -119,6 +119,8 @@ def test_exp_is_vectorised_and_exact_at_zero():
 
 @settings(max_examples=150, deadline=None)
 @given(unit, angle, position, unit, st.floats(0, np.pi), position)
+# a half turn less 1e-12: ScLERP and screw_parameters must pick the same axis sign
+@example(np.array([0, 0, 1.0]), 3.141592653588793, np.zeros(3), np.array([0, 0, 1.0]), 0.0, np.zeros(3))
 def test_sclerp_end_points_and_constant_screw(a1, t1, p1, a2, t2, p2):
     Gi, Gf = pose(a1, t1, p1), pose(a2, t2, p2)
     np.testing.assert_allclose(sclerp(Gi, Gf, 0.0), Gi, atol=1e-12)

@@ -155,8 +155,16 @@ def transform_from_screw(s: ScrewParameters, theta: float | None = None) -> np.n
 
 
 def sclerp_twist(G_i: np.ndarray, G_f: np.ndarray) -> np.ndarray:
-    """The spatial twist ``log(G_f G_i^-1)`` (``(v, w) * theta``) that ScLERP scales by ``tau``."""
-    return se3_log(np.asarray(G_f, dtype=float) @ transform_inverse(G_i))
+    """The spatial twist ``log(G_f G_i^-1)`` (``(v, w) * theta``) that ScLERP scales by ``tau``.
+
+    At a half turn it takes the same axis sign as ``screw_parameters``, so that ScLERP and the screw of
+    the displacement always describe the same motion."""
+    T = np.asarray(G_f, dtype=float) @ transform_inverse(G_i)
+    xi = se3_log(T)
+    if np.pi - np.linalg.norm(xi[3:]) < HALF_TURN_TOLERANCE:
+        s = screw_parameters(T)
+        xi = unit_twist(s) * s.theta
+    return xi
 
 
 def sclerp(G_i: np.ndarray, G_f: np.ndarray, tau):
