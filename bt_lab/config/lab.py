@@ -1,0 +1,636 @@
+"""The lab file (``devices/*.yaml``): what is on the bench, by name, and how to reach each device.
+
+``load_lab(path)`` reads a lab file into a ``Lab`` of typed, validated records, or raises
+``ConfigError`` listing every problem as ``path:line:col: message``. See ``docs/lab-file.md``.
+
+Conventions:
+
+* Positions are metres in the robot base frame (base at the origin, z up).
+* An object's orientation is ``yaw`` (a turn about the vertical z axis) or ``rpy``
+  (roll about x, pitch about y, yaw about z, applied as R = Rz(yaw) Ry(pitch) Rx(roll));
+  angles are strings with units (``"30 deg"``); stored in radians.
+* ``LabObject.pose`` is the 4x4 homogeneous transform base_T_object (read-only array).
+* Volumes are in mL, durations in s, flows in mL/s, concentrations in mM.
+* Driver defaults follow the lab's ``backend``: ``sim`` makes every device simulated; ``real`` makes
+  probes ``godirect``, the camera ``realsense``, the robot ``panda-python``, and requires a port.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from bt_lab.config.fields import INVALID, Reader, suggest
+from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
+
+BACKENDS = ("sim", "real")
+ROBOT_BACKENDS = ("sim", "panda-python", "franky")
+PROBE_KINDS = ("ph", "temperature")
+PROBE_DRIVERS = ("sim", "godirect")
+CAMERA_DRIVERS = ("sim", "opencv", "realsense")
+NAME_KINDS = ("object", "reagent", "relay", "probe", "camera", "vial")
+
+
+# --------------------------------------------------------------------------------------------
+# Records
+
+
+@dataclass(frozen=True, eq=False)
+class LabObject:
+    """A task-relevant object pose. ``pose`` is base_T_object (4x4, metres); ``rpy`` in rad."""
+
+    name: str
+    pose: np.ndarray
+    rpy: tuple[float, float, float]
+    mark: Mark
+    note: str = ""
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.pose[:3, 3].copy()
+
+
+@dataclass(frozen=True)
+class Reservoir:
+    """A dispenser's feed bottle: ``capacity_ml`` and the current fill ``volume_ml`` above the
+    outlet (both mL)."""
+
+    capacity_ml: float
+    volume_ml: float
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A measured gravity-feed flow ``flow_ml_per_s`` (mL/s) at fill ``at_volume_ml`` (mL)."""
+
+    flow_ml_per_s: float
+    at_volume_ml: float
+
+
+@dataclass(frozen=True)
+class Dispenser:
+    """A solenoid-valve dispenser of one reagent. ``at`` names the object (spout pose) the
+    predispense skill goes to; ``valve`` is the channel on the L293D shield."""
+
+    reagent: str
+    valve: int
+    at: str
+    reservoir: Reservoir
+    calibration: Calibration
+    concentration_mm: float | None
+    note: str
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Relay:
+    """A named relay channel on the shield (heater, stir plate)."""
+
+    name: str
+    channel: int
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Probe:
+    """A probe of ``kind`` 'ph' or 'temperature' dipped in ``vessel`` (an object or vial name).
+    ``driver`` is 'sim' or 'godirect'; ``device`` names the Go Direct device (None: nearest)."""
+
+    name: str
+    kind: str
+    driver: str
+    vessel: str
+    device: str | None
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics in pixels."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The wrist camera. ``device`` is an OpenCV index or a RealSense serial number (text)."""
+
+    name: str
+    driver: str
+    device: int | str
+    width: int
+    height: int
+    intrinsics: Intrinsics
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Vial:
+    """A vessel whose colour is watched; ``click`` is the chemist's click point (u, v) in pixels."""
+
+    name: str
+    click: tuple[int, int]
+    stir_bar: bool
+    mark: Mark
+
+
+@dataclass(frozen=True)
+class Arduino:
+    """The Arduino running the valve/relay firmware. ``port`` is 'sim' (the in-process emulator on
+    a pty) or a device path; ``watchdog_s``: the firmware turns everything off after this many
+    seconds of host silence."""
+
+    port: str
+    baud: int
+    watchdog_s: float
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The arm: ``tcp`` is a frame of the Panda URDF; ``backend`` one of sim, panda-python, franky;
+    ``host`` the robot's network address for real backends."""
+
+    tcp: str
+    backend: str
+    host: str | None
+
+
+@dataclass(frozen=True, eq=False)
+class Lab:
+    """A validated lab file. Dictionaries are keyed by name (dispensers by reagent)."""
+
+    name: str
+    backend: str
+    path: str
+    robot: Robot
+    objects: Mapping[str, LabObject]
+    arduino: Arduino
+    dispensers: Mapping[str, Dispenser]
+    relays: Mapping[str, Relay]
+    probes: Mapping[str, Probe]
+    camera: Camera | None
+    vials: Mapping[str, Vial]
+
+    def pose(self, name: str) -> np.ndarray:
+        """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
+        return self.objects[name].pose.copy()
+
+    def names(self, kind: str) -> set[str]:
+        """The names of one kind: object, reagent, relay, probe, camera or vial."""
+        if kind == "object":
+            return set(self.objects)
+        if kind == "reagent":
+            return set(self.dispensers)
+        if kind == "relay":
+            return set(self.relays)
+        if kind == "probe":
+            return set(self.probes)
+        if kind == "camera":
+            return {self.camera.name} if self.camera else set()
+        if kind == "vial":
+            return set(self.vials)
+        raise ValueError(f"unknown kind {kind!r}; known: {', '.join(NAME_KINDS)}")
+
+    def probes_of_kind(self, kind: str) -> list[Probe]:
+        return [p for p in self.probes.values() if p.kind == kind]
+
+    def with_poses(self, poses: Mapping[str, np.ndarray]) -> "Lab":
+        """A copy of this lab with some object poses replaced (e.g. randomised trials)."""
+        objects = dict(self.objects)
+        for name, pose in poses.items():
+            if name not in objects:
+                raise KeyError(f"no object '{name}' in lab '{self.name}'")
+            pose = np.array(pose, dtype=float)
+            if pose.shape != (4, 4):
+                raise ValueError(f"pose of '{name}' must be 4x4, got {pose.shape}")
+            objects[name] = dataclasses.replace(objects[name], pose=_frozen(pose),
+                                                rpy=rpy_from_rotation(pose[:3, :3]))
+        return dataclasses.replace(self, objects=objects)
+
+
+# --------------------------------------------------------------------------------------------
+# Rotations
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def rpy_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of ``rotation_from_rpy`` (pitch in [-pi/2, pi/2])."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
+    roll = math.atan2(float(R[2, 1]), float(R[2, 2]))
+    yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
+    return (roll, pitch, yaw)
+
+
+def pose_from(position, rpy) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_rpy(*rpy)
+    T[:3, 3] = position
+    return _frozen(T)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+TOP_KEYS = ("lab", "backend", "robot", "objects", "arduino", "dispensers", "relays", "probes",
+            "camera", "vials")
+
+
+def load_lab(path: str) -> Lab:
+    """Read and validate a lab file; raise ``ConfigError`` with every problem."""
+    problems = Problems()
+    lab = read_lab(path, problems)
+    problems.raise_if_any()
+    assert lab is not None
+    return lab
+
+
+def loads_lab(text: str, path: str = "<lab>") -> Lab:
+    """Like ``load_lab`` for a string (``path`` only names it in messages)."""
+    problems = Problems()
+    root = load_yaml(path, problems, text=text)
+    lab = lab_from_yaml(root, path, problems) if root is not None else None
+    problems.raise_if_any()
+    assert lab is not None
+    return lab
+
+
+def read_lab(path: str, problems: Problems, where: Mark | None = None) -> Lab | None:
+    """Read a lab file, adding every problem to ``problems``; ``None`` when it has any."""
+    root = load_yaml(path, problems, where)
+    if root is None:
+        return None
+    return lab_from_yaml(root, path, problems)
+
+
+def lab_from_yaml(root: YNode, path: str, problems: Problems) -> Lab | None:
+    """A ``Lab`` from an already loaded document (see ``load_yaml``); ``None`` on problems."""
+    return _LabReader(path, problems).read(root)
+
+
+def default_lab_path() -> str:
+    """``devices/sim_lab.yaml`` of this checkout (the default simulated lab)."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    return os.path.normpath(os.path.join(here, "..", "..", "devices", "sim_lab.yaml"))
+
+
+class _LabReader:
+    def __init__(self, path: str, problems: Problems):
+        self.path = path
+        self.problems = problems
+        self.r = Reader(problems)
+        self.before = len(problems)
+        self.declared: set[str] = set()  # object names given, valid or not (no cascades)
+
+    def read(self, root: YNode) -> Lab | None:
+        r = self.r
+        top = r.mapping(root, "the lab file", TOP_KEYS, required=("objects",),
+                        at=Mark(self.path))
+        if top is INVALID:
+            return None
+        name = r.string(top.get("lab"), "lab") if "lab" in top else \
+            os.path.splitext(os.path.basename(self.path))[0]
+        backend = r.choice(top.get("backend"), "backend", BACKENDS) if "backend" in top else "sim"
+        real = backend == "real"
+        robot = self.robot(top.get("robot"), real)
+        objects = self.objects(top.get("objects"))
+        arduino = self.arduino(top.get("arduino"), real, top)
+        dispensers = self.dispensers(top.get("dispensers"), objects)
+        relays = self.relays(top.get("relays"))
+        camera = self.camera(top.get("camera"), real) if "camera" in top else None
+        vials = self.vials(top.get("vials"), camera)
+        probes = self.probes(top.get("probes"), real, objects, vials)
+        if len(self.problems) > self.before:
+            return None
+        return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,
+                   arduino=arduino, dispensers=dispensers, relays=relays, probes=probes,
+                   camera=camera, vials=vials)
+
+    # -- sections ----------------------------------------------------------------------------
+
+    def robot(self, node, real):
+        default_backend = "panda-python" if real else "sim"
+        if node is None:
+            return Robot("panda_hand_tcp", default_backend, None)
+        m = self.r.mapping(node, "robot", ("tcp", "backend", "host"))
+        if m is INVALID:
+            return None
+        tcp = self.r.name(m.get("tcp"), "robot tcp") if "tcp" in m else "panda_hand_tcp"
+        backend = self.r.choice(m.get("backend"), "robot backend", ROBOT_BACKENDS) \
+            if "backend" in m else default_backend
+        host = self.r.string(m.get("host"), "robot host") if "host" in m else None
+        return Robot(tcp, backend, host)
+
+    def named_entries(self, node, what: str):
+        """(name, key, value) for each entry of a mapping keyed by names."""
+        m = self.r.mapping(node, what, allowed=[k for k in (node.keys() if isinstance(node, YMap)
+                                                            else [])])
+        if m is INVALID:
+            return []
+        out = []
+        for k, v in m.items:
+            name = self.r.key_name(k, f"a name in {what}")
+            if name is INVALID:
+                continue
+            out.append((name, k, v))
+        return out
+
+    def objects(self, node):
+        objects: dict[str, LabObject] = {}
+        if node is None:
+            return objects
+        entries = self.named_entries(node, "objects")
+        if isinstance(node, YMap) and not entries and not len(node):
+            self.problems.add(node, "objects is empty; name at least one object")
+        for name, key, v in entries:
+            self.declared.add(name)
+            what = f"object '{name}'"
+            m = self.r.mapping(v, what, ("position", "yaw", "rpy", "note"),
+                               required=("position",), at=key.mark)
+            if m is INVALID:
+                continue
+            position = self.r.numbers(m.get("position"), f"{what} position (metres)", 3)
+            rpy = (0.0, 0.0, 0.0)
+            yaw = INVALID
+            if "yaw" in m:
+                yaw = self.r.quantity(m.get("yaw"), f"{what} yaw", "angle")
+                if yaw is not INVALID:
+                    rpy = (0.0, 0.0, yaw)
+            if "rpy" in m:
+                angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
+                if angles is not INVALID:
+                    if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
+                        self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
+                                          "give either yaw or rpy")
+                    rpy = tuple(angles)
+            note = self.r.string(m.get("note"), f"{what} note", allow_empty=True) \
+                if "note" in m else ""
+            if position is INVALID:
+                continue
+            objects[name] = LabObject(name, pose_from(position, rpy), tuple(rpy), key.mark,
+                                      note or "")
+        return objects
+
+    def arduino(self, node, real, top):
+        if node is None:
+            if real:
+                self.problems.add(top.key_node("backend") or top.mark,
+                                  "a real lab needs an 'arduino' section with its port")
+            return Arduino("sim", 115200, 2.0)
+        m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog"))
+        if m is INVALID:
+            return None
+        if "port" in m:
+            port = self.r.string(m.get("port"), "arduino port")
+        elif real:
+            self.problems.add(node, "arduino is missing 'port' (e.g. /dev/ttyACM0)")
+            port = INVALID
+        else:
+            port = "sim"
+        baud = self.r.integer(m.get("baud"), "arduino baud", minimum=300) if "baud" in m \
+            else 115200
+        watchdog = self.r.quantity(m.get("watchdog"), "arduino watchdog", "duration",
+                                   positive=True) if "watchdog" in m else 2.0
+        return Arduino(port, baud, watchdog)
+
+    def dispensers(self, node, objects):
+        out: dict[str, Dispenser] = {}
+        if node is None:
+            return out
+        valves: dict[int, str] = {}
+        for reagent, key, v in self.named_entries(node, "dispensers"):
+            what = f"dispenser '{reagent}'"
+            m = self.r.mapping(v, what, ("valve", "at", "concentration", "reservoir",
+                                         "calibration", "note"),
+                               required=("valve", "at", "reservoir", "calibration"), at=key.mark)
+            if m is INVALID:
+                continue
+            valve = self.r.integer(m.get("valve"), f"{what} valve", minimum=0)
+            if valve is not INVALID:
+                if valve in valves:
+                    self.problems.add(m.get("valve"), f"{what}: valve {valve} is already used by "
+                                                      f"dispenser '{valves[valve]}'")
+                else:
+                    valves[valve] = reagent
+            at = self.object_ref(m.get("at"), f"{what} at", objects)
+            conc = self.r.quantity(m.get("concentration"), f"{what} concentration",
+                                   "concentration", positive=True) \
+                if "concentration" in m else None
+            reservoir = self.reservoir(m.get("reservoir"), what)
+            calibration = self.calibration(m.get("calibration"), what, reservoir)
+            note = self.r.string(m.get("note"), f"{what} note", allow_empty=True) \
+                if "note" in m else ""
+            if INVALID in (valve, at, conc, reservoir, calibration, note) or None in (
+                    valve, at, reservoir, calibration):
+                continue
+            out[reagent] = Dispenser(reagent, valve, at, reservoir, calibration, conc, note,
+                                     key.mark)
+        return out
+
+    def reservoir(self, node, what):
+        m = self.r.mapping(node, f"{what} reservoir", ("capacity", "volume"),
+                           required=("capacity", "volume"))
+        if m is INVALID:
+            return INVALID
+        cap = self.r.quantity(m.get("capacity"), f"{what} reservoir capacity", "volume",
+                              positive=True)
+        vol = self.r.quantity(m.get("volume"), f"{what} reservoir volume", "volume", minimum=0)
+        if cap is INVALID or vol is INVALID or "capacity" not in m or "volume" not in m:
+            return INVALID
+        if vol > cap:
+            self.problems.add(m.get("volume"), f"{what}: reservoir volume ({vol:g} mL) is more "
+                                               f"than its capacity ({cap:g} mL)")
+            return INVALID
+        return Reservoir(cap, vol)
+
+    def calibration(self, node, what, reservoir):
+        m = self.r.mapping(node, f"{what} calibration", ("flow", "at_volume"),
+                           required=("flow", "at_volume"))
+        if m is INVALID:
+            return INVALID
+        flow = self.r.quantity(m.get("flow"), f"{what} calibration flow", "flow", positive=True)
+        at = self.r.quantity(m.get("at_volume"), f"{what} calibration at_volume", "volume",
+                             minimum=0)
+        if flow is INVALID or at is INVALID or "flow" not in m or "at_volume" not in m:
+            return INVALID
+        if reservoir not in (INVALID, None) and at > reservoir.capacity_ml:
+            self.problems.add(m.get("at_volume"), f"{what}: calibration at_volume ({at:g} mL) "
+                              f"is more than the reservoir capacity ({reservoir.capacity_ml:g} mL)")
+            return INVALID
+        return Calibration(flow, at)
+
+    def relays(self, node):
+        out: dict[str, Relay] = {}
+        if node is None:
+            return out
+        channels: dict[int, str] = {}
+        for name, key, v in self.named_entries(node, "relays"):
+            what = f"relay '{name}'"
+            m = self.r.mapping(v, what, ("channel",), required=("channel",), at=key.mark)
+            if m is INVALID or "channel" not in m:
+                continue
+            ch = self.r.integer(m.get("channel"), f"{what} channel", minimum=0)
+            if ch is INVALID:
+                continue
+            if ch in channels:
+                self.problems.add(m.get("channel"), f"{what}: channel {ch} is already used by "
+                                                    f"relay '{channels[ch]}'")
+                continue
+            channels[ch] = name
+            out[name] = Relay(name, ch, key.mark)
+        return out
+
+    def probes(self, node, real, objects, vials):
+        out: dict[str, Probe] = {}
+        if node is None:
+            return out
+        for name, key, v in self.named_entries(node, "probes"):
+            what = f"probe '{name}'"
+            m = self.r.mapping(v, what, ("kind", "driver", "vessel", "godirect"),
+                               required=("kind", "vessel"), at=key.mark)
+            if m is INVALID:
+                continue
+            knode = m.get("kind")
+            if isinstance(knode, YScalar) and isinstance(knode.value, str):
+                knode = YScalar(knode.value.lower(), knode.text, knode.mark)  # pH or ph
+            kind = self.r.choice(knode, f"{what} kind", PROBE_KINDS)
+            driver = self.r.choice(m.get("driver"), f"{what} driver", PROBE_DRIVERS) \
+                if "driver" in m else ("godirect" if real else "sim")
+            vessel = INVALID
+            vnode = m.get("vessel")
+            if vnode is not None:
+                vessel = self.r.name(vnode, f"{what} vessel")
+                known = self.declared | set(vials)
+                if vessel is not INVALID and vessel not in known:
+                    self.problems.add(vnode, f"{what} vessel: no object or vial named "
+                                             f"'{vessel}' in the lab{suggest(vessel, known)}")
+                    vessel = INVALID
+            device = None
+            if "godirect" in m:
+                g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device",))
+                if g is not INVALID:
+                    if driver != "godirect":
+                        self.problems.add(m.key_node("godirect"),
+                                          f"{what}: 'godirect' settings need driver: godirect")
+                    if "device" in g:
+                        device = self.r.string(g.get("device"), f"{what} godirect device")
+            if INVALID in (kind, driver, vessel, device) or "kind" not in m:
+                continue
+            out[name] = Probe(name, kind, driver, vessel, device, key.mark)
+        return out
+
+    def camera(self, node, real):
+        what = "camera"
+        m = self.r.mapping(node, what, ("name", "driver", "device", "width", "height",
+                                        "intrinsics"), required=("intrinsics",))
+        if m is INVALID:
+            return INVALID
+        name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
+        driver = self.r.choice(m.get("driver"), "camera driver", CAMERA_DRIVERS) \
+            if "driver" in m else ("realsense" if real else "sim")
+        device = 0
+        if "device" in m:
+            dnode = m.get("device")
+            device = self.r._scalar(dnode, "camera device", "an index or a serial number")
+            if device is not INVALID:
+                v = device.value
+                if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
+                    device = v
+                elif isinstance(v, str) and v.strip():
+                    device = v
+                else:
+                    self.problems.add(dnode, "camera device must be an index (0, 1...) or a "
+                                             f"serial number, got {device.describe()}")
+                    device = INVALID
+        width = self.r.integer(m.get("width"), "camera width", minimum=1, maximum=100_000) \
+            if "width" in m else 640
+        height = self.r.integer(m.get("height"), "camera height", minimum=1, maximum=100_000) \
+            if "height" in m else 480
+        intr = INVALID
+        im = self.r.mapping(m.get("intrinsics"), "camera intrinsics", ("fx", "fy", "cx", "cy"),
+                            required=("fx", "fy", "cx", "cy"))
+        if im is not INVALID:
+            vals = {k: self.r.number(im.get(k), f"camera intrinsics {k} (pixels)",
+                                     positive=k in ("fx", "fy"), minimum=None)
+                    for k in ("fx", "fy", "cx", "cy") if k in im}
+            if len(vals) == 4 and INVALID not in vals.values():
+                intr = Intrinsics(**vals)
+        if INVALID in (name, driver, device, width, height, intr):
+            return INVALID
+        return Camera(name, driver, device, width, height, intr, m.mark)
+
+    def vials(self, node, camera):
+        out: dict[str, Vial] = {}
+        if node is None:
+            return out
+        for name, key, v in self.named_entries(node, "vials"):
+            what = f"vial '{name}'"
+            m = self.r.mapping(v, what, ("click", "stir_bar"), required=("click",), at=key.mark)
+            if m is INVALID:
+                continue
+            click = INVALID
+            if "click" in m:
+                c = self.r.numbers(m.get("click"), f"{what} click (pixels u, v)", 2)
+                if c is not INVALID:
+                    u, w = c
+                    if camera not in (None, INVALID) and not (
+                            0 <= u < camera.width and 0 <= w < camera.height):
+                        self.problems.add(m.get("click"), f"{what} click ({u:g}, {w:g}) is outside "
+                                          f"the {camera.width}x{camera.height} image")
+                    else:
+                        click = (int(round(u)), int(round(w)))
+            stir = self.r.boolean(m.get("stir_bar"), f"{what} stir_bar") if "stir_bar" in m \
+                else False
+            if INVALID in (click, stir):
+                continue
+            out[name] = Vial(name, click, stir, key.mark)
+        return out
+
+    # -- references ------------------------------------------------------------------------
+
+    def object_ref(self, node, what, objects):
+        if node is None:
+            return None
+        name = self.r.name(node, what)
+        if name is INVALID:
+            return INVALID
+        if name not in objects:
+            if name not in self.declared:
+                self.problems.add(node, f"{what}: no object named '{name}' in the lab"
+                                        f"{suggest(name, self.declared)}")
+            return INVALID
+        return name
+
+
+__all__ = ["Lab", "LabObject", "Dispenser", "Reservoir", "Calibration", "Relay", "Probe",
+           "Camera", "Intrinsics", "Vial", "Arduino", "Robot", "load_lab", "loads_lab",
+           "read_lab", "lab_from_yaml", "default_lab_path", "rotation_from_rpy", "rpy_from_rotation", "NAME_KINDS"]

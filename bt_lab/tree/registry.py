@@ -1,0 +1,332 @@
+"""The registry of protocol node types: every node's kind and parameters, known before anything runs.
+
+The loader checks files against it (like BehaviorTree.CPP's port lists), the JSON Schema and the
+node reference in ``docs/protocols.md`` are generated from it, and the py_trees builder maps each
+``NodeType.name`` to a behaviour class.
+
+Kinds:
+  composite  children in order (``sequence``, ``selector``, ``parallel``)
+  decorator  one child under ``do`` (``retry``, ``timeout``, ``repeat``, ``invert``, ``guard``)
+  action     a device action (``dispense``, ``relay``, ``capture``, ``wait``, ``measure``)
+  condition  a check that is SUCCESS or FAILURE (``elapsed``, ``ph_at_least``...)
+  skill      a learned manipulation skill from the skill library (``pick``, ``pour``...)
+
+Parameter types (``Param.type``) and what the loader hands on in ``NodeSpec.params``:
+  object, reagent, relay, probe, camera, vial   a name in the lab file (str)
+  skill                                         a skill name in the skill library (str)
+  volume / duration / temperature               a quantity string; handed on as float mL / s / degC
+  ph                                            a bare number in [0, 14] (float)
+  number / int / bool / string / name           plain values (``name``: a file-safe name)
+  switch                                        on/off or true/false (bool)
+  choice                                        one of ``Param.choices`` (str)
+  condition                                     a condition node (a ``NodeSpec``)
+  child / children                              the child node(s); handed on as ``NodeSpec.children``
+Every node also takes ``label`` (a text shown in displays and journals).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+KINDS = ("composite", "decorator", "action", "condition", "skill")
+
+NAME_TYPES = ("object", "reagent", "relay", "probe", "camera", "vial")
+QUANTITY_TYPES = {"volume": "mL", "duration": "s", "temperature": "degC"}
+PARAM_TYPES = NAME_TYPES + ("skill",) + tuple(QUANTITY_TYPES) + (
+    "ph", "number", "int", "bool", "string", "name", "switch", "choice", "condition", "child",
+    "children")
+
+LABEL = "label"
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter of a node type.
+
+    ``unit`` is the unit the loaded value is in (quantities only). ``positive`` / ``minimum``
+    bound numbers and quantities. ``probe_kind`` restricts a probe parameter to 'ph' or
+    'temperature' probes; ``default_from`` says how a missing value is filled when a lab is
+    known ('lab-camera', 'lab-probe', 'node-type').
+    """
+
+    name: str
+    type: str
+    required: bool = False
+    default: Any = None
+    doc: str = ""
+    choices: tuple[str, ...] = ()
+    positive: bool = False
+    minimum: float | None = None
+    probe_kind: str | None = None
+    default_from: str | None = None
+
+    @property
+    def unit(self) -> str | None:
+        return QUANTITY_TYPES.get(self.type)
+
+
+@dataclass(frozen=True)
+class NodeType:
+    """A node type. ``shorthand`` names the parameter a bare value fills (``wait: 30 s``);
+    ``one_of`` lists groups of parameters of which exactly one must be given; ``aliases`` are
+    other spellings of the type; ``example`` is YAML that loads against devices/sim_lab.yaml."""
+
+    name: str
+    kind: str
+    doc: str
+    params: tuple[Param, ...] = ()
+    example: str = ""
+    shorthand: str | None = None
+    one_of: tuple[tuple[str, ...], ...] = ()
+    aliases: tuple[str, ...] = ()
+    only_with: tuple[tuple[str, str], ...] = field(default=())  # (param, requires param)
+
+    def param(self, name: str) -> Param | None:
+        for p in self.params:
+            if p.name == name:
+                return p
+        return None
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params) + (LABEL,)
+
+
+REGISTRY: dict[str, NodeType] = {}
+ALIASES: dict[str, str] = {}
+
+
+def register(node_type: NodeType) -> NodeType:
+    """Add a node type (and its aliases); a clash with a known type is an error."""
+    if node_type.kind not in KINDS:
+        raise ValueError(f"unknown kind {node_type.kind!r}")
+    for p in node_type.params:
+        if p.type not in PARAM_TYPES:
+            raise ValueError(f"{node_type.name}.{p.name}: unknown parameter type {p.type!r}")
+    for name in (node_type.name,) + node_type.aliases:
+        if name in REGISTRY or name in ALIASES:
+            raise ValueError(f"node type {name!r} is already registered")
+    REGISTRY[node_type.name] = node_type
+    for alias in node_type.aliases:
+        ALIASES[alias] = node_type.name
+    return node_type
+
+
+def node_type(name: str) -> NodeType | None:
+    """The node type called ``name`` (or one of its aliases), else None."""
+    return REGISTRY.get(ALIASES.get(name, name))
+
+
+def type_names(with_aliases: bool = True) -> list[str]:
+    """Every registered type name (and alias), sorted."""
+    names = set(REGISTRY)
+    if with_aliases:
+        names |= set(ALIASES)
+    return sorted(names)
+
+
+def of_kind(kind: str) -> list[NodeType]:
+    return [t for t in REGISTRY.values() if t.kind == kind]
+
+
+# --------------------------------------------------------------------------------------------
+# Composites
+
+_MEMORY = Param("memory", "bool", default=True,
+                doc="true: a child that ended is not ticked again (the usual case); false: every "
+                    "tick starts again from the first child (reactive)")
+_CHILDREN = Param("children", "children", required=True, doc="the child nodes, in order")
+
+register(NodeType(
+    "sequence", "composite",
+    "Runs its children in order. SUCCESS when all succeed; FAILURE as soon as one fails.",
+    (_CHILDREN, _MEMORY), shorthand="children",
+    example="sequence:\n  - pick: {object: beaker_pick}\n  - pour: {object: flask}\n"
+            "  - place: {object: beaker_pick}\n"))
+
+register(NodeType(
+    "selector", "composite",
+    "Fallback: tries its children in order until one succeeds. SUCCESS at the first child that "
+    "succeeds; FAILURE when all fail.",
+    (_CHILDREN, _MEMORY), shorthand="children", aliases=("fallback",),
+    example="selector:\n  - ph_at_least: 12\n  - dispense: {reagent: NaOH, volume: 4 mL}\n"))
+
+register(NodeType(
+    "parallel", "composite",
+    "Ticks all children together. policy all: SUCCESS when every child succeeded; policy one: "
+    "SUCCESS as soon as one child succeeds (the others are stopped). FAILURE when any child "
+    "fails.",
+    (_CHILDREN, Param("policy", "choice", default="all", choices=("all", "one"),
+                      doc="all: every child must succeed; one: the first success ends it")),
+    shorthand="children",
+    example="parallel:\n  policy: all\n  children:\n    - relay: {name: heater, state: on}\n"
+            "    - relay: {name: stir_plate, state: on}\n"))
+
+# --------------------------------------------------------------------------------------------
+# Decorators
+
+_DO = Param("do", "child", required=True, doc="the child node")
+
+register(NodeType(
+    "retry", "decorator",
+    "Runs the child up to `times` times until it succeeds. SUCCESS when an attempt succeeds; "
+    "FAILURE when all attempts failed.",
+    (Param("times", "int", required=True, minimum=1, doc="attempts in all (at least 1)"), _DO),
+    example="retry:\n  times: 3\n  do:\n    measure: {probe: ph}\n"))
+
+register(NodeType(
+    "timeout", "decorator",
+    "Runs the child; if it is still running after `duration`, stops it and fails. Reads the "
+    "run's clock, so a simulated run jumps ahead.",
+    (Param("duration", "duration", required=True, positive=True,
+           doc="how long the child may run"), _DO),
+    example="timeout:\n  duration: 2 h\n  do:\n    wait:\n      until: {temperature_at_least: 45 degC}\n"))
+
+register(NodeType(
+    "repeat", "decorator",
+    "Runs the child again and again: `times` times, or until the condition `until` holds (checked "
+    "before each round, so nothing runs if it already holds). FAILURE when the child fails or "
+    "when `at_most` rounds ran without the condition holding.",
+    (Param("times", "int", minimum=1, doc="number of rounds"),
+     Param("until", "condition", doc="stop (SUCCESS) when this condition holds"),
+     Param("at_most", "int", minimum=1, doc="with until: a safety limit on rounds"),
+     _DO),
+    one_of=(("times", "until"),), only_with=(("at_most", "until"),),
+    example="repeat:\n  until: {ph_at_least: 12}\n  at_most: 60\n  do:\n"
+            "    dispense: {reagent: NaOH, volume: 4 mL}\n"))
+
+register(NodeType(
+    "invert", "decorator",
+    "Runs the child and swaps SUCCESS and FAILURE.",
+    (_DO,),
+    example="invert:\n  do:\n    ph_below: 12\n"))
+
+register(NodeType(
+    "guard", "decorator",
+    "Runs the child while watching a condition on every tick; if the condition fails, the child "
+    "is stopped and the guard fails.",
+    (Param("while", "condition", required=True, doc="must hold while the child runs"), _DO),
+    example="guard:\n  while: {temperature_below: 80 degC}\n  do:\n    wait: 10 min\n"))
+
+# --------------------------------------------------------------------------------------------
+# Device actions
+
+register(NodeType(
+    "dispense", "action",
+    "Opens a dispenser's valve long enough to deliver `volume` of `reagent` (from the reservoir's "
+    "calibrated, fill-dependent flow).",
+    (Param("reagent", "reagent", required=True, doc="a dispenser of the lab, by reagent"),
+     Param("volume", "volume", required=True, positive=True, doc="volume to deliver (mL)")),
+    example="dispense: {reagent: KAuCl4, volume: 4 mL}\n"))
+
+register(NodeType(
+    "relay", "action",
+    "Switches a relay of the lab (heater, stir plate) on or off.",
+    (Param("name", "relay", required=True, doc="a relay of the lab"),
+     Param("state", "switch", required=True, doc="on or off")),
+    example="relay: {name: heater, state: on}\n"))
+
+register(NodeType(
+    "capture", "action",
+    "Takes an image with the camera and stores it under `name` (with the run's loop counters). "
+    "With `vial`, the vial's colour is measured at its click point and recorded.",
+    (Param("camera", "camera", default_from="lab-camera",
+           doc="a camera of the lab; default: the lab's camera"),
+     Param("name", "name", required=True, doc="a file-safe name for the image"),
+     Param("vial", "vial", doc="the vial in view, for colour measurement")),
+    example="capture: {camera: wrist, name: vial_a, vial: vial_a}\n"))
+
+register(NodeType(
+    "wait", "action",
+    "Waits for `duration`, or until the condition `until` holds. RUNNING while waiting; a "
+    "simulated run jumps the clock.",
+    (Param("duration", "duration", minimum=0, doc="how long to wait"),
+     Param("until", "condition", doc="wait until this condition holds")),
+    shorthand="duration", one_of=(("duration", "until"),),
+    example="wait: 30 s\n"))
+
+register(NodeType(
+    "measure", "action",
+    "Reads a probe once and records the value. FAILURE when the probe gives no valid reading.",
+    (Param("probe", "probe", required=True, doc="a probe of the lab"),),
+    shorthand="probe",
+    example="measure: {probe: ph}\n"))
+
+# --------------------------------------------------------------------------------------------
+# Conditions
+
+register(NodeType(
+    "elapsed", "condition",
+    "SUCCESS when at least `at_least` has passed since the run started, else FAILURE.",
+    (Param("at_least", "duration", required=True, minimum=0, doc="time since the run started"),),
+    shorthand="at_least",
+    example="elapsed: {at_least: 1 h}\n"))
+
+for _name, _kind, _type, _cmp, _ex in (
+        ("temperature_at_least", "temperature", "temperature", "at least", "45 degC"),
+        ("temperature_below", "temperature", "temperature", "below", "80 degC"),
+        ("ph_at_least", "ph", "ph", "at least", "12"),
+        ("ph_below", "ph", "ph", "below", "7")):
+    _what = "temperature" if _kind == "temperature" else "pH"
+    register(NodeType(
+        _name, "condition",
+        f"Reads a {_what} probe: SUCCESS when the {_what} is {_cmp} `value`, else FAILURE.",
+        (Param("value", _type, required=True, doc=f"the threshold {_what}"
+               + (" (degC)" if _type == "temperature" else " (a bare number, 0 to 14)")),
+         Param("probe", "probe", probe_kind=_kind, default_from="lab-probe",
+               doc=f"a {_what} probe of the lab; default: the lab's only {_what} probe")),
+        shorthand="value",
+        example=f"{_name}: {{probe: {'thermometer' if _kind == 'temperature' else 'ph'}, "
+                f"value: {_ex}}}\n"))
+
+register(NodeType(
+    "colour_changed", "condition",
+    "Compares the vial's latest image with its first: SUCCESS when the colour difference (CIE "
+    "delta E) is at least `delta_e`, else FAILURE.",
+    (Param("vial", "vial", required=True, doc="a vial of the lab"),
+     Param("delta_e", "number", required=True, positive=True,
+           doc="threshold colour difference (CIE delta E, no unit)")),
+    aliases=("color_changed",),
+    example="colour_changed: {vial: vial_b, delta_e: 10}\n"))
+
+# --------------------------------------------------------------------------------------------
+# Skills
+
+_SKILL_DOCS = {
+    "pick": ("Picks the object up (grasp at the object's pose).", "vial_a_pick"),
+    "place": ("Places the held object at the object's pose.", "vial_a_stand"),
+    "pour": ("Pours the held container into the object.", "flask"),
+    "stirrer": ("Turns the stir plate's knob.", "stir_plate"),
+    "view": ("Brings the object (a vial on its stand) before the wrist camera.", "vial_a_stand"),
+}
+
+
+def _skill_param(kind: str) -> Param:
+    return Param("skill", "skill", default_from="node-type",
+                 doc=f"the library skill to use; default: {kind}")
+
+
+for _name, (_doc, _obj) in _SKILL_DOCS.items():
+    register(NodeType(
+        _name, "skill",
+        _doc + " SUCCESS when the planned motion ended; FAILURE when planning or motion failed.",
+        (Param("object", "object", required=True, doc="the task-relevant object of the lab"),
+         _skill_param(_name)),
+        shorthand="object",
+        example=(f"{_name}: {{object: {_obj}}}\n" if _name != "stirrer"
+                 else "stirrer: {object: stir_plate, skill: stirrer_magnetite}\n")))
+
+for _name, _doc in (("predispense", "Moves the held vessel under a dispenser's spout."),
+                    ("postdispense", "Moves the held vessel away from a dispenser's spout.")):
+    register(NodeType(
+        _name, "skill",
+        _doc + " Give the reagent (its dispenser's `at` object is used) or the object itself.",
+        (Param("reagent", "reagent", doc="a dispenser of the lab, by reagent"),
+         Param("object", "object", doc="the spout's object; filled from the reagent's dispenser "
+                                       "when a lab is known"),
+         _skill_param(_name)),
+        one_of=(("reagent", "object"),),
+        example=f"{_name}: {{reagent: KAuCl4}}\n"))
+
+del _name, _kind, _type, _cmp, _ex, _what, _doc, _obj

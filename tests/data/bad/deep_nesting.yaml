@@ -1,0 +1,77 @@
+# A tree nested absurdly deep.
+protocol: deep
+tree:
+  sequence:
+    sequence:
+      sequence:
+        sequence:
+          sequence:
+            sequence:
+              sequence:
+                sequence:
+                  sequence:
+                    sequence:
+                      sequence:
+                        sequence:
+                          sequence:
+                            sequence:
+                              sequence:
+                                sequence:
+                                  sequence:
+                                    sequence:
+                                      sequence:
+                                        sequence:
+                                          sequence:
+                                            sequence:
+                                              sequence:
+                                                sequence:
+                                                  sequence:
+                                                    sequence:
+                                                      sequence:
+                                                        sequence:
+                                                          sequence:
+                                                            sequence:
+                                                              sequence:
+                                                                sequence:
+                                                                  sequence:
+                                                                    sequence:
+                                                                      sequence:
+                                                                        sequence:
+                                                                          sequence:
+                                                                            sequence:
+                                                                              sequence:
+                                                                                sequence:
+                                                                                  sequence:
+                                                                                    sequence:
+                                                                                      sequence:
+                                                                                        sequence:
+                                                                                          sequence:
+                                                                                            sequence:
+                                                                                              sequence:
+                                                                                                sequence:
+                                                                                                  sequence:
+                                                                                                    sequence:
+                                                                                                      sequence:
+                                                                                                        sequence:
+                                                                                                          sequence:
+                                                                                                            sequence:
+                                                                                                              sequence:
+                                                                                                                sequence:
+                                                                                                                  sequence:
+                                                                                                                    sequence:
+                                                                                                                      sequence:
+                                                                                                                        sequence:
+                                                                                                                          sequence:
+                                                                                                                            sequence:
+                                                                                                                              sequence:
+                                                                                                                                sequence:
+                                                                                                                                  sequence:
+                                                                                                                                    sequence:
+                                                                                                                                      sequence:
+                                                                                                                                        sequence:
+                                                                                                                                          sequence:
+                                                                                                                                            sequence:
+                                                                                                                                              - wait: 1 s
+
+# Expected problems (line:col message), checked by tests/test_protocol_loader.py:
+# expect: 67:129 nesting deeper than 64 levels

@@ -1,0 +1,3 @@
+protocol: café
+tree:
+  wait: 1 s
