@@ -7,6 +7,7 @@ import pytest
 
 from bt_lab.geometry import position_distance, rotation_about, rotation_distance, sclerp, transform
 from bt_lab.learning import filter_poses, read_pose_csv, segment
+from bt_lab.learning.segmentation import STATIONARY_TOOL_M
 
 DATA = Path(__file__).parent / "data" / "scoop_and_pour"
 
@@ -22,10 +23,12 @@ def brute_force_property(poses, s, e, eps_p, eps_phi):
     if e - s < 2:
         return True, 0.0, 0.0
     curve = sclerp(poses[s], poses[e], np.linspace(0, 1, 4001))
+    travel = np.sum(position_distance(curve[1:], curve[:-1]))
     worst_p = worst_r = 0.0
     for k in range(s + 1, e):
         d = position_distance(curve, poses[k])
-        i = int(np.argmin(d))
+        # nearest in position; for a turn in place (travel < STATIONARY_TOOL_M) nearest in orientation
+        i = int(np.argmin(d if travel >= STATIONARY_TOOL_M else rotation_distance(curve, poses[k])))
         worst_p = max(worst_p, d[i])
         worst_r = max(worst_r, rotation_distance(curve[i], poses[k]))
     # the grid's spacing adds at most half a step of position error
@@ -105,6 +108,18 @@ def test_a_pause_creates_no_segment():
     assert len(ends) == 2, ends
     assert 3399 <= ends[0] < len(poses) - 1
     assert len(segment(poses[filter_poses(poses)])) == 2
+
+
+def test_a_knob_turn_with_tremor_is_one_segment():
+    """A 90 deg turn about the tool's own axis with 1 mm hand tremor: one constant screw, not pieces."""
+    rng = np.random.default_rng(3)
+    G = transform(rotation_about([1, 0, 0], np.pi), [0.5, 0.0, 0.2])
+    turn = G @ np.array([transform(rotation_about([0, 0, 1], a)) for a in np.linspace(0, np.pi / 2, 200)])
+    turn[:, :3, 3] += rng.normal(scale=0.0003, size=(200, 3))
+    ends = segment(turn)
+    assert len(ends) == 1, ends
+    ok, _, _ = brute_force_property(turn, 0, ends[0], 0.01, 0.15)
+    assert ok
 
 
 def test_forward_then_back_along_one_screw_is_two_segments():

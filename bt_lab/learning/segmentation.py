@@ -7,7 +7,9 @@ parameter nearest ``p_k`` in position, ``|p(c(t_k)) - p_k| <= eps_p`` (m) and
 
 ``segment`` grows each segment greedily from its start and ends it at a pose ``e`` for which the property
 holds while it fails for ``e + 1`` (galloping then bisection, so a long segment costs O(log n) checks).
-Nothing in it depends on the sampling rate: a pause or a dense recording adds intermediate poses that sit
+The one exception to "nearest in position": a candidate whose tool point travels less than
+``STATIONARY_TOOL_M`` (2 mm, twice a hand's tremor) is a turn in place, and its ``t_k`` is the parameter
+nearest in orientation. Nothing in it depends on the sampling rate: a pause or a dense recording adds intermediate poses that sit
 on the curve, so it adds no segments. Only motion that runs forward and then back along the screw by more
 than ``eps_p`` (or ``eps_phi``) breaks a segment besides the distances, measured as distance travelled
 backwards along the curve, never by comparing consecutive ``t_k``.
@@ -30,6 +32,9 @@ __all__ = ["filter_poses", "segment", "segment_property", "nearest_on_screw"]
 _GRID = np.linspace(0.0, 1.0, 17)
 #: Below this rotation (rad) a candidate screw is treated as a pure translation.
 _TRANSLATION = 1e-9
+#: A candidate whose tool point travels less than this (m) is a turn in place: ``t_k`` is then the
+#: parameter nearest in orientation, because a human hand's ~1 mm tremor would decide the position-nearest.
+STATIONARY_TOOL_M = 2e-3
 
 
 def filter_poses(poses, delta_p: float = 0.005, delta_phi: float = 0.01) -> np.ndarray:
@@ -179,9 +184,9 @@ def segment_property(poses, quats, s: int, e: int, eps_p: float, eps_phi: float,
     screw = _Screw(Gs, Ge, quats[s])
     P = poses[s + 1:e, :3, 3]
     Qk = quats[s + 1:e]
-    if screw.speed * 1.0 < 1e-3 and screw.omega is not None:
-        # The tool point hardly moves (a turn about the tool itself): position cannot place t_k, so take
-        # the parameter nearest in orientation along the rotation instead.
+    if screw.speed < STATIONARY_TOOL_M and screw.omega is not None:
+        # A turn in place (a knob): the tool point travels less than the hand's tremor, so position cannot
+        # place t_k (the tremor would); the orientation does.
         t = _nearest_in_rotation(screw, Qk)
     else:
         t = nearest_on_screw(screw, P)
