@@ -1,6 +1,12 @@
-"""The arm: the Panda model (pinocchio), forward kinematics and Jacobians, and the ScLERP + RMRC planner."""
+"""The arm: the Panda model (pinocchio), FK and Jacobians, the ScLERP + RMRC planner, and the robot backends
+(simulated, panda-python, franky) behind one non-blocking interface."""
 
 from .panda import READY_Q, Panda, panda_urdf_path
 from .planner import FAILURES, Plan, plan_screw_motion, plan_through
+from .backend import (FrankyRobot, MotionState, MotionStatus, PandaPythonRobot, RobotBackend, RobotError,
+                      SimulatedRobot, check_joint_path, make_robot)
+from .timing import PANDA_A_MAX, TimedPath, path_timing, time_parametrise
 
-__all__ = ["FAILURES", "Panda", "Plan", "READY_Q", "panda_urdf_path", "plan_screw_motion", "plan_through"]
+__all__ = ["FAILURES", "FrankyRobot", "MotionState", "MotionStatus", "PANDA_A_MAX", "Panda", "PandaPythonRobot",
+           "Plan", "READY_Q", "RobotBackend", "RobotError", "SimulatedRobot", "TimedPath", "check_joint_path",
+           "make_robot", "panda_urdf_path", "path_timing", "plan_screw_motion", "plan_through", "time_parametrise"]

@@ -1,0 +1,760 @@
+"""Robot backends: one start/poll/stop interface over the simulated arm, panda-python and franky.
+
+A behaviour-tree leaf plans a skill (``Skill.plan(...) -> Plan``), then never blocks on the arm:
+``initialise()`` calls ``start(plan)``, ``update()`` calls ``poll()``, ``terminate()`` calls ``stop()``.
+
+Conventions: joint angles in rad (the 7 arm joints, ``panda_joint1..7``), gripper widths in m (distance
+between the fingers), times in seconds of the injected clock (``bt_lab.clock``). A motion is a joint path
+(N, 7) whose first row is where the arm is now, plus gripper events ``(row, "close" | "open")``: on
+reaching ``row`` the arm stops there while the gripper acts, then goes on.
+
+Listeners run in the caller's thread, from ``poll()`` (and ``q()``, ``gripper_width()`` for the simulated
+arm), never from a vendor library's thread: ``on_gripper(callback(action, q, time_s))`` after each gripper
+action ends, ``on_motion(callback(q, time_s))`` on every poll while a motion runs.
+"""
+
+from __future__ import annotations
+
+import enum
+import importlib
+import threading
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..clock import Clock, WallClock
+from .panda import Panda
+from .timing import PANDA_A_MAX, TimedPath, path_timing
+
+__all__ = [
+    "GRIPPER_ACTIONS",
+    "FrankyRobot",
+    "MotionState",
+    "MotionStatus",
+    "PandaPythonRobot",
+    "RobotBackend",
+    "RobotError",
+    "SimulatedRobot",
+    "check_joint_path",
+    "make_robot",
+]
+
+GRIPPER_ACTIONS = ("close", "open")
+#: The Franka Hand opens to 0.08 m between the fingers.
+HAND_OPEN_WIDTH = 0.08
+
+
+class RobotError(RuntimeError):
+    """A motion the backend refuses (bad path, arm busy, protective stop) or a missing vendor library."""
+
+
+class MotionState(enum.Enum):
+    IDLE = "idle"  # nothing started yet
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class MotionStatus:
+    """What ``poll()`` says: ``state``, a ``reason`` when FAILED (e.g. "stopped", "robot-stop"),
+    ``progress`` in [0, 1] (the share of the motion's planned duration, gripper actions included), and
+    ``row``, the (fractional) row of the joint path the arm is at."""
+
+    state: MotionState
+    reason: str = ""
+    progress: float = 0.0
+    row: float = 0.0
+
+    @property
+    def running(self) -> bool:
+        return self.state is MotionState.RUNNING
+
+    @property
+    def done(self) -> bool:
+        return self.state is MotionState.DONE
+
+    @property
+    def failed(self) -> bool:
+        return self.state is MotionState.FAILED
+
+
+def check_joint_path(robot: Panda, joint_path, q_now=None, max_row_step_rad: float = 0.2,
+                     limit_tol: float = 1e-6) -> np.ndarray:
+    """The path as a float (N, 7) array, or a ``RobotError`` naming the first bad row and joint.
+
+    Refused: a wrong shape, non-finite values, a row outside ``[q_min, q_max]`` (``limit_tol`` rad slack),
+    a jump of more than ``max_row_step_rad`` between consecutive rows, and a first row farther than that
+    from ``q_now`` (the arm would have to jump to the path's start).
+    """
+    path = np.asarray(joint_path, dtype=float)
+    if path.ndim == 1 and path.shape == (robot.n_joints,):
+        path = path[None, :]
+    if path.ndim != 2 or path.shape[1] != robot.n_joints or len(path) == 0:
+        raise RobotError(f"a joint path must be (N, {robot.n_joints}) with N >= 1, got shape {path.shape}")
+    bad = ~np.isfinite(path)
+    if bad.any():
+        row, j = np.argwhere(bad)[0]
+        raise RobotError(f"row {row}: {robot.joint_names[j]} is not a finite number")
+    low = path < robot.q_min - limit_tol
+    high = path > robot.q_max + limit_tol
+    if (low | high).any():
+        row, j = np.argwhere(low | high)[0]
+        raise RobotError(f"row {row}: {robot.joint_names[j]} = {path[row, j]:.4f} rad is outside its limits "
+                         f"[{robot.q_min[j]:.4f}, {robot.q_max[j]:.4f}]")
+    if q_now is not None:
+        gap = np.abs(path[0] - np.asarray(q_now, dtype=float))
+        if gap.max() > max_row_step_rad:
+            j = int(np.argmax(gap))
+            raise RobotError(f"row 0: the path starts {gap[j]:.3f} rad from the arm's {robot.joint_names[j]} "
+                             f"(more than {max_row_step_rad} rad); plan from the arm's current q")
+    if len(path) > 1:
+        steps = np.abs(np.diff(path, axis=0))
+        if steps.max() > max_row_step_rad:
+            row, j = np.unravel_index(int(np.argmax(steps)), steps.shape)
+            raise RobotError(f"row {row + 1}: {robot.joint_names[j]} jumps {steps[row, j]:.3f} rad from the "
+                             f"previous row (more than {max_row_step_rad} rad)")
+    return path
+
+
+def _motion_parts(plan_or_joint_path, events) -> tuple[np.ndarray, list[tuple[int, str]], list[int]]:
+    """(joint path, events, segment ends) from a ``Plan`` or a bare joint path."""
+    segment_ends: list[int] = []
+    if hasattr(plan_or_joint_path, "joint_path"):
+        plan = plan_or_joint_path
+        if not getattr(plan, "success", True):
+            raise RobotError(f"refusing to run a failed plan: {getattr(plan, 'message', '') or plan.failure}")
+        path = plan.joint_path
+        events = list(events) or list(getattr(plan, "events", []))
+        segment_ends = [int(r) for r in getattr(plan, "segment_ends", [])]
+    else:
+        path = plan_or_joint_path
+    checked = []
+    n = len(np.atleast_2d(np.asarray(path)))
+    for event in events:
+        try:
+            row, action = event
+            row = int(row)
+        except (TypeError, ValueError):
+            raise RobotError(f"a gripper event is (row, 'close' | 'open'), got {event!r}") from None
+        if action not in GRIPPER_ACTIONS:
+            raise RobotError(f"unknown gripper action {action!r} at row {row}; expected 'close' or 'open'")
+        if not 0 <= row < n:
+            raise RobotError(f"gripper event {action!r} at row {row} is outside the path's {n} rows")
+        checked.append((row, action))
+    # Stable sort: two events at one row keep their order.
+    checked.sort(key=lambda e: e[0])
+    return path, checked, segment_ends
+
+
+class RobotBackend:
+    """The interface every arm offers. Nothing here blocks for the length of a motion.
+
+    - ``q()`` joint angles (rad, (7,)), ``gripper_width()`` (m).
+    - ``start(plan_or_joint_path, events=())`` starts a motion (a ``Plan`` brings its own events); raises
+      ``RobotError`` for a bad path or while another motion runs.
+    - ``poll() -> MotionStatus``; ``next_deadline()`` the clock time at which the running motion next needs
+      attention (None when none runs): a simulated-clock runner may jump straight there.
+    - ``stop()`` halts the arm where it is, now; idempotent; a running motion then polls FAILED "stopped".
+    - ``recover()`` clears a protective stop so that motions may start again.
+    - ``move_gripper(action)`` a gripper-only motion, polled like any other.
+    - ``close()`` stops and releases the connection.
+    """
+
+    def __init__(self, clock: Clock | None = None):
+        self.clock = clock if clock is not None else WallClock()
+        self._gripper_listeners: list[Callable] = []
+        self._motion_listeners: list[Callable] = []
+
+    # -- listeners ----------------------------------------------------------------------------------------
+    def on_gripper(self, callback: Callable[[str, np.ndarray, float], None]) -> None:
+        """Call ``callback(action, q, time_s)`` after each gripper action ends (e.g. attach the object
+        nearest the fingers on "close")."""
+        self._gripper_listeners.append(callback)
+
+    def on_motion(self, callback: Callable[[np.ndarray, float], None]) -> None:
+        """Call ``callback(q, time_s)`` on every poll while a motion runs."""
+        self._motion_listeners.append(callback)
+
+    def _emit_gripper(self, action: str, q: np.ndarray, time_s: float) -> None:
+        for callback in list(self._gripper_listeners):
+            callback(action, np.array(q, dtype=float), float(time_s))
+
+    def _emit_motion(self, q: np.ndarray, time_s: float) -> None:
+        for callback in list(self._motion_listeners):
+            callback(np.array(q, dtype=float), float(time_s))
+
+    # -- the interface --------------------------------------------------------------------------------------
+    def q(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def gripper_width(self) -> float:
+        raise NotImplementedError
+
+    def start(self, plan_or_joint_path, events: Sequence[tuple[int, str]] = ()) -> None:
+        raise NotImplementedError
+
+    def poll(self) -> MotionStatus:
+        raise NotImplementedError
+
+    def next_deadline(self) -> float | None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def recover(self) -> None:
+        raise NotImplementedError
+
+    def move_gripper(self, action: str) -> None:
+        """Start a gripper action where the arm stands; poll it like a motion."""
+        self.start(self.q()[None, :], events=[(0, action)])
+
+    def close(self) -> None:
+        self.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The simulated arm
+# ---------------------------------------------------------------------------------------------------------
+
+@dataclass
+class _Phase:
+    """One piece of a motion's timeline: the arm moving between two rows, or the gripper acting at a row."""
+
+    kind: str  # "move" | "grip"
+    t0: float  # clock time it begins
+    t1: float  # clock time it ends
+    row0: int
+    row1: int
+    action: str = ""
+
+
+class SimulatedRobot(RobotBackend):
+    """A Panda that follows joint paths exactly on the time law of ``bt_lab.robot.timing``.
+
+    Nothing runs in a thread: the state at clock time ``t`` is computed from ``clock.now()`` whenever it is
+    asked for, so a ``SimulatedClock`` may jump and the arm is exactly where the time law puts it. Gripper
+    actions take ``gripper_time_s`` each; the arm is at rest at each event row while the gripper acts.
+    ``a_max`` (rad/s^2, default the Panda's limits times ``speed_scale``) shapes the starts and stops;
+    ``a_max=False`` moves at constant speed along the path.
+    """
+
+    def __init__(self, robot: Panda, clock: Clock | None = None, q0=None, speed_scale: float = 0.3,
+                 gripper_time_s: float = 0.8, a_max=None, tool_speed: float = 0.25,
+                 tool_turn_rate: float = 1.0, max_row_step_rad: float = 0.2,
+                 open_width: float = HAND_OPEN_WIDTH, closed_width: float = 0.0):
+        super().__init__(clock)
+        self.robot = robot
+        q0 = robot.q_ready if q0 is None else np.asarray(q0, dtype=float)
+        self._q_hold = check_joint_path(robot, q0)[0].copy()
+        self.speed_scale = float(speed_scale)
+        self.gripper_time_s = float(gripper_time_s)
+        if a_max is None:
+            a_max = PANDA_A_MAX * self.speed_scale
+        self.a_max = None if a_max is False else np.asarray(a_max, dtype=float)
+        self.tool_speed = tool_speed
+        self.tool_turn_rate = tool_turn_rate
+        self.max_row_step_rad = max_row_step_rad
+        self.open_width = float(open_width)
+        self.closed_width = float(closed_width)
+        self._width_hold = self.open_width
+        self._timed: TimedPath | None = None
+        self._phases: list[_Phase] = []
+        self._next_phase = 0  # first phase whose end has not been handled yet
+        self._status = MotionStatus(MotionState.IDLE)
+        self._fault: str | None = None
+
+    # -- starting ---------------------------------------------------------------------------------------------
+    def start(self, plan_or_joint_path, events=()) -> None:
+        self._advance()
+        if self._status.running:
+            raise RobotError("the arm is already moving; stop() it or wait for poll() to say DONE")
+        if self._fault is not None:
+            raise RobotError(f"the arm is in a protective stop ({self._fault}); call recover() first")
+        path, events, segment_ends = _motion_parts(plan_or_joint_path, events)
+        path = check_joint_path(self.robot, path, self._q_hold, self.max_row_step_rad)
+        stop_rows = sorted({r for r, _ in events} | {r for r in segment_ends if 0 <= r < len(path)})
+        timed = path_timing(path, self.robot.v_max, self.a_max, self.speed_scale, stop_rows=stop_rows,
+                            robot=self.robot, tool_speed=self.tool_speed, tool_turn_rate=self.tool_turn_rate)
+        t = self.clock.now()
+        phases: list[_Phase] = []
+        row, clock_at_row = 0, t  # clock time at which the arm reaches `row`
+        pause = 0.0
+        for event_row, action in events + [(len(path) - 1, "")]:
+            if event_row > row:
+                t1 = timed.times[event_row] + t + pause
+                phases.append(_Phase("move", clock_at_row, t1, row, event_row))
+                row, clock_at_row = event_row, t1
+            if action:
+                phases.append(_Phase("grip", clock_at_row, clock_at_row + self.gripper_time_s, row, row, action))
+                clock_at_row += self.gripper_time_s
+                pause += self.gripper_time_s
+        if not phases:  # a one-row path and no events: nothing to do
+            phases.append(_Phase("move", t, t, 0, 0))
+        self._timed, self._phases, self._next_phase = timed, phases, 0
+        self._t_start, self._width_start = t, self._width_hold
+        self._status = MotionStatus(MotionState.RUNNING, progress=0.0, row=0.0)
+        self._advance()
+
+    # -- state from the clock ------------------------------------------------------------------------------
+    def _pose_at(self, t: float) -> tuple[np.ndarray, float, float]:
+        """(q, gripper width, fractional row) of the running motion at clock time ``t``."""
+        width = self._width_start
+        phase = self._phases[-1]
+        for candidate in self._phases:
+            if t < candidate.t1:
+                phase = candidate
+                break
+            if candidate.kind == "grip":
+                width = self._width_after(candidate.action)
+        if phase.kind == "move":
+            if t <= phase.t0 or phase.t1 <= phase.t0:
+                row = float(phase.row0 if t <= phase.t0 else phase.row1)
+            else:
+                motion_t = self._timed.times[phase.row0] + (min(t, phase.t1) - phase.t0)
+                row = min(max(self._timed.row_at(motion_t), phase.row0), phase.row1)
+            return self._timed.q_at_row(row), width, float(row)
+        if t >= phase.t1:  # the last phase, already over
+            return self._timed.joint_path[phase.row0].copy(), width, float(phase.row0)
+        span = phase.t1 - phase.t0
+        frac = min(max((t - phase.t0) / span, 0.0), 1.0) if span > 0 else 1.0
+        target = self._width_after(phase.action)
+        return self._timed.joint_path[phase.row0].copy(), width + frac * (target - width), float(phase.row0)
+
+    def _width_after(self, action: str) -> float:
+        return self.closed_width if action == "close" else self.open_width
+
+    def _advance(self) -> None:
+        """Bring the status up to the clock: fire the gripper listeners of every action that has ended."""
+        if not self._status.running:
+            return
+        now = self.clock.now()
+        while self._next_phase < len(self._phases) and self._phases[self._next_phase].t1 <= now:
+            phase = self._phases[self._next_phase]
+            self._next_phase += 1
+            if phase.kind == "grip":
+                self._width_hold = self._width_after(phase.action)
+                self._emit_gripper(phase.action, self._timed.joint_path[phase.row0], phase.t1)
+        end = self._phases[-1].t1
+        total = end - self._t_start
+        if self._next_phase >= len(self._phases):
+            self._q_hold = self._timed.joint_path[-1].copy()
+            self._status = MotionStatus(MotionState.DONE, progress=1.0, row=float(len(self._timed.joint_path) - 1))
+            return
+        _, _, row = self._pose_at(now)
+        progress = min(max((now - self._t_start) / total, 0.0), 1.0) if total > 0 else 1.0
+        self._status = MotionStatus(MotionState.RUNNING, progress=progress, row=row)
+
+    def q(self) -> np.ndarray:
+        self._advance()
+        if self._status.running:
+            return self._pose_at(self.clock.now())[0]
+        return self._q_hold.copy()
+
+    def gripper_width(self) -> float:
+        self._advance()
+        if self._status.running:
+            return float(self._pose_at(self.clock.now())[1])
+        return self._width_hold
+
+    def poll(self) -> MotionStatus:
+        self._advance()
+        if self._status.running:
+            self._emit_motion(self.q(), self.clock.now())
+        return self._status
+
+    def next_deadline(self) -> float | None:
+        self._advance()
+        if not self._status.running:
+            return None
+        return self._phases[self._next_phase].t1
+
+    # -- stopping ---------------------------------------------------------------------------------------------
+    def _halt(self, reason: str) -> None:
+        self._advance()
+        if not self._status.running:
+            return
+        now = self.clock.now()
+        q, width, row = self._pose_at(now)
+        self._q_hold, self._width_hold = q, float(width)
+        total = self._phases[-1].t1 - self._t_start
+        progress = min(max((now - self._t_start) / total, 0.0), 1.0) if total > 0 else 1.0
+        self._status = MotionStatus(MotionState.FAILED, reason, progress, row)
+
+    def stop(self) -> None:
+        """Halt the arm (and the gripper) at their interpolated state now; a running motion FAILS "stopped"."""
+        self._halt("stopped")
+
+    def inject_stop(self, reason: str = "robot-stop") -> None:
+        """A fault: the robot's protective stop. A running motion FAILS with ``reason``, the arm holds where
+        it is, and nothing starts until ``recover()``."""
+        self._halt(reason)
+        self._fault = reason
+
+    def recover(self) -> None:
+        self._fault = None
+
+    def close(self) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Real arms
+# ---------------------------------------------------------------------------------------------------------
+
+def _import_vendor(module: str, package: str, robot: str):
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise RobotError(
+            f"the {robot} backend needs the '{package}' package (import {module!r} failed: {exc}); "
+            f"install it with `pip install {package}` on the computer wired to the robot"
+        ) from None
+
+
+class _RealRobot(RobotBackend):
+    """What the two vendor adapters share: path checks, the time law, the event schedule, listener queue."""
+
+    poll_interval_s = 0.05
+
+    def __init__(self, host: str, robot: Panda | None, clock: Clock | None, speed_scale: float,
+                 gripper_speed: float, grasp_force: float, max_row_step_rad: float):
+        super().__init__(clock)
+        if not host:
+            raise RobotError("a real robot needs its FCI host name or IP address (lab file: robot.host)")
+        self.host = host
+        self.robot = robot if robot is not None else Panda()
+        if not 0.0 < speed_scale <= 1.0:
+            raise RobotError(f"speed_scale must be in (0, 1], got {speed_scale}")
+        self.speed_scale = float(speed_scale)
+        self.gripper_speed = float(gripper_speed)
+        self.grasp_force = float(grasp_force)
+        self.max_row_step_rad = max_row_step_rad
+        self._lock = threading.Lock()
+        self._status = MotionStatus(MotionState.IDLE)
+        self._pending_gripper: list[tuple[str, np.ndarray, float]] = []
+
+    def _prepare(self, plan_or_joint_path, events) -> tuple[TimedPath, list[tuple[int, str]], list[int]]:
+        if self._status.running:
+            raise RobotError("the arm is already moving; stop() it or wait for poll() to say DONE")
+        path, events, segment_ends = _motion_parts(plan_or_joint_path, events)
+        path = check_joint_path(self.robot, path, self.q(), self.max_row_step_rad)
+        stop_rows = sorted({r for r, _ in events} | {r for r in segment_ends if 0 <= r < len(path)})
+        timed = path_timing(path, self.robot.v_max, PANDA_A_MAX * self.speed_scale, self.speed_scale,
+                            stop_rows=stop_rows, robot=self.robot)
+        return timed, events, stop_rows
+
+    @staticmethod
+    def _pieces(n_rows: int, events: list[tuple[int, str]]) -> list[tuple[int, int, list[str]]]:
+        """The motion as (first row, last row, gripper actions at the last row) pieces."""
+        pieces, row = [], 0
+        for event_row, action in events:
+            if event_row > row or not pieces:
+                pieces.append((row, event_row, []))
+                row = event_row
+            pieces[-1][2].append(action)
+        if row < n_rows - 1 or not pieces:
+            pieces.append((row, n_rows - 1, []))
+        return pieces
+
+    def _flush_listeners(self) -> None:
+        with self._lock:
+            pending, self._pending_gripper = self._pending_gripper, []
+        for action, q, t in pending:
+            self._emit_gripper(action, q, t)
+
+    def next_deadline(self) -> float | None:
+        # A real arm is polled on the runner's tick; ask again soon.
+        return self.clock.now() + self.poll_interval_s if self._status.running else None
+
+
+class FrankyRobot(_RealRobot):
+    """The FR3 (or a Panda with a matching wheel) through ``franky-control``, without threads of ours.
+
+    franky runs each motion in its own control thread (``Robot.move(motion, asynchronous=True)``) and its
+    gripper calls have ``*_async`` variants that return futures; ``poll()`` only looks at them and starts the
+    next piece. The joint path goes to franky as a ``JointWaypointMotion`` through every row (thinned to
+    ``waypoint_step_rad``) with the time law's joint velocities at each waypoint and rest at the last one;
+    franky's Ruckig keeps within the robot's limits times ``relative_dynamics_factor`` (= ``speed_scale``).
+    """
+
+    def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
+                 speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
+                 waypoint_step_rad: float = 0.05, max_row_step_rad: float = 0.2, franky_module=None):
+        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad)
+        self._franky = franky_module if franky_module is not None else _import_vendor(
+            "franky", "franky-control", "franky")
+        self.waypoint_step_rad = waypoint_step_rad
+        self._arm = self._franky.Robot(host)
+        self._arm.relative_dynamics_factor = self.speed_scale
+        self._hand = self._franky.Gripper(host)
+        self._job: dict | None = None  # the running motion: its pieces and where it is in them
+
+    def q(self) -> np.ndarray:
+        return np.array(self._arm.current_joint_state.position, dtype=float)
+
+    def gripper_width(self) -> float:
+        return float(self._hand.width)
+
+    def _waypoint_motion(self, timed: TimedPath, row0: int, row1: int):
+        f = self._franky
+        rows = [row0]
+        for r in range(row0 + 1, row1):
+            if np.abs(timed.joint_path[r] - timed.joint_path[rows[-1]]).max() >= self.waypoint_step_rad:
+                rows.append(r)
+        if rows[-1] != row1:
+            rows.append(row1)
+        waypoints = []
+        for r in rows[1:]:
+            velocity = np.zeros(7) if r == row1 else timed.velocity_at(timed.times[r])
+            state = f.JointState(position=timed.joint_path[r].tolist(), velocity=velocity.tolist())
+            waypoints.append(f.JointWaypoint(state))
+        return f.JointWaypointMotion(waypoints)
+
+    def start(self, plan_or_joint_path, events=()) -> None:
+        self.poll()
+        timed, events, _ = self._prepare(plan_or_joint_path, events)
+        pieces = self._pieces(len(timed.joint_path), events)
+        self._job = {"timed": timed, "pieces": pieces, "piece": 0, "action": 0, "future": None,
+                     "phase": "start", "t0": self.clock.now()}
+        self._status = MotionStatus(MotionState.RUNNING)
+        try:
+            self._step()
+        except Exception as exc:  # noqa: BLE001 - franky raises libfranka's errors on move()
+            self._fail(f"robot error: {exc}")
+
+    def _step(self) -> None:
+        """Advance the job as far as the robot allows without waiting: start each piece's motion, then its
+        gripper actions one after another, then the next piece."""
+        job = self._job
+        while job is not None:
+            row0, row1, actions = job["pieces"][job["piece"]]
+            if job["phase"] == "start":
+                if row1 > row0:
+                    self._arm.move(self._waypoint_motion(job["timed"], row0, row1), asynchronous=True)
+                    job["phase"] = "moving"
+                else:
+                    job["phase"] = "grip"
+            if job["phase"] == "moving":
+                if not self._arm.join_motion(timeout=0.0):  # True once the motion has finished
+                    return
+                job["phase"] = "grip"
+            if job["future"] is not None:
+                if not job["future"].wait(0.0):
+                    return
+                ok, action = job["future"].get(), actions[job["action"]]
+                job["future"] = None
+                if not ok:
+                    self._fail(f"gripper {action} failed")
+                    return
+                self._pending_gripper.append((action, job["timed"].joint_path[row1].copy(), self.clock.now()))
+                job["action"] += 1
+            if job["action"] < len(actions):
+                if actions[job["action"]] == "close":
+                    job["future"] = self._hand.grasp_async(0.0, self.gripper_speed, self.grasp_force,
+                                                           epsilon_inner=0.005, epsilon_outer=1.0)
+                else:
+                    job["future"] = self._hand.open_async(self.gripper_speed)
+                continue
+            job["piece"], job["action"], job["phase"] = job["piece"] + 1, 0, "start"
+            if job["piece"] >= len(job["pieces"]):
+                self._job = None
+                self._status = MotionStatus(MotionState.DONE, progress=1.0,
+                                            row=float(len(job["timed"].joint_path) - 1))
+                return
+
+    def _fail(self, reason: str) -> None:
+        self._job = None
+        self._status = MotionStatus(MotionState.FAILED, reason, self._status.progress, self._status.row)
+
+    def poll(self) -> MotionStatus:
+        if self._status.running:
+            try:
+                self._step()
+            except Exception as exc:  # franky re-raises the control thread's error here
+                self._fail(f"robot error: {exc}")
+            if self._status.running:
+                job = self._job
+                elapsed = self.clock.now() - job["t0"]
+                progress = min(elapsed / max(job["timed"].duration, 1e-9), 0.99)
+                self._status = MotionStatus(MotionState.RUNNING, progress=progress,
+                                            row=float(job["pieces"][job["piece"]][0]))
+                self._emit_motion(self.q(), self.clock.now())
+        self._flush_listeners()
+        return self._status
+
+    def stop(self) -> None:
+        if not self._status.running:
+            return
+        future = self._job["future"] if self._job else None
+        self._arm.stop()
+        if future is not None:
+            self._hand.stop()
+        self._fail("stopped")
+
+    def recover(self) -> None:
+        self._arm.recover_from_errors()
+
+    def close(self) -> None:
+        self.stop()
+
+
+class PandaPythonRobot(_RealRobot):
+    """The original Panda through ``panda-python`` (libfranka 0.9), stepping a joint controller.
+
+    panda-py runs a torque controller in its own 1 kHz thread; a worker thread of ours sets its reference to
+    the time law's ``(q, dq)`` at ``frequency_hz`` (paced by ``Panda.create_context``), holds the arm at each
+    event row while the (blocking) libfranka gripper acts, and lets the impedance controller settle at the
+    end. Works with panda-py 1.x (``controllers.JointPosition.set_control``) and 2.x
+    (``controllers.JointImpedance.set_reference``).
+    """
+
+    def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
+                 speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
+                 frequency_hz: float = 200.0, settle_tol_rad: float = 0.005, settle_time_s: float = 1.0,
+                 max_row_step_rad: float = 0.2, panda_py_module=None):
+        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad)
+        self._pp = panda_py_module if panda_py_module is not None else _import_vendor(
+            "panda_py", "panda-python", "panda-python")
+        self.frequency_hz = float(frequency_hz)
+        self.settle_tol_rad = settle_tol_rad
+        self.settle_time_s = settle_time_s
+        self._arm = self._pp.Panda(host)
+        libfranka = getattr(self._pp, "libfranka", None) or importlib.import_module("panda_py.libfranka")
+        self._hand = libfranka.Gripper(host)
+        self._stop_event = threading.Event()
+        self._worker: threading.Thread | None = None
+
+    def q(self) -> np.ndarray:
+        return np.array(self._arm.q, dtype=float)
+
+    def gripper_width(self) -> float:
+        return float(self._hand.read_once().width)
+
+    def _controller(self):
+        controllers = getattr(self._pp, "controllers", None) or importlib.import_module("panda_py.controllers")
+        if hasattr(controllers, "JointImpedance"):  # panda-py 2
+            ctrl = controllers.JointImpedance()
+            return ctrl, ctrl.set_reference
+        ctrl = controllers.JointPosition()  # panda-py 1
+        return ctrl, ctrl.set_control
+
+    def start(self, plan_or_joint_path, events=()) -> None:
+        self.poll()
+        timed, events, _ = self._prepare(plan_or_joint_path, events)
+        pieces = self._pieces(len(timed.joint_path), events)
+        self._stop_event.clear()
+        self._status = MotionStatus(MotionState.RUNNING)
+        self._t0 = self.clock.now()
+        self._worker = threading.Thread(target=self._run, args=(timed, pieces), name="panda-py motion",
+                                        daemon=True)
+        self._worker.start()
+
+    def _set_status(self, status: MotionStatus) -> None:
+        with self._lock:
+            if self._status.running:
+                self._status = status
+
+    def _run(self, timed: TimedPath, pieces) -> None:
+        try:
+            ctrl, set_reference = self._controller()
+            self._arm.start_controller(ctrl)  # the first reference (row 0, where the arm is) follows at once
+            zero = np.zeros(7)
+            for row0, row1, actions in pieces:
+                t_begin, t_end = timed.times[row0], timed.times[row1]
+                ctx = self._arm.create_context(frequency=self.frequency_hz,
+                                               max_runtime=(t_end - t_begin) + self.settle_time_s + 1.0)
+                with ctx:
+                    t_start = ctrl.get_time()
+                    while ctx.ok():
+                        if self._stop_event.is_set():
+                            return
+                        t = min(t_begin + ctrl.get_time() - t_start, t_end)
+                        set_reference(timed.q_at(t), timed.velocity_at(t) if t < t_end else zero)
+                        if t >= t_end and (np.abs(self.q() - timed.joint_path[row1]).max() < self.settle_tol_rad
+                                           or ctrl.get_time() - t_start > (t_end - t_begin) + self.settle_time_s):
+                            break
+                        progress = t / max(timed.duration, 1e-9)
+                        self._set_status(MotionStatus(MotionState.RUNNING, progress=min(progress, 0.99),
+                                                      row=timed.row_at(t)))
+                for action in actions:
+                    if self._stop_event.is_set():
+                        return
+                    if action == "close":
+                        ok = self._hand.grasp(0.0, self.gripper_speed, self.grasp_force, 0.005, 1.0)
+                    else:
+                        ok = self._hand.move(HAND_OPEN_WIDTH, self.gripper_speed)
+                    if not ok:
+                        self._set_status(MotionStatus(MotionState.FAILED, f"gripper {action} failed",
+                                                      self._status.progress, float(row1)))
+                        return
+                    with self._lock:
+                        self._pending_gripper.append((action, timed.joint_path[row1].copy(), self.clock.now()))
+            self._set_status(MotionStatus(MotionState.DONE, progress=1.0, row=float(len(timed.joint_path) - 1)))
+        except Exception as exc:  # a libfranka error surfaces here, from ctx.ok() or the calls above
+            self._set_status(MotionStatus(MotionState.FAILED, f"robot error: {exc}", self._status.progress,
+                                          self._status.row))
+        finally:
+            if not self._stop_event.is_set():
+                try:
+                    self._arm.stop_controller()
+                except Exception:  # noqa: BLE001 - the arm already stopped on its own error
+                    pass
+
+    def poll(self) -> MotionStatus:
+        with self._lock:
+            status = self._status
+        if status.running:
+            self._emit_motion(self.q(), self.clock.now())
+        self._flush_listeners()
+        return status
+
+    def stop(self) -> None:
+        with self._lock:
+            running = self._status.running
+            if running:
+                self._status = MotionStatus(MotionState.FAILED, "stopped", self._status.progress,
+                                            self._status.row)
+        if not running:
+            return
+        self._stop_event.set()
+        # Stopping the controller leaves the arm holding where it is under libfranka's own control.
+        self._arm.stop_controller()
+        try:
+            self._hand.stop()
+        except Exception:  # noqa: BLE001 - no gripper action was running
+            pass
+        if self._worker is not None:
+            self._worker.join(timeout=0.5)
+
+    def recover(self) -> None:
+        self._arm.recover()
+
+    def close(self) -> None:
+        self.stop()
+
+
+# ---------------------------------------------------------------------------------------------------------
+
+ROBOT_BACKENDS = ("sim", "panda-python", "franky")
+
+
+def make_robot(lab_robot_backend: str, robot: Panda, clock: Clock | None = None, host: str | None = None,
+               **options) -> RobotBackend:
+    """The backend a lab file names: "sim" | "panda-python" | "franky". ``options`` go to its constructor."""
+    if lab_robot_backend == "sim":
+        return SimulatedRobot(robot, clock, **options)
+    if lab_robot_backend == "panda-python":
+        return PandaPythonRobot(host, robot, clock, **options)
+    if lab_robot_backend == "franky":
+        return FrankyRobot(host, robot, clock, **options)
+    raise RobotError(f"unknown robot backend {lab_robot_backend!r}; expected one of {', '.join(ROBOT_BACKENDS)}")
