@@ -10,7 +10,7 @@ from .demonstration import (
     save_demonstration,
     write_pose_csv,
 )
-from .library import SkillLibrary
+from .library import SkillLibrary, default_skills_path
 from .segmentation import filter_poses, segment, segment_property
 from .skill import DEFAULT_SETTINGS, Skill, SkillError
 
@@ -27,6 +27,7 @@ __all__ = [
     "object_pose",
     "read_pose_csv",
     "save_demonstration",
+    "default_skills_path",
     "segment",
     "segment_property",
     "write_pose_csv",

@@ -7,7 +7,15 @@ from pathlib import Path
 from .demonstration import JOINTS, META, POSES
 from .skill import SKILL_FILE, Skill, SkillError, demonstration_digest
 
-__all__ = ["SkillLibrary"]
+__all__ = ["SkillLibrary", "default_skills_path"]
+
+
+def default_skills_path() -> Path:
+    """``./skills`` when the working directory has one, else the checkout's ``skills/`` folder."""
+    here = Path.cwd() / "skills"
+    if here.is_dir():
+        return here
+    return Path(__file__).resolve().parents[2] / "skills"
 
 
 class SkillLibrary:
@@ -18,8 +26,8 @@ class SkillLibrary:
     ``name in library`` tells whether such a folder exists.
     """
 
-    def __init__(self, path="skills"):
-        self.path = Path(path)
+    def __init__(self, path=None):
+        self.path = Path(path) if path is not None else default_skills_path()
         self._cache: dict[str, Skill] = {}
 
     def names(self) -> list[str]:

@@ -1,0 +1,73 @@
+"""What every leaf of a running protocol shares: the bench, the skills, the clock and the recorder.
+
+``Recorder`` is the leaves' one way to report: actions that change the world (a dispense, a relay
+switch, a motion, an image) start and finish with a stable ``action_id`` (the node's tree path plus the
+loop counters of the loops around it), and measurements are recorded as they are taken. The run layer's
+journal implements it; ``Recorder`` itself only keeps them in memory (handy for tests).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Recorder", "RunContext"]
+
+
+class Recorder:
+    """Receives what a run does. Subclasses write it somewhere; this one keeps it in ``events``."""
+
+    def __init__(self):
+        self.events: list[dict] = []
+
+    def event(self, event: str, **fields: Any) -> None:
+        self.events.append({"event": event, **fields})
+
+    def action_started(self, action_id: str, kind: str, **fields: Any) -> None:
+        self.event("action_started", action_id=action_id, kind=kind, **fields)
+
+    def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
+        self.event("action_finished", action_id=action_id, kind=kind, ok=ok, **fields)
+
+    def measurement(self, kind: str, value: float, **fields: Any) -> None:
+        self.event("measurement", kind=kind, value=value, **fields)
+
+    def image(self, name: str, image, **fields: Any) -> str | None:
+        """Store an image; returns where it went (None when it is not stored)."""
+        self.event("image", name=name, **fields)
+        return None
+
+    def finished(self, action_id: str) -> bool:
+        """Whether an action with this id already finished (a resumed run skips it)."""
+        return False
+
+
+@dataclass
+class RunContext:
+    """Shared by the leaves of one run. ``rounds`` holds the current round of every loop node, by path."""
+
+    bench: Any
+    skills: Any
+    panda: Any
+    recorder: Recorder = field(default_factory=Recorder)
+    start_time: float = 0.0
+    rounds: dict[str, int] = field(default_factory=dict)
+    plans: dict[str, Any] = field(default_factory=dict)  # pre-flight plans by leaf path
+    colours: dict[str, list[tuple[float, tuple[float, float, float]]]] = field(default_factory=dict)
+    dispensed_ml: dict[str, float] = field(default_factory=dict)
+    readings: dict[str, tuple[float, float]] = field(default_factory=dict)  # probe -> (time, value)
+    probe_poll_s: float = 10.0
+    last_change: float = float("-inf")  # clock time of the last action that changed the world
+
+    @property
+    def clock(self):
+        return self.bench.clock
+
+    def now(self) -> float:
+        return self.bench.clock.now()
+
+    def action_id(self, path: str, loops: tuple[str, ...]) -> str:
+        """``path`` plus the rounds of the enclosing loops, e.g. ``root/10/do/0#r3``."""
+        if not loops:
+            return path
+        return path + "#" + ".".join(f"r{self.rounds.get(p, 0)}" for p in loops)

@@ -1,0 +1,240 @@
+"""Decorators and composites that read the run's clock and count loop rounds.
+
+py_trees' own ``Timeout`` reads wall time, and its ``Retry``/``Repeat`` keep their counters to themselves;
+a protocol needs both on the run's clock and in the journal, so these replace them:
+
+- ``ClockTimeout``: FAILURE when the child runs longer than ``duration`` seconds of the run's clock; the
+  child is stopped (so it cancels its device action) *without* being ticked once more.
+- ``Retry``: re-runs a failing child up to ``times`` attempts; the attempt number is a loop round.
+- ``Repeat``: runs the child ``times`` times; the round number is a loop round.
+- ``RepeatUntil``: checks a condition before every round and stops (SUCCESS) when it holds; FAILURE if the
+  child fails, or after ``at_most`` rounds.
+- ``Guard``: ticks a condition on every tick while the child runs; stops the child and fails when the
+  condition fails.
+
+Rounds go to ``ctx.rounds[path]`` so that the leaves inside build stable action ids from them.
+"""
+
+from __future__ import annotations
+
+import py_trees
+from py_trees.common import Status
+
+from .context import RunContext
+
+__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard"]
+
+
+class _Looping(py_trees.decorators.Decorator):
+    """A decorator that counts rounds in ``ctx.rounds[path]`` and asks for an immediate tick between them."""
+
+    def __init__(self, name, child, ctx: RunContext, path: str):
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+        self.path = path
+        self.round = 0
+        self._between = False
+
+    def set_round(self, n: int) -> None:
+        self.round = n
+        self.ctx.rounds[self.path] = n
+
+    def initialise(self) -> None:
+        self.set_round(self.ctx.rounds.get(self.path, 0) if self.ctx.rounds.get(self.path) else 0)
+        self._between = False
+
+    def next_deadline(self) -> float | None:
+        return self.ctx.now() if self._between else None
+
+
+class Retry(_Looping):
+    """SUCCESS when an attempt succeeds; FAILURE when ``times`` attempts failed."""
+
+    def __init__(self, name, child, ctx, path, times: int):
+        super().__init__(name, child, ctx, path)
+        self.times = int(times)
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        self._between = False
+        if status == Status.FAILURE:
+            if self.round + 1 >= self.times:
+                self.feedback_message = f"failed {self.times} attempts: {self.decorated.feedback_message}"
+                return Status.FAILURE
+            self.set_round(self.round + 1)
+            self._between = True
+            self.feedback_message = f"attempt {self.round + 1} of {self.times}"
+            return Status.RUNNING
+        return status
+
+
+class Repeat(_Looping):
+    """Runs the child ``times`` times; FAILURE as soon as a round fails."""
+
+    def __init__(self, name, child, ctx, path, times: int):
+        super().__init__(name, child, ctx, path)
+        self.times = int(times)
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        self._between = False
+        if status == Status.SUCCESS:
+            if self.round + 1 >= self.times:
+                return Status.SUCCESS
+            self.set_round(self.round + 1)
+            self._between = True
+            self.feedback_message = f"round {self.round + 1} of {self.times}"
+            return Status.RUNNING
+        return status
+
+
+class ClockTimeout(py_trees.decorators.Decorator):
+    """FAILURE when the child is still running ``duration`` seconds (run clock) after it started."""
+
+    def __init__(self, name, child, ctx: RunContext, duration: float):
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+        self.duration = float(duration)
+        self.started = 0.0
+
+    def initialise(self) -> None:
+        self.started = self.ctx.now()
+
+    def tick(self):
+        if self.status != Status.RUNNING:
+            self.initialise()
+        if self.ctx.now() - self.started >= self.duration:
+            self.feedback_message = f"timed out after {self.duration:g} s"
+            self.stop(Status.FAILURE)  # stops the running child, which cancels its action
+            yield self
+            return
+        for node in self.decorated.tick():
+            yield node
+        status = self.decorated.status
+        if status != Status.RUNNING:
+            self.stop(status)
+        self.status = status
+        yield self
+
+    def update(self) -> Status:
+        return self.decorated.status
+
+    def next_deadline(self) -> float | None:
+        return self.started + self.duration
+
+
+class _WithCondition(py_trees.decorators.Decorator):
+    """A decorator that also owns a condition behaviour (not a py_trees child: it is ticked by hand)."""
+
+    def __init__(self, name, child, ctx: RunContext, condition: py_trees.behaviour.Behaviour):
+        super().__init__(name=name, child=child)
+        self.ctx = ctx
+        self.condition = condition
+
+    def _check(self) -> Status:
+        self.condition.tick_once()
+        return self.condition.status
+
+    def stop(self, new_status: Status = Status.INVALID) -> None:
+        if self.condition.status == Status.RUNNING:
+            self.condition.stop(Status.INVALID)
+        super().stop(new_status)
+
+
+class RepeatUntil(_WithCondition):
+    """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more."""
+
+    def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None):
+        super().__init__(name, child, ctx, condition)
+        self.path = path
+        self.at_most = at_most
+        self.round = 0
+        self._checking = True
+
+    def tick(self):
+        if self.status != Status.RUNNING:
+            self.round = 0
+            self.ctx.rounds[self.path] = 0
+            self._checking = True
+            self.initialise()
+        while True:
+            if self._checking:
+                held = self._check()
+                if held == Status.RUNNING:
+                    self.status = Status.RUNNING
+                    yield self
+                    return
+                if held == Status.SUCCESS:
+                    self.feedback_message = f"condition held after {self.round} rounds"
+                    self.stop(Status.SUCCESS)
+                    yield self
+                    return
+                reason = getattr(self.condition, "reason", None)
+                if reason:
+                    self.feedback_message = f"cannot check the condition: {reason}"
+                    self.stop(Status.FAILURE)
+                    yield self
+                    return
+                if self.at_most is not None and self.round >= self.at_most:
+                    self.feedback_message = f"condition not met after {self.at_most} rounds"
+                    self.stop(Status.FAILURE)
+                    yield self
+                    return
+                self._checking = False
+                self.ctx.rounds[self.path] = self.round
+            for node in self.decorated.tick():
+                yield node
+            status = self.decorated.status
+            if status == Status.RUNNING:
+                self.status = Status.RUNNING
+                yield self
+                return
+            if status == Status.FAILURE:
+                self.feedback_message = f"round {self.round + 1} failed: {self.decorated.feedback_message}"
+                self.stop(Status.FAILURE)
+                yield self
+                return
+            self.round += 1
+            self._checking = True
+
+    def update(self) -> Status:  # not used: tick() is the logic
+        return self.status
+
+    def next_deadline(self) -> float | None:
+        if self._checking and self.condition.status == Status.RUNNING:
+            return self.condition.next_deadline()
+        return None
+
+
+class Guard(_WithCondition):
+    """Runs the child while ``condition`` holds (checked every tick); when it fails, stops the child and
+    fails. A condition still reading its probe counts as holding until the reading says otherwise."""
+
+    def tick(self):
+        if self.status != Status.RUNNING:
+            self.initialise()
+        held = self._check()
+        if held != Status.RUNNING:
+            self.last_check = self.ctx.now()
+        if held == Status.FAILURE:
+            reason = getattr(self.condition, "reason", None) or f"{self.condition.name} no longer holds"
+            self.feedback_message = f"guard: {reason}"
+            self.stop(Status.FAILURE)
+            yield self
+            return
+        for node in self.decorated.tick():
+            yield node
+        status = self.decorated.status
+        if status != Status.RUNNING:
+            self.stop(status)
+        self.status = status
+        yield self
+
+    def update(self) -> Status:
+        return self.decorated.status
+
+    def next_deadline(self) -> float | None:
+        """While the child runs, the condition is read again at least every ``ctx.probe_poll_s``."""
+        if self.condition.status == Status.RUNNING:
+            return self.condition.next_deadline()
+        return getattr(self, "last_check", self.ctx.now()) + self.ctx.probe_poll_s

@@ -1,0 +1,426 @@
+"""The leaves of a protocol tree: skills, device actions and conditions, as py_trees behaviours.
+
+Every leaf follows one rule: ``initialise()`` starts the work (a motion, a dispense, a probe request),
+``update()`` polls it and returns at once, ``terminate(INVALID)`` cancels it and leaves the device safe.
+A leaf never sleeps. It catches its own exceptions: an error becomes FAILURE with a reason (the planner's
+failure, the device's error), recorded in ``feedback_message`` and sent to the recorder.
+
+``next_deadline()`` tells the runner when a RUNNING leaf next needs a tick (the end of a wait, the
+closing of a valve, the arrival of a probe reading), so that a simulated clock can jump there.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from .context import RunContext
+
+__all__ = [
+    "BenchLeaf",
+    "SkillLeaf",
+    "DispenseLeaf",
+    "RelayLeaf",
+    "CaptureLeaf",
+    "WaitLeaf",
+    "MeasureLeaf",
+    "ElapsedCondition",
+    "ThresholdCondition",
+    "ColourChanged",
+]
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc) or exc.__class__.__name__
+    return text if exc.__class__.__name__ in text else f"{exc.__class__.__name__}: {text}"
+
+
+class BenchLeaf(py_trees.behaviour.Behaviour):
+    """A leaf bound to a node of the protocol (``spec``) and to the run (``ctx``).
+
+    Subclasses implement ``start()`` (called from ``initialise``), ``poll() -> Status`` (from
+    ``update``) and ``cancel()`` (from ``terminate`` when interrupted). ``loops`` are the paths of the
+    loop nodes around this leaf, for its ``action_id``."""
+
+    #: journal kind of the action, or None for leaves that change nothing in the world
+    kind: str | None = None
+
+    def __init__(self, spec, ctx: RunContext, loops: tuple[str, ...] = ()):
+        super().__init__(name=spec.name)
+        self.spec = spec
+        self.ctx = ctx
+        self.loops = loops
+        self.reason: str | None = None
+        self._error: str | None = None
+        self._action_open = False
+
+    # -- py_trees hooks -----------------------------------------------------------------------------------
+    def initialise(self) -> None:
+        self.reason = None
+        self._error = None
+        self.feedback_message = ""
+        try:
+            self.start()
+        except Exception as exc:  # a leaf turns every error into FAILURE with its reason
+            self._error = _describe(exc)
+
+    def update(self) -> Status:
+        if self._error is not None:
+            return self.fail(self._error)
+        try:
+            return self.poll()
+        except Exception as exc:
+            return self.fail(_describe(exc))
+
+    def terminate(self, new_status: Status) -> None:
+        if new_status == Status.INVALID and self.status == Status.RUNNING:
+            try:
+                self.cancel()
+            except Exception as exc:
+                self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
+            if self._action_open:
+                self.finish_action(ok=False, reason="interrupted")
+
+    # -- to implement -------------------------------------------------------------------------------------
+    def start(self) -> None:
+        pass
+
+    def poll(self) -> Status:
+        return Status.SUCCESS
+
+    def cancel(self) -> None:
+        pass
+
+    def next_deadline(self) -> float | None:
+        return None
+
+    # -- helpers ------------------------------------------------------------------------------------------
+    @property
+    def action_id(self) -> str:
+        return self.ctx.action_id(self.spec.path, self.loops)
+
+    def start_action(self, **fields: Any) -> None:
+        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, **fields)
+        self._action_open = True
+        self.ctx.last_change = self.ctx.now()
+
+    def finish_action(self, ok: bool = True, **fields: Any) -> None:
+        self._action_open = False
+        self.ctx.last_change = self.ctx.now()
+        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, **fields)
+
+    def fail(self, reason: str) -> Status:
+        self.reason = reason
+        self.feedback_message = reason
+        if self._action_open:
+            self.finish_action(ok=False, reason=reason)
+        self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
+        return Status.FAILURE
+
+    @property
+    def bench(self):
+        return self.ctx.bench
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Skills
+
+
+class SkillLeaf(BenchLeaf):
+    """A learned skill (pick, place, pour, predispense, postdispense, stirrer, view) for a lab object.
+
+    ``initialise`` takes the pre-flight plan if one was made for this leaf from where the arm now is,
+    else plans from the arm's current joints; then starts the motion with the plan's gripper events.
+    SUCCESS when the motion ended; FAILURE with the planner's reason or the arm's."""
+
+    kind = "motion"
+
+    def __init__(self, spec, ctx, loops=()):
+        super().__init__(spec, ctx, loops)
+        self.skill_name = spec.params.get("skill") or spec.type
+        self.object = spec.params.get("object")
+        self.plan = None
+
+    def task_instance(self, skill) -> dict[str, np.ndarray]:
+        """The skill's object, by its name in the demonstration, at the lab object's pose today."""
+        if len(skill.object_order) != 1:
+            raise ValueError(f"skill {self.skill_name!r} involves {', '.join(skill.object_order)}; "
+                             f"a leaf names one object ({self.object})")
+        return {skill.object_order[0]: self.bench.lab.objects[self.object].pose}
+
+    def make_plan(self, q_start):
+        skill = self.ctx.skills[self.skill_name]
+        return skill.plan(self.ctx.panda, q_start, self.task_instance(skill))
+
+    def start(self) -> None:
+        robot = self.bench.robot
+        q = robot.q()
+        plan = self.ctx.plans.get(self.spec.path)
+        if plan is None or not plan.success or np.abs(plan.joint_path[0] - q).max() > 1e-6:
+            plan = self.make_plan(q)
+        self.plan = plan
+        if not plan.success:
+            raise RuntimeError(f"cannot plan {self.skill_name} at {self.object}: {plan.failure}: {plan.message}")
+        self.start_action(skill=self.skill_name, object=self.object, rows=len(plan.joint_path),
+                          rmrc_steps=plan.iterations, deviation_m=plan.max_deviation_m,
+                          deviation_chord=plan.max_deviation_chord)
+        robot.start(plan.joint_path, plan.events)
+
+    def poll(self) -> Status:
+        status = self.bench.robot.poll()
+        state = getattr(status, "state", status)
+        state = getattr(state, "name", state)
+        state = str(state).lower()
+        if state == "running":
+            return Status.RUNNING
+        if state == "done":
+            self.finish_action(skill=self.skill_name, object=self.object,
+                               q_end=np.asarray(self.bench.robot.q()).round(6).tolist())
+            return Status.SUCCESS
+        return self.fail(f"{self.skill_name} at {self.object}: the arm reported {getattr(status, 'reason', state)}")
+
+    def cancel(self) -> None:
+        self.bench.robot.stop()
+
+    def next_deadline(self) -> float | None:
+        return self.bench.robot.next_deadline()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Device actions
+
+
+class DispenseLeaf(BenchLeaf):
+    """Delivers ``volume`` mL of ``reagent``: opens its valve in ``initialise``, SUCCESS once the dose is
+    done and the valve confirmed closed; an interrupted dose closes the valve."""
+
+    kind = "dispense"
+
+    def start(self) -> None:
+        self.reagent = self.spec.params["reagent"]
+        self.volume_ml = float(self.spec.params["volume"])
+        self.dispenser = self.bench.dispensers[self.reagent]
+        self.start_action(reagent=self.reagent, volume_ml=self.volume_ml)
+        self.dispenser.start(self.volume_ml)
+
+    def poll(self) -> Status:
+        if not self.dispenser.poll():
+            return Status.RUNNING
+        delivered = float(self.dispenser.last_volume_ml)
+        self.ctx.dispensed_ml[self.reagent] = self.ctx.dispensed_ml.get(self.reagent, 0.0) + delivered
+        self.finish_action(reagent=self.reagent, volume_ml=delivered, requested_ml=self.volume_ml,
+                           total_ml=self.ctx.dispensed_ml[self.reagent],
+                           fill_left_ml=float(self.dispenser.fill_ml))
+        return Status.SUCCESS
+
+    def cancel(self) -> None:
+        delivered = self.dispenser.cancel()
+        self.ctx.dispensed_ml[self.reagent] = self.ctx.dispensed_ml.get(self.reagent, 0.0) + delivered
+        self.ctx.recorder.event("dispense_cancelled", action_id=self.action_id, reagent=self.reagent,
+                                volume_ml=delivered)
+
+    def next_deadline(self) -> float | None:
+        return self.dispenser.next_deadline()
+
+
+class RelayLeaf(BenchLeaf):
+    """Switches a relay on or off; SUCCESS once the board confirms the new state."""
+
+    kind = "relay"
+
+    def start(self) -> None:
+        self.relay = self.bench.relays[self.spec.params["name"]]
+        self.on = bool(self.spec.params["state"])
+        self.start_action(relay=self.relay.name, on=self.on)
+        self.relay.set(self.on)
+
+    def poll(self) -> Status:
+        if self.relay.confirmed() != self.on:
+            return self.fail(f"relay {self.relay.name} did not switch {'on' if self.on else 'off'}")
+        self.finish_action(relay=self.relay.name, on=self.on)
+        return Status.SUCCESS
+
+
+class CaptureLeaf(BenchLeaf):
+    """Takes an image and stores it; with ``vial``, measures the liquid's colour at the vial's click point
+    (CIELAB) and its delta E against the vial's first image."""
+
+    kind = "image"
+
+    def start(self) -> None:
+        from bt_lab.drivers.colour import delta_e, vial_colour
+
+        name = self.spec.params["name"]
+        vial = self.spec.params.get("vial")
+        self.start_action(name=name, vial=vial)
+        image = self.bench.camera.capture()
+        fields: dict[str, Any] = {"vial": vial}
+        if vial is not None:
+            lab = tuple(float(x) for x in vial_colour(image, self.bench.vials[vial]))
+            series = self.ctx.colours.setdefault(vial, [])
+            series.append((self.ctx.now(), lab))
+            fields.update(L=lab[0], a=lab[1], b=lab[2], delta_e=float(delta_e(series[0][1], lab)))
+        where = self.ctx.recorder.image(name, image, action_id=self.action_id, **fields)
+        self.finish_action(name=name, file=where, **fields)
+
+
+class WaitLeaf(BenchLeaf):
+    """Waits for ``duration`` on the run's clock, or until a condition holds (checked every
+    ``ctx.probe_poll_s`` seconds). Only waits: a simulated run jumps the clock to its deadline."""
+
+    def __init__(self, spec, ctx, loops=(), condition: "BenchLeaf | None" = None):
+        super().__init__(spec, ctx, loops)
+        self.condition = condition
+
+    def start(self) -> None:
+        now = self.ctx.now()
+        duration = self.spec.params.get("duration")
+        self.deadline = now + float(duration) if duration is not None else None
+        self.next_check = now
+
+    def poll(self) -> Status:
+        now = self.ctx.now()
+        if self.condition is None:
+            return Status.SUCCESS if now >= self.deadline else Status.RUNNING
+        if self.condition.status != Status.RUNNING and now < self.next_check:
+            return Status.RUNNING
+        self.condition.tick_once()
+        status = self.condition.status
+        if status == Status.SUCCESS:
+            return Status.SUCCESS
+        if status == Status.FAILURE:
+            if self.condition.reason:  # the condition could not be evaluated: a device error
+                return self.fail(self.condition.reason)
+            self.next_check = now + self.ctx.probe_poll_s
+        return Status.RUNNING
+
+    def cancel(self) -> None:
+        if self.condition is not None and self.condition.status == Status.RUNNING:
+            self.condition.stop(Status.INVALID)
+
+    def next_deadline(self) -> float | None:
+        if self.condition is None:
+            return self.deadline
+        if self.condition.status == Status.RUNNING:
+            return self.condition.next_deadline()
+        return self.next_check
+
+
+class _ProbeRead(BenchLeaf):
+    """Requests a probe reading in ``initialise`` and waits for it."""
+
+    probe_timeout_s = 30.0
+
+    def probe_name(self) -> str:
+        return self.spec.params["probe"]
+
+    def start(self) -> None:
+        self.probe = self.bench.probes[self.probe_name()]
+        self.requested_at = self.ctx.now()
+        self.probe.request()
+
+    def reading(self):
+        """The reading, None while it is pending; raises after ``probe_timeout_s``."""
+        reading = self.probe.poll()
+        if reading is None and self.ctx.now() - self.requested_at > self.probe_timeout_s:
+            self.probe.cancel()
+            raise TimeoutError(f"probe {self.probe_name()} gave no reading within {self.probe_timeout_s:g} s")
+        if reading is not None:
+            self.ctx.readings[self.probe_name()] = (reading.time_s, reading.value)
+        return reading
+
+    def cancel(self) -> None:
+        self.probe.cancel()
+
+    def next_deadline(self) -> float | None:
+        deadline = getattr(self.probe, "next_deadline", None)
+        t = deadline() if callable(deadline) else None
+        return t if t is not None else self.requested_at + self.probe_timeout_s
+
+
+class MeasureLeaf(_ProbeRead):
+    """Reads a probe once and records the value (a pH reading also makes a titration row)."""
+
+    def poll(self) -> Status:
+        reading = self.reading()
+        if reading is None:
+            return Status.RUNNING
+        probe = self.bench.lab.probes[self.probe_name()]
+        self.ctx.recorder.measurement(probe.kind, float(reading.value), probe=self.probe_name(),
+                                      unit=reading.unit, time_s=reading.time_s,
+                                      dispensed_ml=dict(self.ctx.dispensed_ml), action_id=self.action_id)
+        return Status.SUCCESS
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Conditions
+
+
+class ElapsedCondition(BenchLeaf):
+    """SUCCESS when at least ``at_least`` seconds of the run's clock have passed, else FAILURE."""
+
+    def poll(self) -> Status:
+        passed = self.ctx.now() - self.ctx.start_time
+        return Status.SUCCESS if passed >= float(self.spec.params["at_least"]) else Status.FAILURE
+
+
+class ThresholdCondition(_ProbeRead):
+    """Compares a probe's value with a threshold: SUCCESS when it is at least / below it, else FAILURE
+    (``reason`` stays None, so that it can be told apart from a probe error).
+
+    The value is fresh: a reading taken since the last action that changed the world and at most
+    ``fresh_s`` ago (say, by the ``measure`` of a titration round, retried if the probe dropped out) is
+    used as it is; otherwise the probe is read now."""
+
+    def __init__(self, spec, ctx, loops=()):
+        super().__init__(spec, ctx, loops)
+        self.at_least = spec.type.endswith("_at_least")
+
+    #: a reading at most this old (s), taken since the last change, counts as fresh
+    fresh_s = 5.0
+
+    def start(self) -> None:
+        last = self.ctx.readings.get(self.probe_name())
+        self.fresh = None
+        if last is not None and last[0] >= self.ctx.last_change and self.ctx.now() - last[0] <= self.fresh_s:
+            self.fresh = last[1]
+        if self.fresh is None:
+            super().start()
+
+    def cancel(self) -> None:
+        if self.fresh is None:
+            super().cancel()
+
+    def next_deadline(self) -> float | None:
+        return None if self.fresh is not None else super().next_deadline()
+
+    def poll(self) -> Status:
+        if self.fresh is not None:
+            value = float(self.fresh)
+        else:
+            reading = self.reading()
+            if reading is None:
+                return Status.RUNNING
+            value = float(reading.value)
+        threshold = float(self.spec.params["value"])
+        ok = value >= threshold if self.at_least else value < threshold
+        self.feedback_message = f"{value:.2f} {'>=' if self.at_least else '<'} {threshold:g}: {ok}"
+        return Status.SUCCESS if ok else Status.FAILURE
+
+
+class ColourChanged(BenchLeaf):
+    """SUCCESS when the vial's latest image differs from its first by at least ``delta_e`` (CIEDE2000);
+    FAILURE while it does not, or before there are two images of it."""
+
+    def poll(self) -> Status:
+        from bt_lab.drivers.colour import delta_e
+
+        series = self.ctx.colours.get(self.spec.params["vial"], [])
+        if len(series) < 2:
+            return Status.FAILURE
+        d = float(delta_e(series[0][1], series[-1][1]))
+        self.feedback_message = f"delta E {d:.1f}"
+        return Status.SUCCESS if d >= float(self.spec.params["delta_e"]) else Status.FAILURE
