@@ -74,6 +74,11 @@ class Probe(ABC):
     def cancel(self) -> None:
         """Drop a pending request, if any."""
 
+    def next_deadline(self) -> Optional[float]:
+        """Clock time at which a pending request should be answered (for a runner that jumps its clock),
+        or None when nothing is pending or the probe cannot tell."""
+        return None
+
     def read(self, timeout_s: float = 10.0) -> float:
         """Blocking: one fresh value, waiting at most ``timeout_s`` of wall time. Not for leaves."""
         self.request()
@@ -295,6 +300,10 @@ class GoDirectProbe(Probe):
 
     def cancel(self) -> None:
         self._requested_at = None
+
+    def next_deadline(self) -> Optional[float]:
+        """When the next sample after a pending request is due (clock time), or None."""
+        return None if self._requested_at is None else self._requested_at + self.period_s
 
 
 class GoDirectPhProbe(GoDirectProbe, PhProbe):

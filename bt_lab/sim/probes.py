@@ -109,6 +109,10 @@ class SimulatedProbe(Probe):
     def cancel(self) -> None:
         self._requested_at = None
 
+    def next_deadline(self) -> Optional[float]:
+        """When a pending request will be answered (clock time), or None."""
+        return None if self._requested_at is None else self._requested_at + self.latency_s
+
     def read(self, timeout_s: float = 10.0) -> float:
         """One value now, without the latency (a simulated clock may not move while we wait)."""
         self._requested_at = None

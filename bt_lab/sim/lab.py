@@ -1,0 +1,290 @@
+"""The simulated lab: a ``Bench`` built from a lab file whose devices are simulated, reached through the
+same drivers as the real bench.
+
+``simulated_bench(lab, clock)`` starts the firmware emulator (``bt_lab.sim.arduino.ArduinoEmulator``) on
+a real pseudo-terminal and connects the real ``Arduino`` driver to it over pyserial; the dispensers are
+real ``Dispenser`` objects on that driver, the relays real ``RelaySwitch`` es. Behind the emulator's valve
+and relay events sit a ``GravityReservoir`` per dispenser (true flow a little off the calibration) and
+the world (``bt_lab.sim.world.SimWorld``): it carries what the arm holds, sends each dispense into the
+container under the spout, pours, and runs the chemistry the probes and the camera see.
+
+Every device is simulated whatever driver the lab file names: the probes are ``SimulatedPhProbe`` /
+``SimulatedTemperatureProbe`` reading the vessel the lab file dips them in, the camera a
+``SimulatedCamera`` showing the vial in front of it (``WorldCamera``), the arm a ``SimulatedRobot`` the
+world follows (``WorldArm``).
+
+Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME@TIME``):
+
+- ``serial-disconnect``: the board loses power and its pty closes; every output goes off and the driver
+  raises ``ArduinoDisconnected`` from then on.
+- ``ph-dropout``: the pH probes give no reading (``ProbeError``) for ``ph_dropout_s`` clock seconds.
+- ``camera-fail``: ``capture()`` raises ``CameraError`` until ``bench.camera.repair()``.
+- ``robot-stop``: the arm's protective stop; a running motion fails "robot-stop", nothing starts until
+  ``bench.robot.recover()``.
+
+``bench.close()`` makes the bench safe, closes the driver (its heartbeat thread) and powers the emulator
+off (its thread and pty).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Optional
+
+import numpy as np
+
+from bt_lab.drivers.arduino import Arduino
+from bt_lab.drivers.bench import Bench, RelaySwitch
+from bt_lab.drivers.camera import Camera, CameraError
+from bt_lab.drivers.dispenser import Dispenser
+from bt_lab.robot.backend import SimulatedRobot
+from bt_lab.robot.panda import Panda
+from bt_lab.sim.arduino import ArduinoEmulator
+from bt_lab.sim.camera import SimulatedCamera, VialView
+from bt_lab.sim.probes import SimulatedPhProbe, SimulatedTemperatureProbe
+from bt_lab.sim.reservoir import GravityReservoir
+from bt_lab.sim.world import SimWorld
+
+__all__ = ["simulated_bench", "WorldArm", "WorldCamera", "FAULTS"]
+
+log = logging.getLogger(__name__)
+
+FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop")
+MAX_CHANNELS = 8  # the emulator's (and the shield's) limit per kind
+
+
+class WorldArm(SimulatedRobot):
+    """The simulated Panda, followed by the world: a ``SimulatedRobot`` that, on every ``poll()`` and
+    gripper action, tells ``world`` where the tool has been (``SimWorld.arm_moved``, every row of the
+    joint path while something is held) and what the gripper did (``SimWorld.gripper``). Between two
+    polls the world sees the rows the arm passed, so a pour is seen even when the clock jumps over it.
+    ``q()`` and ``next_deadline()`` alone do not move what is held; ``poll()`` does."""
+
+    def __init__(self, robot: Panda, clock, world: SimWorld, **options):
+        super().__init__(robot, clock, **options)
+        self.world = world
+        self._path: Optional[np.ndarray] = None
+        self._events: list[tuple[int, str]] = []
+        self._next_event = 0
+        self._swept = 0.0
+        self.on_gripper(self._gripper_done)
+        world.tool_pose_now = self.tool_pose
+
+    def tool_pose(self) -> np.ndarray:
+        """base_T_tool now (4x4, m)."""
+        return self.robot.fk(self.q())
+
+    def start(self, plan_or_joint_path, events=()) -> None:
+        path = getattr(plan_or_joint_path, "joint_path", plan_or_joint_path)
+        events = list(events) or list(getattr(plan_or_joint_path, "events", []))
+        before = (self._path, self._events, self._next_event, self._swept)
+        try:
+            self._path = np.atleast_2d(np.asarray(path, dtype=float))
+            self._events = sorted(((int(r), str(a)) for r, a in events), key=lambda e: e[0])
+        except (TypeError, ValueError):
+            self._path = None  # the backend refuses it below, with its own message
+        self._next_event, self._swept = 0, 0.0
+        try:
+            super().start(plan_or_joint_path, events)
+        except Exception:
+            self._path, self._events, self._next_event, self._swept = before
+            raise
+
+    def poll(self):
+        status = super().poll()
+        self._sweep(status.row)
+        return status
+
+    def stop(self) -> None:
+        super().stop()
+        self.poll()
+
+    def inject_stop(self, reason: str = "robot-stop") -> None:
+        super().inject_stop(reason)
+        self.poll()
+
+    # -- following -------------------------------------------------------------------------------
+
+    def _q_at(self, row: float) -> np.ndarray:
+        path = self._path
+        k = min(int(math.floor(row)), len(path) - 1)
+        frac = row - k
+        if k >= len(path) - 1 or frac <= 0.0:
+            return path[k]
+        return path[k] + frac * (path[k + 1] - path[k])
+
+    def _sweep(self, row: float) -> None:
+        if self._path is None:
+            return
+        row = min(max(float(row), 0.0), len(self._path) - 1.0)
+        if row <= self._swept:
+            return
+        if self.world.follows_every_row:
+            for r in range(int(math.floor(self._swept)) + 1, int(math.floor(row)) + 1):
+                self.world.arm_moved(self.robot.fk(self._path[r]))
+            self.world.arm_moved(self.robot.fk(self._q_at(row)))
+        self._swept = row
+
+    def _gripper_done(self, action: str, q: np.ndarray, time_s: float) -> None:
+        if self._path is not None and self._next_event < len(self._events):
+            row, _ = self._events[self._next_event]
+            self._next_event += 1
+            self._sweep(row)
+        self.world.gripper(action, self.robot.fk(q), time_s)
+
+
+class WorldCamera(Camera):
+    """The wrist camera of the simulated lab: renders (``SimulatedCamera``) the lab vial nearest the
+    camera's view point for the arm's pose now, coloured as its contents are, or an empty bench.
+    ``fail()`` makes every capture raise ``CameraError`` until ``repair()``. ``last_subject`` names the
+    vial in the last image (None: none)."""
+
+    def __init__(self, world: SimWorld, renderer: SimulatedCamera, name: str = "camera"):
+        self.world = world
+        self.renderer = renderer
+        self.name = name
+        self.width, self.height = renderer.width, renderer.height
+        self.failing = False
+        self.last_subject: Optional[str] = None
+        self._view = renderer.view
+        self._closed = False
+
+    def fail(self) -> None:
+        self.failing = True
+
+    def repair(self) -> None:
+        self.failing = False
+
+    def capture(self) -> np.ndarray:
+        if self._closed:
+            raise CameraError(f"simulated camera {self.name!r}: closed")
+        if self.failing:
+            raise CameraError(f"simulated camera {self.name!r}: no frame (the camera stopped streaming)")
+        pose = self.world.tool_pose_now() if self.world.tool_pose_now is not None else None
+        subject = self.world.in_view(pose) if pose is not None else None
+        self.last_subject = subject
+        if subject is None:  # nothing before the lens: draw the vial far outside the frame
+            self.renderer.show((97.0, 0.0, 2.0), self._view.moved(centre_x=-10.0 * self.width))
+        else:
+            self.renderer.show(self.world.colour_lab(subject),
+                               self._view.moved(fill_fraction=self.world.fill_fraction(subject)))
+        return self.renderer.capture()
+
+    def close(self) -> None:
+        self._closed = True
+        self.renderer.close()
+
+
+def _channels(lab) -> tuple[int, int]:
+    valves = [d.valve for d in lab.dispensers.values()]
+    relays = [r.channel for r in lab.relays.values()]
+    n_valves = max([6] + [v + 1 for v in valves])
+    n_relays = max([2] + [c + 1 for c in relays])
+    if n_valves > MAX_CHANNELS or n_relays > MAX_CHANNELS:
+        raise ValueError(f"{lab.path}: the simulated board has at most {MAX_CHANNELS} valves and "
+                         f"{MAX_CHANNELS} relays; the lab uses valve {max(valves, default=0)} and relay "
+                         f"channel {max(relays, default=0)}")
+    return n_valves, n_relays
+
+
+def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flow_error: float = 0.02,
+                    ph_dropout_s: float = 120.0, core: str = "auto") -> Bench:
+    """A ``Bench`` of simulated devices for ``lab`` (a ``bt_lab.config.lab.Lab``), on ``clock``.
+
+    ``seed`` draws each reservoir's true flow within +-``flow_error`` (fraction) of its calibration, the
+    probes' and the camera's noise; ``tcp`` overrides the lab's tool frame; ``ph_dropout_s`` is how long
+    the ``ph-dropout`` fault lasts (clock seconds); ``core`` picks the emulator's firmware core ("auto",
+    "compiled", "python"). The world is ``bench.world``; the emulator and the reservoirs are
+    ``bench.world.emulator`` and ``bench.world.reservoirs``.
+    """
+    rng = np.random.default_rng(seed)
+    world = SimWorld(lab, clock)
+    n_valves, n_relays = _channels(lab)
+    emulator = ArduinoEmulator(clock=clock, watchdog_s=lab.arduino.watchdog_s, n_valves=n_valves,
+                               n_relays=n_relays, core=core)
+    reservoirs: dict[str, GravityReservoir] = {}
+    for reagent, d in lab.dispensers.items():
+        reservoirs[reagent] = GravityReservoir.from_calibration(
+            d.calibration.flow_ml_per_s, d.calibration.at_volume_ml, d.reservoir.volume_ml,
+            flow_error=float(rng.uniform(-flow_error, flow_error)), capacity_ml=d.reservoir.capacity_ml,
+            clock=clock)
+    valve_reagent = {d.valve: reagent for reagent, d in lab.dispensers.items()}
+    relay_name = {r.channel: name for name, r in lab.relays.items()}
+
+    def on_change(kind: str, channel: int, on: bool, at: float) -> None:
+        if kind == "valve" and channel in valve_reagent:
+            reagent = valve_reagent[channel]
+            reservoir = reservoirs[reagent]
+            was_open = reservoir.is_open
+            reservoir.valve_changed(on, at)
+            if on and not was_open:
+                world.valve_opened(reagent, at)
+            elif not on and was_open:
+                world.delivered(reagent, reservoir.take_delivered(), at)
+        elif kind == "relay" and channel in relay_name:
+            world.relay_changed(relay_name[channel], on, at)
+
+    emulator.on_change(on_change)
+    world.emulator = emulator
+    world.reservoirs = reservoirs
+    closers = []
+    try:
+        port = emulator.start()
+        closers.append(emulator.stop)
+        arduino = Arduino(port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s)
+        closers.append(arduino.close)
+        dispensers = {reagent: Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml, clock=clock,
+                                         name=reagent)
+                      for reagent, d in lab.dispensers.items()}
+        relays = {name: RelaySwitch(name, r.channel, arduino) for name, r in lab.relays.items()}
+        probes = {}
+        for k, (name, p) in enumerate(lab.probes.items()):
+            if p.kind == "ph":
+                probes[name] = SimulatedPhProbe(lambda v=p.vessel: world.ph(v), clock, seed=seed + 1 + k)
+            else:
+                probes[name] = SimulatedTemperatureProbe(lambda v=p.vessel: world.temperature_c(v), clock,
+                                                         seed=seed + 1 + k)
+        camera = None
+        if lab.camera is not None:
+            renderer = SimulatedCamera(clock=clock, view=VialView(), width=lab.camera.width,
+                                       height=lab.camera.height, seed=seed, clutter_seed=seed)
+            camera = WorldCamera(world, renderer, lab.camera.name)
+        robot = WorldArm(Panda(tcp or lab.robot.tcp), clock, world)
+    except BaseException:
+        for close in reversed(closers):
+            try:
+                close()
+            except Exception:  # already failing; the first error is the one to report
+                log.exception("cleaning up a half-built simulated bench")
+        raise
+
+    bench = Bench(lab=lab, clock=clock, robot=robot, arduino=arduino, dispensers=dispensers, relays=relays,
+                  probes=probes, camera=camera, vials={name: v.click for name, v in lab.vials.items()},
+                  world=world)
+    for close in closers:
+        bench.on_close(close)
+    if camera is not None:
+        bench.on_close(camera.close)
+    for probe in probes.values():
+        bench.on_close(probe.close)
+
+    def serial_disconnect() -> None:
+        world.note("fault", fault="serial-disconnect")
+        emulator.stop()
+
+    def ph_dropout() -> None:
+        world.ph_dropout(ph_dropout_s)
+
+    def camera_fail() -> None:
+        world.note("fault", fault="camera-fail")
+        if camera is not None:
+            camera.fail()
+
+    def robot_stop() -> None:
+        world.note("fault", fault="robot-stop")
+        robot.inject_stop("robot-stop")
+
+    bench.faults.update({"serial-disconnect": serial_disconnect, "ph-dropout": ph_dropout,
+                         "camera-fail": camera_fail, "robot-stop": robot_stop})
+    return bench
