@@ -80,12 +80,15 @@ def test_gold_follows_the_paper(lab):
     assert [(n.type, n.params["object"]) for n in lid_a.children] == [
         ("pick", "lid_a_pick"), ("place", "lid_a_regrasp"), ("pick", "lid_a_regrasp"),
         ("place", "lid_a_on_vial")]
-    inspect = p.find("root/5/1")
+    inspect = p.find("root/6/1")
     assert inspect.subtree == "inspect_vial" and inspect.name == "inspect_vial(vial=vial_a, lid=lid_a)"
     assert [n.type for n in inspect.children] == ["pick", "place", "pick", "view", "capture",
                                                   "place"]
-    assert p.find("root/5/1/3").params["object"] == "vial_a_stand"
-    assert p.find("root/4").type == "stirrer" and p.find("root/4").params["skill"] == "stirrer"
+    assert p.find("root/6/1/3").params["object"] == "vial_a_stand"
+    # the stir plate's power, then its knob (the stirrer skill), and the power off at the end
+    assert p.find("root/4").type == "relay" and p.find("root/4").params == {"name": "stir_plate", "state": True}
+    assert p.find("root/5").type == "stirrer" and p.find("root/5").params["skill"] == "stirrer"
+    assert p.find("root/9").type == "relay" and p.find("root/9").params["state"] is False
     assert p.find("root/2/0").params["object"] == "vial_b_pick"
     assert p.find("root/2/1").params == {"reagent": "KAuCl4", "object": "kaucl4_dispenser",
                                          "skill": "predispense"}

@@ -57,7 +57,9 @@ tree:
     - cover_vial: {lid: lid_a}
     - fill_vial: {vial: vial_b, label: fill vial B (stir bar; on the stir plate)}
     - cover_vial: {lid: lid_b}
+    - relay: {name: stir_plate, state: on}           # power to the plate; the knob sets the speed
     - stirrer: {object: stir_plate}
     - inspection_at: {time: 1 h}
     - inspection_at: {time: 3 h}
     - inspection_at: {time: 5 h}
+    - relay: {name: stir_plate, state: off}

@@ -29,8 +29,9 @@ tree:
           sequence:
             - dispense: {reagent: NaOH, volume: 4 mL}
             - wait: {duration: 30 s, label: mixing}
-            - retry:
-                times: 3
+            - retry:                                 # a Bluetooth probe drops out now and then
+                times: 5
+                pause: 30 s
                 do:
                   measure: {probe: ph}
     - relay: {name: heater, state: off}

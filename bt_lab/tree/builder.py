@@ -45,7 +45,7 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = ()) -> py_trees.b
         node = py_trees.composites.Parallel(spec.name, policy=policy, children=children)
     elif t == "retry":
         node = control.Retry(spec.name, build_tree(spec.children[0], ctx, loops + (spec.path,)), ctx,
-                             spec.path, p["times"])
+                             spec.path, p["times"], p.get("pause") or 0.0)
     elif t == "repeat" and p.get("until") is None:
         node = control.Repeat(spec.name, build_tree(spec.children[0], ctx, loops + (spec.path,)), ctx,
                               spec.path, p["times"])
@@ -67,6 +67,7 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = ()) -> py_trees.b
     else:  # the registry and this table disagree: a bug, not bad input
         raise NotImplementedError(f"no behaviour for node type {t!r}")
     node.bt_spec = spec
+    node.bt_loops = loops
     return node
 
 

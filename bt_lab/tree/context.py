@@ -32,6 +32,11 @@ class Recorder:
     def measurement(self, kind: str, value: float, **fields: Any) -> None:
         self.event("measurement", kind=kind, value=value, **fields)
 
+    def motion(self, action_id: str, joint_path, events=(), **fields: Any) -> str | None:
+        """Keep a motion's joint path (N, 7) as it is sent to the arm; returns where it went."""
+        self.event("motion_path", action_id=action_id, rows=len(joint_path), events=list(events), **fields)
+        return None
+
     def image(self, name: str, image, **fields: Any) -> str | None:
         """Store an image; returns where it went (None when it is not stored)."""
         self.event("image", name=name, **fields)
@@ -58,6 +63,8 @@ class RunContext:
     readings: dict[str, tuple[float, float]] = field(default_factory=dict)  # probe -> (time, value)
     probe_poll_s: float = 10.0
     last_change: float = float("-inf")  # clock time of the last action that changed the world
+    replay: Any = None  # a tree.replay.Replay when the run is resumed
+    pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
 
     @property
     def clock(self):

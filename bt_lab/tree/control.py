@@ -25,6 +25,17 @@ from .context import RunContext
 __all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard"]
 
 
+def deepest_reason(node) -> str:
+    """The reason of the deepest failed node under ``node`` that gave one (a leaf's device error, say)."""
+    best = ""
+    for n in node.iterate():
+        if n.status == Status.FAILURE:
+            reason = getattr(n, "reason", None) or n.feedback_message
+            if reason:
+                best = f"{n.name}: {reason}" if n is not node else reason
+    return best
+
+
 class _Looping(py_trees.decorators.Decorator):
     """A decorator that counts rounds in ``ctx.rounds[path]`` and asks for an immediate tick between them."""
 
@@ -40,7 +51,7 @@ class _Looping(py_trees.decorators.Decorator):
         self.ctx.rounds[self.path] = n
 
     def initialise(self) -> None:
-        self.set_round(self.ctx.rounds.get(self.path, 0) if self.ctx.rounds.get(self.path) else 0)
+        self.set_round(0)
         self._between = False
 
     def next_deadline(self) -> float | None:
@@ -48,24 +59,38 @@ class _Looping(py_trees.decorators.Decorator):
 
 
 class Retry(_Looping):
-    """SUCCESS when an attempt succeeds; FAILURE when ``times`` attempts failed."""
+    """SUCCESS when an attempt succeeds; FAILURE when ``times`` attempts failed. After a failed attempt
+    it waits ``pause`` seconds of the run's clock before the next (a probe's dropout takes a while)."""
 
-    def __init__(self, name, child, ctx, path, times: int):
+    def __init__(self, name, child, ctx, path, times: int, pause: float = 0.0):
         super().__init__(name, child, ctx, path)
         self.times = int(times)
+        self.pause = float(pause or 0.0)
+        self._not_before = 0.0
+
+    def tick(self):
+        if self.status == Status.RUNNING and self._between and self.ctx.now() < self._not_before:
+            yield self  # waiting out the pause between attempts: the child is not ticked
+            return
+        yield from super().tick()
 
     def update(self) -> Status:
         status = self.decorated.status
         self._between = False
         if status == Status.FAILURE:
+            reason = deepest_reason(self.decorated)
             if self.round + 1 >= self.times:
-                self.feedback_message = f"failed {self.times} attempts: {self.decorated.feedback_message}"
+                self.feedback_message = f"failed {self.times} attempts: {reason}"
                 return Status.FAILURE
             self.set_round(self.round + 1)
             self._between = True
-            self.feedback_message = f"attempt {self.round + 1} of {self.times}"
+            self._not_before = self.ctx.now() + self.pause
+            self.feedback_message = f"attempt {self.round + 1} of {self.times} after: {reason}"
             return Status.RUNNING
         return status
+
+    def next_deadline(self) -> float | None:
+        return max(self._not_before, self.ctx.now()) if self._between else None
 
 
 class Repeat(_Looping):
@@ -159,7 +184,8 @@ class RepeatUntil(_WithCondition):
             self.initialise()
         while True:
             if self._checking:
-                held = self._check()
+                self.ctx.rounds[self.path] = self.round
+                held = self._check_round()
                 if held == Status.RUNNING:
                     self.status = Status.RUNNING
                     yield self
@@ -190,12 +216,25 @@ class RepeatUntil(_WithCondition):
                 yield self
                 return
             if status == Status.FAILURE:
-                self.feedback_message = f"round {self.round + 1} failed: {self.decorated.feedback_message}"
+                self.feedback_message = f"round {self.round + 1} failed: {deepest_reason(self.decorated)}"
                 self.stop(Status.FAILURE)
                 yield self
                 return
             self.round += 1
             self._checking = True
+
+    def _check_round(self) -> Status:
+        """The condition before round ``self.round``: its recorded outcome when a resumed run replays
+        this round, else a live check (recorded when it ends)."""
+        check_id = self.ctx.action_id(self.path + "/until", tuple(getattr(self, "bt_loops", ())) + (self.path,))
+        replay = getattr(self.ctx, "replay", None)
+        if replay is not None and check_id in replay.checks:
+            return Status[replay.checks[check_id]]
+        held = self._check()
+        if held != Status.RUNNING and not getattr(self.condition, "reason", None):
+            self.ctx.recorder.event("check", check_id=check_id, status=held.name,
+                                    detail=self.condition.feedback_message)
+        return held
 
     def update(self) -> Status:  # not used: tick() is the logic
         return self.status

@@ -61,13 +61,39 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     def initialise(self) -> None:
         self.reason = None
         self._error = None
+        self._replayed = False
+        self._deferred = False
         self.feedback_message = ""
+        if self.already_done():
+            self._replayed = True
+            self.feedback_message = "done before the run was resumed"
+            return
+        if self.kind is not None and self.ctx.pausing:
+            self._deferred = True  # a pause was asked for: start no new action until it is lifted
+            self.feedback_message = "paused"
+            return
+        self._begin()
+
+    def _begin(self) -> None:
         try:
             self.start()
         except Exception as exc:  # a leaf turns every error into FAILURE with its reason
             self._error = _describe(exc)
 
+    def already_done(self) -> bool:
+        """Whether a resumed run finished this action before (then it is not done again)."""
+        replay = self.ctx.replay
+        return bool(replay is not None and self.kind is not None and replay.finished_ok(self.action_id))
+
     def update(self) -> Status:
+        if self._replayed:
+            return Status.SUCCESS
+        if self._deferred:
+            if self.ctx.pausing:
+                return Status.RUNNING
+            self._deferred = False
+            self.feedback_message = ""
+            self._begin()
         if self._error is not None:
             return self.fail(self._error)
         try:
@@ -76,7 +102,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
             return self.fail(_describe(exc))
 
     def terminate(self, new_status: Status) -> None:
-        if new_status == Status.INVALID and self.status == Status.RUNNING:
+        if new_status == Status.INVALID and self.status == Status.RUNNING and not self._deferred:
             try:
                 self.cancel()
             except Exception as exc:
@@ -167,6 +193,8 @@ class SkillLeaf(BenchLeaf):
         self.start_action(skill=self.skill_name, object=self.object, rows=len(plan.joint_path),
                           rmrc_steps=plan.iterations, deviation_m=plan.max_deviation_m,
                           deviation_chord=plan.max_deviation_chord)
+        self.ctx.recorder.motion(self.action_id, plan.joint_path, plan.events, skill=self.skill_name,
+                                 object=self.object)
         robot.start(plan.joint_path, plan.events)
 
     def poll(self) -> Status:
@@ -278,7 +306,15 @@ class WaitLeaf(BenchLeaf):
     def start(self) -> None:
         now = self.ctx.now()
         duration = self.spec.params.get("duration")
-        self.deadline = now + float(duration) if duration is not None else None
+        self.deadline = None
+        if duration is not None:
+            wait_id = self.action_id
+            replay = self.ctx.replay
+            if replay is not None and wait_id in replay.waits:
+                self.deadline = replay.waits[wait_id]  # a resumed run waits out the original deadline
+            else:
+                self.deadline = now + float(duration)
+                self.ctx.recorder.event("wait_started", wait_id=wait_id, deadline=self.deadline)
         self.next_check = now
 
     def poll(self) -> Status:
@@ -343,6 +379,10 @@ class _ProbeRead(BenchLeaf):
 
 class MeasureLeaf(_ProbeRead):
     """Reads a probe once and records the value (a pH reading also makes a titration row)."""
+
+    def already_done(self) -> bool:
+        replay = self.ctx.replay
+        return bool(replay is not None and self.action_id in replay.measurements)
 
     def poll(self) -> Status:
         reading = self.reading()

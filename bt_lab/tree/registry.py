@@ -170,10 +170,12 @@ _DO = Param("do", "child", required=True, doc="the child node")
 
 register(NodeType(
     "retry", "decorator",
-    "Runs the child up to `times` times until it succeeds. SUCCESS when an attempt succeeds; "
-    "FAILURE when all attempts failed.",
-    (Param("times", "int", required=True, minimum=1, doc="attempts in all (at least 1)"), _DO),
-    example="retry:\n  times: 3\n  do:\n    measure: {probe: ph}\n"))
+    "Runs the child up to `times` times until it succeeds, `pause` apart. SUCCESS when an attempt "
+    "succeeds; FAILURE when all attempts failed.",
+    (Param("times", "int", required=True, minimum=1, doc="attempts in all (at least 1)"),
+     Param("pause", "duration", minimum=0, default=0.0,
+           doc="how long to wait after a failed attempt before the next (default: none)"), _DO),
+    example="retry:\n  times: 5\n  pause: 30 s\n  do:\n    measure: {probe: ph}\n"))
 
 register(NodeType(
     "timeout", "decorator",

@@ -1,0 +1,234 @@
+"""``bt-lab``: the command line. Thin: every command is a call into the run, tree or learning layers.
+
+Exit status: 0 success, 1 a run that failed or was aborted, 2 bad input (with ``path:line:col``
+messages on stderr and never a traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from bt_lab import __version__
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="bt-lab",
+        description="Behaviour-tree protocols for robotic chemistry: skills learned from one demonstration, "
+                    "planned with ScLERP + RMRC on a Franka Panda, run against a simulated lab or the real bench.")
+    ap.add_argument("--version", action="version", version=f"bt-lab {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run a protocol (default: the simulated lab)")
+    run.add_argument("file", metavar="FILE", help="protocol file (YAML)")
+    run.add_argument("--lab", metavar="LAB", help="lab file (default: devices/sim_lab.yaml)")
+    run.add_argument("--out", metavar="DIR", help="run folder (default: a new folder under runs/)")
+    clock = run.add_mutually_exclusive_group()
+    clock.add_argument("--speed", metavar="FACTOR", type=float,
+                       help="run the simulated clock at FACTOR times real time instead of jumping")
+    clock.add_argument("--realtime", action="store_true", help="use the wall clock (real hardware)")
+    run.add_argument("--step", action="store_true", help="tick once per key press and show every node's status")
+    run.add_argument("--skills", metavar="DIR", help="skill library (default: skills/)")
+    run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--seed", type=int, default=0, help="seed of the simulated lab's noise")
+    run.add_argument("--fault", metavar="NAME@TIME", action="append", default=[],
+                     help="inject a fault in the simulated lab at a run-clock time: serial-disconnect, "
+                          "ph-dropout, camera-fail or robot-stop, e.g. ph-dropout@20min (repeatable)")
+    run.add_argument("--viz", action="store_true", help="show the run live in meshcat (127.0.0.1 only)")
+    run.add_argument("--no-preflight", action="store_true", help=argparse.SUPPRESS)
+
+    resume = sub.add_parser("resume", help="continue a run that was killed, without repeating what finished")
+    resume.add_argument("dir", metavar="DIR", help="the run folder")
+    resume.add_argument("--interrupted", choices=("done", "redo"),
+                        help="how to treat an action that started and did not finish (a dispense killed "
+                             "halfway): count it as done, or do it again")
+    resume.add_argument("--speed", metavar="FACTOR", type=float, help="as for run")
+    resume.add_argument("--quiet", action="store_true")
+    resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
+
+    plan = sub.add_parser("plan", help="pre-flight only: plan every motion for the lab's object poses")
+    plan.add_argument("file", metavar="FILE")
+    plan.add_argument("--lab", metavar="LAB")
+    plan.add_argument("--skills", metavar="DIR")
+
+    report = sub.add_parser("report", help="(re)write a run folder's report.html", add_help=False)
+    report.add_argument("rest", nargs=argparse.REMAINDER)
+    view = sub.add_parser("view", help="write and show a run's 3D view (scene.html)", add_help=False)
+    view.add_argument("rest", nargs=argparse.REMAINDER)
+
+    sub.add_parser("validate", help="check protocol and lab files", add_help=False)
+    sub.add_parser("schema", help="print the JSON Schema of protocol files", add_help=False)
+
+    show = sub.add_parser("show", help="print a protocol's tree")
+    show.add_argument("file", metavar="FILE")
+    show.add_argument("--lab", metavar="LAB")
+    show.add_argument("--dot", action="store_true", help="Graphviz dot instead of the unicode tree")
+
+    skills = sub.add_parser("skills", help="the skill library")
+    ssub = skills.add_subparsers(dest="skills_command", metavar="SUBCOMMAND")
+    learn = ssub.add_parser("learn", help="learn (again) a skill from the demonstration in FOLDER")
+    learn.add_argument("folder", metavar="FOLDER")
+    lst = ssub.add_parser("list", help="each skill's objects, segments and guiding poses")
+    lst.add_argument("--library", metavar="DIR", help="skill library folder (default: skills/)")
+    return ap
+
+
+def _report(exc, err) -> int:
+    """Located problems of a ConfigError, one per line, exit 2."""
+    problems = getattr(exc, "problems", None)
+    if problems:
+        for p in problems:
+            print(str(p), file=err)
+    else:
+        print(str(exc), file=err)
+    return 2
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    out, err = sys.stdout, sys.stderr
+    # validate and schema keep their own argument parsers (in the loader)
+    if argv and argv[0] in ("validate", "schema"):
+        from bt_lab.tree.loader import main_schema, main_validate
+
+        return (main_validate if argv[0] == "validate" else main_schema)(argv[1:])
+    if argv and argv[0] == "report":
+        from bt_lab.run.report import main_report
+
+        return main_report(argv[1:])
+    if argv and argv[0] == "view":
+        from bt_lab.run.view import main_view
+
+        return main_view(argv[1:])
+    ap = _parser()
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as exc:
+        return 0 if exc.code in (0, None) else 2
+    if args.command is None:
+        ap.print_help(out)
+        return 0
+    try:
+        return _dispatch(args, ap, out, err)
+    except KeyboardInterrupt:
+        print("interrupted", file=err)
+        return 1
+
+
+def _dispatch(args, ap, out, err) -> int:
+    from bt_lab.config.located import ConfigError
+
+    if args.command in ("run", "resume"):
+        from bt_lab.run.session import (Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run,
+                                        run_protocol)
+
+        try:
+            faults = [parse_fault(f) for f in args.fault]
+        except ValueError as exc:
+            print(f"bt-lab {args.command}: {exc}", file=err)
+            return 2
+        try:
+            if args.command == "run":
+                options = RunOptions(protocol=args.file, lab=args.lab, out=args.out, speed=args.speed,
+                                     realtime=args.realtime, step=args.step, skills=args.skills,
+                                     quiet=args.quiet, seed=args.seed, faults=faults,
+                                     preflight=not args.no_preflight, viz=args.viz)
+                outcome, folder = run_protocol(options, out=out, err=err)
+            else:
+                outcome, folder = resume_run(args.dir, interrupted=args.interrupted, out=out, err=err,
+                                             speed=args.speed, quiet=args.quiet, faults=faults)
+        except ConfigError as exc:
+            return _report(exc, err)
+        except PreflightFailed as exc:
+            for p in exc.problems:
+                print(str(p), file=err)
+            print(f"the run did not start: a motion cannot be planned (journal in {exc.folder})", file=err)
+            return 2
+        except Interrupted as exc:
+            print(str(exc), file=err)
+            print("check the bench, then: bt-lab resume DIR --interrupted done   (it happened)\n"
+                  "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
+            return 3
+        print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
+              f"(run clock {outcome.ended:.1f} s) -> {folder}", file=out)
+        return 0 if outcome.status == "success" else 1
+
+    if args.command == "plan":
+        from bt_lab.learning import SkillLibrary
+        from bt_lab.robot import Panda
+        from bt_lab.run.preflight import preflight
+        from bt_lab.run.session import RunOptions, prepare
+
+        try:
+            lab, skills, protocol = prepare(RunOptions(protocol=args.file, lab=args.lab, skills=args.skills))
+        except ConfigError as exc:
+            return _report(exc, err)
+        panda = Panda(tcp=lab.robot.tcp)
+        checks = preflight(protocol, lab, skills, panda, panda.q_ready)
+        for c in checks:
+            print(c.line(), file=out)
+        failed = [c for c in checks if not c.ok]
+        for c in failed:
+            print(f"{c.where}: {c.name}: cannot plan {c.skill} at {c.object}: {c.plan.failure}: {c.plan.message}",
+                  file=err)
+        print(f"{len(checks) - len(failed)}/{len(checks)} motions planned from the ready pose", file=out)
+        return 1 if failed else 0
+
+    if args.command == "show":
+        import py_trees
+
+        from bt_lab.config.lab import default_lab_path, load_lab
+        from bt_lab.tree.loader import load_protocol
+
+        try:
+            lab = load_lab(args.lab or default_lab_path())
+            protocol = load_protocol(args.file, lab=lab)
+        except ConfigError as exc:
+            return _report(exc, err)
+        root = _display_tree(protocol.root)
+        if args.dot:
+            print(py_trees.display.dot_tree(root).to_string(), file=out)
+        else:
+            print(py_trees.display.unicode_tree(root), file=out)
+        return 0
+
+    if args.command == "skills":
+        from bt_lab.learning.commands import skills_learn, skills_list
+        from bt_lab.learning.library import default_skills_path
+
+        if args.skills_command == "learn":
+            return skills_learn(args.folder)
+        if args.skills_command == "list":
+            return skills_list(args.library or default_skills_path())
+        ap.parse_args(["skills", "--help"])
+        return 2
+    ap.print_help(err)
+    return 2
+
+
+def _display_tree(spec):
+    """A py_trees tree of plain behaviours with the protocol's structure and names, for display only
+    (no bench is opened)."""
+    import py_trees
+
+    def build(node):
+        kids = [build(c) for c in node.children]
+        if node.type == "sequence":
+            return py_trees.composites.Sequence(node.name, memory=True, children=kids)
+        if node.type == "selector":
+            return py_trees.composites.Selector(node.name, memory=True, children=kids)
+        if node.type == "parallel":
+            return py_trees.composites.Parallel(node.name, policy=py_trees.common.ParallelPolicy.SuccessOnAll(),
+                                                children=kids)
+        if node.kind == "decorator":
+            return py_trees.decorators.PassThrough(name=f"{node.type}: {node.name}", child=kids[0])
+        return py_trees.behaviours.Dummy(name=node.name)
+
+    return build(spec)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,74 @@
+"""Pre-flight: every skill leaf plans its motion for the lab's object poses before anything moves.
+
+The skill leaves are taken in the order a successful run meets them (depth first; a loop's body once; a
+selector's first child), each planned from where the previous one ended, starting at the arm's joints
+now. The plans are kept by leaf path; at run time a leaf uses its plan when the arm stands where the plan
+starts (otherwise it plans again from where the arm is). A run refuses to start when any motion cannot be
+planned, naming the leaf and where it is written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MotionCheck", "preflight", "skill_leaves_in_order"]
+
+
+@dataclass
+class MotionCheck:
+    path: str
+    name: str
+    skill: str
+    object: str
+    where: str  # path:line:col of the leaf in the protocol
+    plan: object
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.plan is not None and self.plan.success)
+
+    def line(self) -> str:
+        p = self.plan
+        if self.ok:
+            return (f"ok    {self.path:<28} {self.name:<36} {p.iterations:4d} RMRC steps, "
+                    f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}")
+        reason = f"{p.failure}: {p.message}" if p is not None else "no plan"
+        return f"FAIL  {self.path:<28} {self.name:<36} {reason}"
+
+
+def skill_leaves_in_order(spec):
+    """The skill NodeSpecs in the order a successful run reaches them."""
+    if spec.kind == "skill":
+        yield spec
+        return
+    children = spec.children
+    if spec.type == "selector":
+        children = children[:1]
+    for child in children:
+        yield from skill_leaves_in_order(child)
+
+
+def preflight(protocol, lab, skills, panda, q_start) -> list[MotionCheck]:
+    """Plan every skill leaf in order from ``q_start``; a failed motion is reported and the next one is
+    planned from where the failed one started."""
+    checks = []
+    q = np.asarray(q_start, dtype=float)
+    for spec in skill_leaves_in_order(protocol.root):
+        skill_name = spec.params.get("skill") or spec.type
+        obj = spec.params.get("object")
+        where = f"{spec.source.path}:{spec.source.line}:{spec.source.col}"
+        try:
+            skill = skills[skill_name]
+            if len(skill.object_order) != 1:
+                raise ValueError(f"skill {skill_name!r} involves {', '.join(skill.object_order)}; a leaf names one")
+            plan = skill.plan(panda, q, {skill.object_order[0]: lab.objects[obj].pose})
+        except Exception as exc:  # a skill that cannot be read or applied is a failed motion, reported
+            from bt_lab.robot import Plan
+
+            plan = Plan(False, q[None, :].copy(), failure="not_converged", message=f"{type(exc).__name__}: {exc}")
+        checks.append(MotionCheck(spec.path, spec.name, skill_name, obj, where, plan))
+        if plan.success:
+            q = plan.q_end
+    return checks

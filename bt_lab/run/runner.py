@@ -1,0 +1,168 @@
+"""Ticking a protocol tree on the run's clock.
+
+The runner ticks the root, then waits until the earliest ``next_deadline()`` of the running behaviours:
+a simulated clock jumps straight there (nothing else can happen before it, because every simulated device
+reads that same clock), a scaled or wall clock sleeps, in short naps so that the display stays live and
+Ctrl-C is noticed. A behaviour without a deadline that is RUNNING (say, waiting on a thread) gets a tick
+every ``idle_step`` seconds.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import py_trees
+from py_trees.common import Status
+
+__all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
+
+
+@dataclass
+class RunOutcome:
+    status: str  # success | failed | aborted
+    reason: str
+    ticks: int
+    started: float
+    ended: float
+
+
+def running_leaves(root) -> list:
+    return [b for b in root.iterate() if b.status == Status.RUNNING and not b.children]
+
+
+def _deadline(node):
+    fn = getattr(node, "next_deadline", None)
+    return fn() if callable(fn) else None
+
+
+def failure_reason(root) -> str:
+    """The reason of the deepest failed node that gave one, else the root's feedback."""
+    best = ""
+    for node in root.iterate():
+        if node.status == Status.FAILURE:
+            reason = getattr(node, "reason", None) or node.feedback_message
+            if reason:
+                best = f"{node.name}: {reason}"
+    return best or f"{root.name} failed"
+
+
+class Runner:
+    """Ticks ``root`` until it succeeds or fails. ``progress`` (a callable) is told after every tick."""
+
+    def __init__(self, root, clock, *, idle_step: float = 0.05, wall_nap: float = 0.2, progress=None,
+                 stop_requested=lambda: False, extra_deadline=None, before_tick=None):
+        self.root = root
+        self.clock = clock
+        self.idle_step = idle_step
+        self.wall_nap = wall_nap
+        self.progress = progress
+        self.stop_requested = stop_requested
+        self.extra_deadline = extra_deadline  # e.g. a scheduled fault: the clock stops there too
+        self.before_tick = before_tick  # called with the clock time before every tick
+        self.pause_control = None  # called before every tick; may hold the run at a safe point
+        self.ticks = 0
+
+    def next_deadline(self) -> float | None:
+        """The earliest deadline among the running behaviours (decorators and held conditions included)."""
+        best = None
+        for node in self.root.iterate():
+            if node.status != Status.RUNNING:
+                continue
+            for n in (node, getattr(node, "condition", None)):
+                if n is None or n.status != Status.RUNNING:
+                    continue
+                d = _deadline(n)
+                if d is not None and (best is None or d < best):
+                    best = d
+        if self.extra_deadline is not None:
+            d = self.extra_deadline()
+            if d is not None and (best is None or d < best):
+                best = d
+        return best
+
+    def tick(self) -> Status:
+        if self.before_tick is not None:
+            self.before_tick(self.clock.now())
+        self.root.tick_once()
+        self.ticks += 1
+        if self.progress is not None:
+            self.progress(self)
+        return self.root.status
+
+    def wait(self) -> None:
+        now = self.clock.now()
+        deadline = self.next_deadline()
+        if deadline is None:
+            deadline = now + self.idle_step
+        if getattr(self.clock, "jumps", False):
+            # always move a little, so that a leaf polling with deadline <= now cannot spin forever
+            self.clock.advance_to(max(deadline, now + 1e-3))
+        else:
+            self.clock.sleep_until(min(max(deadline, now), now + self.wall_nap * getattr(self.clock, "speed", 1.0)))
+
+    def run(self) -> RunOutcome:
+        started = self.clock.now()
+        while True:
+            if self.pause_control is not None:
+                self.pause_control(self)
+            if self.stop_requested():
+                self.root.stop(Status.INVALID)
+                return RunOutcome("aborted", "stopped by the operator", self.ticks, started, self.clock.now())
+            status = self.tick()
+            if status == Status.SUCCESS:
+                return RunOutcome("success", "", self.ticks, started, self.clock.now())
+            if status == Status.FAILURE:
+                return RunOutcome("failed", failure_reason(self.root), self.ticks, started, self.clock.now())
+            self.wait()
+
+
+class Progress:
+    """The terminal's view of a run: the current leaf, the run's time and the time left for it.
+
+    On a terminal, one status line on stderr is rewritten in place (at most a few times a second);
+    every leaf that starts is also logged on ``out`` with its time."""
+
+    def __init__(self, clock, out=sys.stdout, err=sys.stderr, live: bool | None = None):
+        self.clock = clock
+        self.out = out
+        self.err = err
+        self.live = err.isatty() if live is None else live
+        self._seen: set[int] = set()
+        self._last_draw = 0.0
+
+    @staticmethod
+    def hms(t: float) -> str:
+        t = max(0.0, t)
+        return f"{int(t // 3600):d}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"
+
+    def __call__(self, runner: Runner) -> None:
+        now = self.clock.now()
+        leaves = running_leaves(runner.root)
+        for leaf in leaves:
+            if id(leaf) not in self._seen or leaf.status == Status.RUNNING and getattr(leaf, "_fresh", False):
+                self._seen.add(id(leaf))
+                print(f"[{self.hms(now)}] {leaf.name}", file=self.out, flush=True)
+        self._seen = {id(leaf) for leaf in leaves}
+        if self.live and time.monotonic() - self._last_draw > 0.2:
+            self._last_draw = time.monotonic()
+            current = leaves[0] if leaves else None
+            left = ""
+            if current is not None:
+                d = _deadline(current)
+                if d is not None and d > now:
+                    left = f", {self.hms(d - now)} left"
+            text = f"  t={self.hms(now)}  {current.name if current else ''}{left}"
+            self.err.write("\r" + text[:110].ljust(110))
+            self.err.flush()
+
+    def close(self) -> None:
+        if self.live:
+            self.err.write("\n")
+            self.err.flush()
+
+
+def render_status(root) -> str:
+    """Every node's status, for ``--step``: py_trees' unicode tree with statuses."""
+    return py_trees.display.unicode_tree(root, show_status=True)

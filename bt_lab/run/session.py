@@ -1,0 +1,478 @@
+"""One run of a protocol, from files to a run folder, with the bench made safe on every exit.
+
+``run_protocol`` loads the lab and the protocol (bad input raises ``ConfigError``: located problems),
+opens the bench (simulated or real), plans every skill leaf before anything moves (pre-flight), ticks the
+tree, and on *every* way out (success, failure, an exception, Ctrl-C, SIGTERM, a lost device) makes the
+bench safe and writes the ``safe_state`` event as the journal's last line, then ``summary.json``.
+
+``resume_run`` continues a killed run from its folder: the journal says what finished, the tree is
+replayed to where it stood (``bt_lab.tree.replay``), devices are put back as the journal left them
+(relays, dispenser fills), and an action that started but never finished stops the resume (exit 3)
+unless the operator says how to treat it (``--interrupted done|redo``).
+
+Ctrl-C once asks for a pause at the next safe point: no new action starts, running ones (a dispense)
+finish; then the run waits for Enter (or SIGUSR1 when there is no terminal). Ctrl-C twice aborts.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+from py_trees.common import Status
+
+from bt_lab.clock import ScaledClock, SimulatedClock, WallClock
+from bt_lab.config.lab import default_lab_path, load_lab
+from bt_lab.config.located import ConfigError, Problem
+from bt_lab.config.units import QuantityError, parse_quantity
+from bt_lab.learning import SkillLibrary
+from bt_lab.robot import Panda
+from bt_lab.tree.builder import build_tree
+from bt_lab.tree.context import RunContext
+from bt_lab.tree.loader import load_protocol
+from bt_lab.tree.replay import Replay, instrument
+
+from .journal import JournalRecorder, read_journal
+from .preflight import preflight
+from .runner import Progress, Runner, RunOutcome, render_status
+
+__all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
+           "Interrupted", "PreflightFailed"]
+
+FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop")
+
+
+@dataclass
+class RunOptions:
+    protocol: str
+    lab: str | None = None
+    out: str | None = None
+    speed: float | None = None
+    realtime: bool = False
+    step: bool = False
+    skills: str | None = None
+    quiet: bool = False
+    seed: int = 0
+    faults: list[tuple[str, float]] = field(default_factory=list)
+    preflight: bool = True
+    viz: bool = False
+
+
+class PreflightFailed(Exception):
+    """A motion cannot be planned: the run refuses to start. ``problems`` locate the leaves."""
+
+    def __init__(self, problems: list[Problem], folder: Path):
+        super().__init__("\n".join(str(p) for p in problems))
+        self.problems = problems
+        self.folder = folder
+
+
+class Interrupted(Exception):
+    """A resumed run found actions that started and never finished (exit status 3)."""
+
+    def __init__(self, actions: list[dict]):
+        self.actions = actions
+        lines = [f"{a.get('kind')} {a['action_id']} ({_what(a)}) started at t={a.get('time', 0):.1f} s "
+                 "and did not finish" for a in actions]
+        super().__init__("\n".join(lines))
+
+
+def _what(event: dict) -> str:
+    if event.get("kind") == "dispense":
+        return f"{event.get('volume_ml')} mL {event.get('reagent')}"
+    if event.get("kind") == "motion":
+        return f"{event.get('skill')} at {event.get('object')}"
+    if event.get("kind") == "relay":
+        return f"relay {event.get('relay')} {'on' if event.get('on') else 'off'}"
+    return event.get("name") or event.get("path", "")
+
+
+def parse_fault(text: str) -> tuple[str, float]:
+    """``NAME@TIME`` (``ph-dropout@20min``) -> (name, seconds); ValueError with a clear message."""
+    name, sep, when = text.partition("@")
+    if not sep or name not in FAULTS:
+        raise ValueError(f"--fault {text!r}: expected NAME@TIME with NAME one of {', '.join(FAULTS)}, "
+                         "e.g. ph-dropout@20min")
+    try:
+        seconds = parse_quantity(when.strip(), "duration")
+    except QuantityError as exc:
+        raise ValueError(f"--fault {text!r}: {exc}") from None
+    return name, seconds
+
+
+def make_clock(speed: float | None, realtime: bool, start: float = 0.0):
+    if realtime:
+        return WallClock(start=start)
+    if speed is not None:
+        return ScaledClock(speed, start=start)
+    return SimulatedClock(start=start)
+
+
+def open_bench(lab, clock, seed: int = 0):
+    """The bench for ``lab``: simulated for a ``sim`` lab, the real drivers otherwise."""
+    if lab.backend == "sim":
+        from bt_lab.sim.lab import simulated_bench
+
+        return simulated_bench(lab, clock, seed=seed)
+    from .bench import real_bench
+
+    return real_bench(lab, clock)
+
+
+def prepare(options: RunOptions):
+    """Load and check everything a run needs, before any device is opened. Raises ConfigError."""
+    lab = load_lab(options.lab or default_lab_path())
+    skills = SkillLibrary(options.skills)
+    protocol = load_protocol(options.protocol, lab=lab, skills=skills.names())
+    return lab, skills, protocol
+
+
+def _run_folder(options: RunOptions, protocol_name: str) -> Path:
+    if options.out:
+        return Path(options.out)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{stamp}-{protocol_name.replace(' ', '_')}"
+
+
+class _Signals:
+    """SIGINT: first a pause at the next safe point, then an abort. SIGTERM: abort. SIGUSR1: continue
+    a paused run (Enter does it on a terminal). Handlers only set flags; the runner acts on them."""
+
+    def __init__(self):
+        self.pause = False
+        self.abort: str | None = None
+        self.resume = False
+        self._old = {}
+
+    def __enter__(self):
+        handlers = {signal.SIGINT: self._int, signal.SIGTERM: self._term, signal.SIGUSR1: self._usr1}
+        for sig, handler in handlers.items():
+            try:
+                self._old[sig] = signal.signal(sig, handler)
+            except ValueError:  # not the main thread (a test driving run_protocol): no signals then
+                pass
+        return self
+
+    def _int(self, signum, frame):
+        if self.pause or self.abort:
+            self.abort = "SIGINT (twice)"
+        else:
+            self.pause = True
+
+    def _term(self, signum, frame):
+        self.abort = "SIGTERM"
+
+    def _usr1(self, signum, frame):
+        self.resume = True
+
+    def __exit__(self, *exc):
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        return False
+
+
+class _FaultSchedule:
+    """Faults to inject at run-clock times; a deadline for the runner so the clock stops there."""
+
+    def __init__(self, faults, bench, recorder):
+        self.pending = sorted(faults, key=lambda f: f[1])
+        self.bench = bench
+        self.recorder = recorder
+
+    def due(self, now: float) -> None:
+        while self.pending and self.pending[0][1] <= now:
+            name, at = self.pending.pop(0)
+            inject = self.bench.faults.get(name)
+            if inject is None:
+                self.recorder.event("fault_unavailable", fault=name, reason="this bench cannot inject it")
+                continue
+            inject()
+            self.recorder.event("fault_injected", fault=name, at=at)
+
+    def next_deadline(self) -> float | None:
+        return self.pending[0][1] if self.pending else None
+
+
+def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list[Problem]:
+    checks = preflight(protocol, lab, skills, panda, bench.robot.q())
+    problems = []
+    for c in checks:
+        recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
+                       rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
+                       failure=c.plan.failure, message="" if c.ok else c.plan.message)
+        if c.ok:
+            ctx.plans[c.path] = c.plan
+        else:
+            path, line, col = c.where.rsplit(":", 2)
+            problems.append(Problem(path, int(line), int(col),
+                                    f"{c.name}: cannot plan {c.skill} at {c.object}: {c.plan.failure}: "
+                                    f"{c.plan.message}"))
+    return problems
+
+
+def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None = None,
+                 folder: Path | None = None) -> tuple[RunOutcome, Path]:
+    """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input and
+    PreflightFailed when a motion cannot be planned (the folder then holds the journal of it)."""
+    out = out or sys.stdout
+    err = err or sys.stderr
+    lab, skills, protocol = prepare(options)
+    start = replay.last_time if replay is not None else 0.0
+    clock = make_clock(options.speed, options.realtime, start=start)
+    folder = folder or _run_folder(options, protocol.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    recorder = JournalRecorder(folder, clock, resume=replay is not None)
+    if replay is None:
+        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
+                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
+                       realtime=options.realtime, seed=options.seed, skills=str(skills.path))
+    else:
+        recorder.event("run_resumed", from_time=replay.last_time)
+    bench = None
+    outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
+    progress = viz = None
+    wall_start = time.monotonic()
+    refused: list[Problem] = []
+    with _Signals() as signals:
+        try:
+            bench = open_bench(lab, clock, seed=options.seed)
+            panda = Panda(tcp=lab.robot.tcp)
+            ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
+                             start_time=float(replay.run_started.get("time", 0.0)) if replay else clock.now(),
+                             replay=replay)
+            thermometers = [name for name, p in lab.probes.items() if p.kind == "temperature"]
+            if thermometers:
+                recorder.temperature_probe = lambda: ctx.readings.get(thermometers[0], (None, None))[1]
+            if replay is not None:
+                _restore(replay, ctx, bench, recorder)
+            root = build_tree(protocol.root, ctx)
+            instrument(root, ctx)
+            if options.preflight and replay is None:
+                refused = _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx)
+                if refused:
+                    outcome = RunOutcome("failed", "pre-flight: " + "; ".join(p.message for p in refused), 0,
+                                         clock.now(), clock.now())
+                    raise PreflightFailed(refused, folder)
+            if options.viz:
+                viz = _live_view(lab, err)
+            progress = None if options.quiet else Progress(clock, out=out, err=err)
+            schedule = _FaultSchedule(options.faults, bench, recorder)
+
+            def on_tick(runner):
+                if progress is not None:
+                    progress(runner)
+                if viz is not None:
+                    viz.show(bench.robot.q(), clock.now())
+
+            runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
+                            extra_deadline=schedule.next_deadline, before_tick=schedule.due)
+            runner.pause_control = _PauseControl(signals, ctx, root, recorder, out)
+            outcome = _step(runner, root, out) if options.step else runner.run()
+            if signals.abort:
+                outcome = RunOutcome("aborted", f"stopped by {signals.abort}", runner.ticks, outcome.started,
+                                     clock.now())
+        except PreflightFailed:
+            raise
+        except KeyboardInterrupt:
+            outcome = RunOutcome("aborted", "interrupted", 0, outcome.started, clock.now())
+        except Exception as exc:  # an exception must still leave the bench safe, with the reason recorded
+            outcome = RunOutcome("failed", f"{type(exc).__name__}: {exc}", 0, outcome.started, clock.now())
+            recorder.event("error", reason=outcome.reason)
+        finally:
+            if progress is not None:
+                progress.close()
+            if viz is not None:
+                viz.close()
+            made_safe = bench.make_safe() if bench is not None else ["no device was opened"]
+            recorder.event("run_finished", status=outcome.status, reason=outcome.reason)
+            recorder.event("safe_state", made_safe=made_safe)
+            if bench is not None:
+                bench.close()
+            _write_summary(folder, protocol, outcome, wall_start)
+            recorder.close()
+    return outcome, folder
+
+
+def _live_view(lab, err):
+    try:
+        from .view import LiveView
+    except ImportError as exc:
+        print(f"--viz: the 3D view is not available: {exc}", file=err)
+        return None
+    try:
+        viz = LiveView(lab)
+        url = viz.start()
+        print(f"3D view: {url}", file=err)
+        return viz
+    except Exception as exc:  # the run goes on without the view
+        print(f"--viz: cannot start the 3D view ({type(exc).__name__}: {exc}); running without it", file=err)
+        return None
+
+
+def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: float) -> None:
+    results = {}
+    try:
+        from .report import summarise_results
+
+        results = summarise_results(folder)
+    except ImportError:
+        pass
+    except Exception as exc:  # the summary must be written whatever the report code thinks of the data
+        results = {"error": f"{type(exc).__name__}: {exc}"}
+    previous = {}
+    path = folder / "summary.json"
+    if path.exists():
+        try:
+            previous = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            previous = {}
+    wall = round(time.monotonic() - wall_start, 3)
+    summary = {
+        "status": outcome.status,
+        "reason": outcome.reason,
+        "protocol": protocol.name,
+        "durations": {"run_clock_s": round(outcome.ended, 3),
+                      "this_session_clock_s": round(outcome.ended - outcome.started, 3),
+                      "wall_s": round(wall + previous.get("durations", {}).get("wall_s", 0.0), 3)},
+        "ticks": outcome.ticks,
+        "sessions": previous.get("sessions", 0) + 1,
+        "results": results,
+    }
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    try:
+        from .report import write_report
+
+        write_report(folder)
+    except ImportError:
+        pass
+    except Exception as exc:
+        (folder / "report_error.txt").write_text(f"{type(exc).__name__}: {exc}\n", encoding="utf-8")
+
+
+class _PauseControl:
+    """Turns a pause request into a pause at the next safe point, and waits there."""
+
+    def __init__(self, signals, ctx, root, recorder, out):
+        self.signals, self.ctx, self.root, self.recorder, self.out = signals, ctx, root, recorder, out
+
+    def __call__(self, runner) -> None:
+        if not self.signals.pause:
+            return
+        self.ctx.pausing = True
+        busy = [leaf for leaf in self.root.iterate()
+                if leaf.status == Status.RUNNING and getattr(leaf, "_action_open", False)]
+        if busy:
+            return  # let the running action finish first
+        self.recorder.event("paused", reason="Ctrl-C")
+        tty = sys.stdin is not None and sys.stdin.isatty()
+        print("paused at a safe point: " + ("press Enter to go on" if tty else "send SIGUSR1 to go on")
+              + ", Ctrl-C again to abort", file=self.out, flush=True)
+        while self.signals.abort is None and not self.signals.resume:
+            if tty:
+                import select
+
+                ready, _, _ = select.select([sys.stdin], [], [], 0.2)
+                if ready:
+                    sys.stdin.readline()
+                    break
+            else:
+                time.sleep(0.2)
+        self.signals.pause = self.signals.resume = False
+        self.ctx.pausing = False
+        if self.signals.abort is None:
+            self.recorder.event("unpaused")
+
+
+def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) -> None:
+    """Put the context and the devices back as the journal left them."""
+    for e in replay.events:
+        kind = e.get("event")
+        if kind == "action_finished" and e.get("ok", True):
+            if e.get("kind") == "dispense":
+                reagent = e.get("reagent")
+                ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
+                dispenser = bench.dispensers.get(reagent)
+                if dispenser is not None and e.get("fill_left_ml") is not None:
+                    dispenser.fill_ml = float(e["fill_left_ml"])
+            elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
+                ctx.colours.setdefault(e["vial"], []).append((e["time"], (e["L"], e["a"], e["b"])))
+            ctx.last_change = max(ctx.last_change, float(e["time"]))
+        elif kind == "dispense_cancelled":
+            reagent = e.get("reagent")
+            ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
+        elif kind == "measurement" and e.get("probe"):
+            ctx.readings[e["probe"]] = (float(e.get("time_s", e["time"])), float(e["value"]))
+    # Relays as the protocol last set them (the firmware's watchdog switched everything off when the
+    # host died): a heater that was on is switched on again, and the journal says so.
+    relays = {}
+    for e in replay.events:
+        if e.get("event") == "action_finished" and e.get("kind") == "relay" and e.get("ok", True):
+            relays[e["relay"]] = bool(e["on"])
+    for name, on in relays.items():
+        if on and name in bench.relays:
+            bench.relays[name].set(True)
+            recorder.event("restored", relay=name, on=True)
+    world = getattr(bench, "world", None)
+    if world is not None and hasattr(world, "restore_from_journal"):
+        world.restore_from_journal(replay.events)
+
+
+def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
+               faults=()) -> tuple[RunOutcome, Path]:
+    """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
+    finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again."""
+    folder = Path(folder)
+    events = read_journal(folder)
+    if not events:
+        raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
+    replay = Replay.from_events(events)
+    if not replay.run_started:
+        raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "the journal has no run_started event")])
+    pending = replay.interrupted
+    if pending and interrupted is None:
+        raise Interrupted(pending)
+    started = replay.run_started
+    options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
+                         speed=speed if speed is not None else started.get("speed"),
+                         realtime=bool(started.get("realtime")), skills=started.get("skills"), quiet=quiet,
+                         seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
+    if pending:
+        recorder_note = []
+        for a in pending:
+            if interrupted == "done":
+                replay.finished[a["action_id"]] = dict(a, ok=True, event="interrupted_marked_done")
+                if a.get("kind") == "dispense":
+                    replay.events.append(dict(a, event="action_finished", ok=True))
+            recorder_note.append(a)
+        # the decision goes into the journal before anything else happens
+        with open(folder / "journal.jsonl", "a", encoding="utf-8") as fh:
+            for a in recorder_note:
+                fh.write(json.dumps({"time": replay.last_time, "event": f"interrupted_{'marked_done' if interrupted == 'done' else 'redo'}",
+                                     "action_id": a["action_id"], "kind": a.get("kind")}) + "\n")
+    return run_protocol(options, out=out, err=err, replay=replay, folder=folder)
+
+
+def _step(runner: Runner, root, out) -> RunOutcome:
+    """``--step``: one tick per key press, every node's status printed after each tick."""
+    from .runner import failure_reason
+
+    started = runner.clock.now()
+    while True:
+        status = runner.tick()
+        print(render_status(root), file=out, flush=True)
+        print(f"t = {runner.clock.now():.1f} s   [Enter] next tick, q to stop", file=out, flush=True)
+        if status.name in ("SUCCESS", "FAILURE"):
+            reason = "" if status.name == "SUCCESS" else failure_reason(root)
+            return RunOutcome("success" if status.name == "SUCCESS" else "failed", reason, runner.ticks, started,
+                              runner.clock.now())
+        line = sys.stdin.readline()
+        if line == "" or line.strip().lower() == "q":
+            root.stop(Status.INVALID)
+            return RunOutcome("aborted", "stopped at a step", runner.ticks, started, runner.clock.now())
+        runner.wait()
+
