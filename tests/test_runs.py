@@ -133,7 +133,8 @@ def test_titration_file_matches_the_journal(tmp_path):
     out = tmp_path / "run"
     assert main(["run", "trees/magnetite.yaml", "--out", str(out), "--quiet"]) == 0
     events = journal(out)
-    measured = [e for e in events if e["event"] == "measurement" and e["kind"] == "ph"]
+    measured = [e for e in events if e["event"] == "measurement" and e["kind"] == "ph"
+                and e.get("source") != "condition"]  # a row per addition; checks stay in the journal
     rows = list(csv.DictReader(open(out / "data" / "titration.csv")))
     assert len(rows) == len(measured) > 40
     for row, e in zip(rows, measured):

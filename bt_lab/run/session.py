@@ -231,6 +231,9 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
         recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
                        backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
                        realtime=options.realtime, seed=options.seed, skills=str(skills.path))
+        from .report import tree_snapshot
+
+        recorder.event("tree", **tree_snapshot(protocol.root))
     else:
         recorder.event("run_resumed", from_time=replay.last_time)
     bench = None

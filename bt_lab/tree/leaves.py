@@ -445,6 +445,10 @@ class ThresholdCondition(_ProbeRead):
             if reading is None:
                 return Status.RUNNING
             value = float(reading.value)
+            probe = self.bench.lab.probes[self.probe_name()]
+            self.ctx.recorder.measurement(probe.kind, value, probe=self.probe_name(), unit=reading.unit,
+                                          time_s=reading.time_s, dispensed_ml=dict(self.ctx.dispensed_ml),
+                                          source="condition")
         threshold = float(self.spec.params["value"])
         ok = value >= threshold if self.at_least else value < threshold
         self.feedback_message = f"{value:.2f} {'>=' if self.at_least else '<'} {threshold:g}: {ok}"

@@ -1,0 +1,421 @@
+"""The run's results (summary) and its self-contained HTML report, on real run folders of the simulated lab
+and on hand-written ones for the edge cases (an empty titration, a failed run, a killed run)."""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from bt_lab.run.report import (_actions, _tree, main_report, node_outcomes, read_run, summarise_results,
+                               tree_snapshot, write_report)
+from bt_lab.run.session import RunOptions, run_protocol
+
+ROOT = Path(__file__).resolve().parent.parent
+
+COLOUR_TREE = """\
+protocol: colour check
+tree:
+  sequence:
+    - capture: {name: vial_a, vial: vial_a}
+    - capture: {name: vial_b, vial: vial_b}
+    - wait: {duration: 2 h}
+    - capture: {name: vial_a, vial: vial_a}
+    - capture: {name: vial_b, vial: vial_b}
+"""
+
+
+def _run(protocol: str, out: Path) -> Path:
+    outcome, folder = run_protocol(RunOptions(protocol=protocol, out=str(out), quiet=True),
+                                   out=io.StringIO(), err=io.StringIO())
+    assert outcome.status == "success", outcome.reason
+    return folder
+
+
+@pytest.fixture(scope="module")
+def magnetite(tmp_path_factory):
+    return _run(str(ROOT / "trees" / "magnetite.yaml"), tmp_path_factory.mktemp("runs") / "mag")
+
+
+@pytest.fixture(scope="module")
+def colour_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("colour")
+    tree = base / "colour.yaml"
+    tree.write_text(COLOUR_TREE, encoding="utf-8")
+    return _run(str(tree), base / "run")
+
+
+@pytest.fixture(scope="module")
+def pick_pour_place(tmp_path_factory):
+    return _run(str(ROOT / "trees" / "pick_pour_place.yaml"), tmp_path_factory.mktemp("runs") / "ppp")
+
+
+def _journal(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "journal.jsonl").read_text().splitlines()]
+
+
+def _titration_rows(folder: Path) -> list[dict]:
+    with open(folder / "data" / "titration.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _svg(page: str, cls: str) -> str | None:
+    m = re.search(r'<svg class="plot %s".*?</svg>' % re.escape(cls), page, re.S)
+    return m.group(0) if m else None
+
+
+def _polyline(svg: str, cls: str) -> list[tuple[float, float]]:
+    m = re.search(r'<polyline class="series %s"[^>]*points="([^"]*)"' % re.escape(cls), svg)
+    assert m, f"no {cls} polyline"
+    return [tuple(float(v) for v in p.split(",")) for p in m.group(1).split()]
+
+
+def _texts(svg: str) -> list[str]:
+    return re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+
+
+def _no_external_urls(page: str) -> None:
+    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page, re.I)
+    assert "<link" not in page and not re.search(r"<script[^>]+src", page)
+    assert "url(" not in page  # no CSS fetch either
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The magnetite titration: summary and plot
+
+
+def test_summary_finds_the_titration_inflections_from_the_run_curve(magnetite):
+    results = summarise_results(magnetite)
+    points = results["inflection_points"]
+    assert [set(p) for p in points] == [{"volume_ml", "pH"}] * 2
+    assert 4.2 <= points[0]["pH"] <= 4.4 and 10.3 <= points[1]["pH"] <= 10.4
+    assert points[0]["volume_ml"] < points[1]["volume_ml"]
+    rows = _titration_rows(magnetite)
+    assert results["final_pH"] == pytest.approx(float(rows[-1]["measured_pH"]), abs=1e-3)
+    assert results["final_pH"] >= 12  # the loop ran until pH 12
+    assert results["titration"]["titrant"] == "NaOH"
+    assert results["titration"]["readings"] == len(rows)
+
+
+def test_summary_totals_match_the_journal(magnetite):
+    events = _journal(magnetite)
+    expected: dict[str, float] = {}
+    for e in events:
+        if e["event"] == "action_finished" and e["kind"] == "dispense" and e["ok"]:
+            expected[e["reagent"]] = expected.get(e["reagent"], 0.0) + e["volume_ml"]
+    results = summarise_results(magnetite)
+    assert set(results["dispensed_ml"]) == {"FeSO4", "NaOH"} == set(expected)
+    for reagent, ml in expected.items():
+        assert results["dispensed_ml"][reagent] == pytest.approx(ml, abs=1e-3)
+    assert results["dispensed_ml"]["FeSO4"] == pytest.approx(100.0, abs=0.1)
+    motions = [e for e in events if e["event"] == "action_finished" and e["kind"] == "motion"]
+    assert results["motions"]["finished"] == len(motions) == 6
+    assert sum(results["motions"]["by_skill"].values()) == len(motions)
+    assert results["failures"] == [] and results["images"] == {}
+    json.dumps(results)  # goes into summary.json as it is
+
+
+def test_titration_plot_has_every_reading_the_derivative_and_the_inflections(magnetite):
+    page = write_report(magnetite).read_text(encoding="utf-8")
+    svg = _svg(page, "titration-plot")
+    assert svg is not None
+    rows = _titration_rows(magnetite)
+    ph_line = _polyline(svg, "ph-curve")
+    assert len(ph_line) == len(rows)
+    # pixels follow the data: x grows with the volume, y (downwards) falls as pH rises
+    vols = [float(r["total_dispensed_ml"]) for r in rows]
+    phs = [float(r["measured_pH"]) for r in rows]
+    xs, ys = zip(*ph_line)
+    assert np.all(np.diff(xs) > 0) == np.all(np.diff(vols) > 0)
+    assert int(np.argmin(ys)) == int(np.argmax(phs)) and int(np.argmax(ys)) == int(np.argmin(phs))
+    derivative = _polyline(svg, "derivative")
+    assert len(derivative) == len(rows)
+    assert [x for x, _ in derivative] == pytest.approx(list(xs), abs=0.11)
+    # the derivative's peak (smallest y) is at an inflection's volume, within one dose
+    peak_x = derivative[int(np.argmin([y for _, y in derivative]))][0]
+    mark_xs = [float(x) for x in re.findall(r'<line class="inflection-line" x1="([\d.]+)"', svg)]
+    dose_px = (xs[-1] - xs[0]) / (len(xs) - 1)
+    assert min(abs(peak_x - x) for x in mark_xs) <= 1.01 * dose_px
+    texts = _texts(svg)
+    assert "pH" in texts and any("NaOH" in t and "mL" in t for t in texts)
+    assert any("dpH/dV" in t for t in texts)
+    marks = [float(v) for v in re.findall(r'<g class="inflection"[^>]*data-ph="([\d.]+)"', svg)]
+    assert len(marks) == 2
+    assert 4.2 <= marks[0] <= 4.4 and 10.3 <= marks[1] <= 10.4
+    assert sum("inflection" in t for t in texts) == 2
+    _no_external_urls(page)
+
+
+def test_timeline_has_one_bar_per_finished_action(magnetite):
+    page = write_report(magnetite).read_text()
+    svg = _svg(page, "timeline")
+    finished = [e for e in _journal(magnetite) if e["event"] == "action_finished"]
+    bars = re.findall(r'<rect class="bar bar-(\w+) (\w+)"', svg)
+    assert len(bars) == len(finished) == 64
+    assert sorted(k for k, _ in bars) == sorted(e["kind"] for e in finished)
+    assert {s for _, s in bars} == {"ok"}
+    # bars sit on the run clock: the heating wait leaves a gap before the first NaOH dose
+    xs = [float(x) for x in re.findall(r'<rect class="bar bar-dispense[^"]*"[^>]*x="([\d.]+)"', svg)]
+    assert xs[1] - xs[0] > 5 * (xs[2] - xs[1])
+
+
+def test_tree_shows_every_node_with_its_outcome(magnetite):
+    from bt_lab.tree.loader import load_protocol
+
+    page = write_report(magnetite).read_text()
+    shown = dict(re.findall(r'data-path="([^"]+)" data-status="([^"]+)"', page))
+    protocol = load_protocol(str(ROOT / "trees" / "magnetite.yaml"))
+    assert set(shown) == {n.path for n in protocol.walk()}
+    assert set(shown.values()) == {"success"}
+    assert "53 runs" in page  # the NaOH dose ran once a round
+
+
+def test_device_log_lists_every_event_with_a_filter(magnetite):
+    page = write_report(magnetite).read_text()
+    events = _journal(magnetite)
+    rows = re.findall(r'<tr data-filter="([^"]+)"', page)
+    assert len(rows) == len(events)
+    assert rows.count("action_finished kind:dispense") == sum(
+        1 for e in events if e["event"] == "action_finished" and e["kind"] == "dispense")
+    assert 'id="log-filter"' in page and '<option value="kind:motion">' in page
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Colour and images
+
+
+def test_colour_plot_and_thumbnails(colour_run):
+    page = write_report(colour_run).read_text()
+    svg = _svg(page, "colour-plot")
+    assert svg is not None
+    vials = re.findall(r'<polyline class="series delta-e" data-vial="(\w+)" data-points="(\d+)"', svg)
+    assert vials == [("vial_a", "2"), ("vial_b", "2")]
+    thumbs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert len(thumbs) == len(list((colour_run / "images").glob("*.png"))) == 4
+    original = cv2.imread(str(next((colour_run / "images").glob("*.png"))))
+    thumb = cv2.imdecode(np.frombuffer(base64.b64decode(thumbs[0]), np.uint8), cv2.IMREAD_COLOR)
+    assert thumb.shape[1] == 160 < original.shape[1]
+    assert thumb.shape[0] / thumb.shape[1] == pytest.approx(original.shape[0] / original.shape[1], abs=0.01)
+    # thumbnails are in capture order, per vial
+    times = [float(t) for t in re.findall(r'<figure class="thumb" data-time-s="([\d.]+)"', page)]
+    assert times == [0.0, 7200.0] * 2
+    _no_external_urls(page)
+
+
+def test_summary_images_per_vial_with_final_delta_e(colour_run):
+    results = summarise_results(colour_run)
+    with open(colour_run / "data" / "colour.csv", newline="") as fh:
+        last = {row["vial"]: float(row["delta_e"]) for row in csv.DictReader(fh)}
+    assert set(results["images"]) == {"vial_a", "vial_b"}
+    for vial, entry in results["images"].items():
+        assert entry["count"] == 2 and len(entry["files"]) == 2
+        assert all((colour_run / f).exists() for f in entry["files"])
+        assert entry["final_delta_e"] == pytest.approx(last[vial], abs=1e-3)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Edge cases
+
+
+def test_a_run_without_ph_readings_has_no_titration_plot(pick_pour_place):
+    results = summarise_results(pick_pour_place)
+    assert results["inflection_points"] == [] and results["titration"] is None and results["final_pH"] is None
+    assert results["motions"]["finished"] == 3 and results["dispensed_ml"] == {}
+    page = write_report(pick_pour_place).read_text()
+    assert _svg(page, "titration-plot") is None and "No pH readings" in page
+    assert len(re.findall(r'<rect class="bar ', _svg(page, "timeline"))) == 3
+
+
+def _write_failed_run(folder: Path, torn: bool = True, summary: bool = True) -> Path:
+    """A hand-made failed run: a motion, a dispense that failed with an HTML-looking reason, 5 pH readings."""
+    (folder / "data").mkdir(parents=True)
+    reason = "valve <NaOH> did not close & stuck"
+    lines = [
+        {"time": 10.0, "event": "run_started", "protocol": "nowhere/missing.yaml", "lab": "nowhere/lab.yaml",
+         "backend": "sim", "clock": "SimulatedClock", "speed": None},
+        {"time": 10.0, "event": "action_started", "action_id": "root/0", "kind": "motion", "path": "root/0",
+         "skill": "pick", "object": "beaker_pick"},
+        {"time": 13.5, "event": "action_finished", "action_id": "root/0", "kind": "motion", "ok": True,
+         "path": "root/0", "skill": "pick", "object": "beaker_pick"},
+        {"time": 14.0, "event": "action_started", "action_id": "root/1", "kind": "dispense", "path": "root/1",
+         "reagent": "NaOH", "volume_ml": 4.0},
+        {"time": 20.0, "event": "action_finished", "action_id": "root/1", "kind": "dispense", "ok": False,
+         "path": "root/1", "reason": reason},
+        {"time": 20.0, "event": "leaf_failed", "path": "root/1", "node": "dispense", "reason": reason},
+        {"time": 20.0, "event": "run_finished", "status": "failed", "reason": f"dispense NaOH: {reason}"},
+        {"time": 20.0, "event": "safe_state", "made_safe": ["valves closed"]},
+    ]
+    text = "".join(json.dumps(line) + "\n" for line in lines)
+    if torn:
+        text += '{"time": 20.5, "event": "measu'
+    (folder / "journal.jsonl").write_text(text)
+    with open(folder / "data" / "titration.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["total_dispensed_ml", "measured_pH", "pH_first_derivative", "time_s", "temperature_C"])
+        for v, p in [(0, 3.0), (1, 3.1), (2, 6.0), (3, 9.0), (4, 9.1)]:
+            w.writerow([v, p, "", 15 + v, ""])
+        if torn:
+            fh.write("5,")
+    if summary:
+        (folder / "summary.json").write_text(json.dumps({
+            "status": "failed", "reason": f"dispense NaOH: {reason}", "protocol": "hand-made",
+            "durations": {"run_clock_s": 10.0, "wall_s": 0.1}, "ticks": 9, "results": {}}))
+    return folder
+
+
+def test_failed_run_with_a_torn_last_line(tmp_path):
+    folder = _write_failed_run(tmp_path / "failed")
+    results = summarise_results(folder)
+    assert results["failures"] == [{"time_s": 10.0, "path": "root/1", "reason": "valve <NaOH> did not close & stuck"}]
+    assert results["journal"]["torn_lines"] == 1 and results["journal"]["bad_rows"] == 1
+    assert results["dispensed_ml"] == {}  # the failed dose reported no delivered volume
+    assert results["actions"]["dispense"] == {"finished": 0, "failed": 1, "unfinished": 0}
+    assert len(results["inflection_points"]) == 1 and 3.1 < results["inflection_points"][0]["pH"] < 9.0
+    page = write_report(folder).read_text()
+    assert "valve &lt;NaOH&gt; did not close &amp; stuck" in page and "<NaOH>" not in page
+    assert '<span class="status failed">failed</span>' in page
+    svg = _svg(page, "timeline")
+    assert re.findall(r'<rect class="bar bar-(\w+) (\w+)"', svg) == [("motion", "ok"), ("dispense", "failed")]
+    assert svg.count('class="failure-mark"') == 1
+    shown = dict(re.findall(r'data-path="([^"]+)" data-status="([^"]+)"', page))
+    assert shown["root/0"] == "success" and shown["root/1"] == "failure" and shown["root"] == "failure"
+    assert "1 journal line(s) could not be read" in page
+    # the run's clock started at 10 s: times are shown since the start
+    assert "0:00:10.0" in page
+
+
+def test_killed_run_without_summary_still_reports(tmp_path):
+    folder = _write_failed_run(tmp_path / "killed", summary=False)
+    lines = (folder / "journal.jsonl").read_text().splitlines()
+    (folder / "journal.jsonl").write_text("\n".join(lines[:4]) + "\n" + '{"time": 15')  # killed mid-dispense
+    results = summarise_results(folder)
+    assert results["actions"]["dispense"]["unfinished"] == 1
+    page = write_report(folder).read_text()
+    assert '<span class="status unknown">unknown</span>' in page and "summary.json" in page
+    assert re.findall(r'<rect class="(pending) bar-dispense"', page) == ["pending"]
+    assert len(re.findall(r'<rect class="bar ', page)) == 1
+    shown = dict(re.findall(r'data-path="([^"]+)" data-status="([^"]+)"', page))
+    assert shown["root/1"] == "interrupted"
+
+
+def test_empty_titration_file(tmp_path):
+    folder = tmp_path / "empty"
+    (folder / "data").mkdir(parents=True)
+    (folder / "data" / "titration.csv").write_text(
+        "total_dispensed_ml,measured_pH,pH_first_derivative,time_s,temperature_C\n")
+    (folder / "data" / "colour.csv").write_text("")
+    (folder / "journal.jsonl").write_text(json.dumps({"time": 0.0, "event": "run_started"}) + "\n")
+    results = summarise_results(folder)
+    assert results["inflection_points"] == [] and results["titration"] is None
+    page = write_report(folder).read_text()
+    assert "No pH readings" in page and "No actions were recorded" in page
+
+
+def test_few_readings_plot_without_inflections(tmp_path):
+    folder = _write_failed_run(tmp_path / "few", torn=False)
+    with open(folder / "data" / "titration.csv", "w", newline="") as fh:
+        fh.write("total_dispensed_ml,measured_pH,pH_first_derivative,time_s,temperature_C\n4,3.0,,1,\n4,3.2,,2,\n")
+    assert summarise_results(folder)["inflection_points"] == []
+    svg = _svg(write_report(folder).read_text(), "titration-plot")
+    assert len(_polyline(svg, "ph-curve")) == 2 and 'class="series derivative"' not in svg
+
+
+def test_tree_event_is_used_when_the_journal_has_it(tmp_path):
+    from bt_lab.tree.loader import loads_protocol
+
+    protocol = loads_protocol("tree:\n  sequence:\n    - pick: {object: beaker_pick}\n"
+                              "    - dispense: {reagent: NaOH, volume: 4 mL}\n")
+    folder = _write_failed_run(tmp_path / "with_tree", torn=False)
+    lines = (folder / "journal.jsonl").read_text().splitlines()
+    lines.insert(1, json.dumps({"time": 10.0, "event": "tree", **tree_snapshot(protocol.root)}))
+    (folder / "journal.jsonl").write_text("\n".join(lines) + "\n")
+    page = write_report(folder).read_text()
+    assert "tree from the journal" in page
+    assert re.findall(r'data-path="([^"]+)"', page) == ["root", "root/0", "root/1"]
+    for node in protocol.walk():
+        assert f"{html.escape(node.name)} <span class=\"type\">[{node.type}]</span>" in page
+
+
+def test_node_finished_events_decide_outcomes(tmp_path):
+    folder = _write_failed_run(tmp_path / "statuses", torn=False)
+    events = (folder / "journal.jsonl").read_text().splitlines()
+    extra = [{"time": 13.5, "event": "node_finished", "node_id": "root/0", "path": "root/0", "node": "pick",
+              "name": "pick beaker_pick", "status": "SUCCESS"},
+             {"time": 20.0, "event": "node_finished", "node_id": "root/1", "path": "root/1", "node": "dispense",
+              "name": "dispense 4 mL NaOH", "status": "FAILURE", "reason": "stuck"},
+             {"time": 20.0, "event": "node_finished", "node_id": "root", "path": "root", "node": "sequence",
+              "name": "sequence", "status": "FAILURE", "reason": "dispense 4 mL NaOH: stuck"}]
+    (folder / "journal.jsonl").write_text("\n".join(events[:6] + [json.dumps(e) for e in extra] + events[6:]) + "\n")
+    run = read_run(folder)
+    root, note = _tree(run)  # the protocol file is gone: the tree of the journal's paths, named by its events
+    assert [(n.path, n.type, n.name) for n in root.walk()] == [
+        ("root", "sequence", "sequence"), ("root/0", "pick", "pick beaker_pick"),
+        ("root/1", "dispense", "dispense 4 mL NaOH")]
+    out = node_outcomes(root, run)
+    assert out["root/1"].status == "failure" and not out["root/1"].inferred and out["root/1"].reason == "stuck"
+    assert out["root/0"].status == "success" and out["root"].status == "failure"
+
+
+def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):
+    folder = _write_failed_run(tmp_path / "resumed", torn=False, summary=False)
+    lines = (folder / "journal.jsonl").read_text().splitlines()[:4]  # killed during the dispense
+    lines += [json.dumps(e) for e in [
+        {"time": 50.0, "event": "run_resumed", "from_time": 14.0},
+        {"time": 50.0, "event": "action_started", "action_id": "root/1", "kind": "dispense", "path": "root/1",
+         "reagent": "NaOH", "volume_ml": 4.0},
+        {"time": 58.0, "event": "action_finished", "action_id": "root/1", "kind": "dispense", "ok": True,
+         "path": "root/1", "reagent": "NaOH", "volume_ml": 4.01},
+        {"time": 58.0, "event": "run_finished", "status": "success", "reason": ""}]]
+    (folder / "journal.jsonl").write_text("\n".join(lines) + "\n")
+    run = read_run(folder)
+    actions = _actions(run)
+    assert [(a["start"], a["end"], a.get("cut")) for a in actions] == [(0.0, 3.5, None), (4.0, None, 40.0),
+                                                                       (40.0, 48.0, None)]
+    assert summarise_results(folder)["dispensed_ml"] == {"NaOH": 4.01}
+    svg = _svg(write_report(folder).read_text(), "timeline")
+    assert len(re.findall(r'<rect class="bar ', svg)) == 2 and svg.count('<rect class="pending') == 1
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The command
+
+
+def test_main_report_rewrites_a_run_folder(tmp_path, capsys):
+    folder = _write_failed_run(tmp_path / "cmd")
+    assert main_report([str(folder)]) == 0
+    assert (folder / "report.html").exists() and not (folder / "report.html.tmp").exists()
+    assert "report.html" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("make", ["empty_dir", "missing", "a_file"])
+def test_main_report_refuses_what_is_not_a_run_folder(tmp_path, capsys, make):
+    target = tmp_path / "x"
+    if make == "empty_dir":
+        target.mkdir()
+    elif make == "a_file":
+        target.write_text("hello")
+    assert main_report([str(target)]) == 2
+    err = capsys.readouterr().err
+    assert str(target) in err and ("not a run folder" in err or "no such directory" in err)
+    assert "Traceback" not in err
+    assert main_report([]) == 2
+
+
+def test_a_dose_marked_done_on_resuming_counts(tmp_path):
+    folder = _write_failed_run(tmp_path / "marked", torn=False, summary=False)
+    lines = (folder / "journal.jsonl").read_text().splitlines()[:4]  # killed during the 4 mL NaOH dose
+    lines += [json.dumps({"time": 14.0, "event": "interrupted_marked_done", "action_id": "root/1",
+                          "kind": "dispense"}),
+              json.dumps({"time": 14.0, "event": "run_resumed", "from_time": 14.0})]
+    (folder / "journal.jsonl").write_text("\n".join(lines) + "\n")
+    results = summarise_results(folder)
+    assert results["dispensed_ml"] == {"NaOH": 4.0}
+    assert results["actions"]["dispense"] == {"finished": 1, "failed": 0, "unfinished": 0}
