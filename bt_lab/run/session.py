@@ -224,7 +224,12 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
     lab, skills, protocol = prepare(options)
     start = replay.last_time if replay is not None else 0.0
     clock = make_clock(options.speed, options.realtime, start=start)
-    folder = folder or _run_folder(options, protocol.name)
+    if folder is None:
+        folder = _run_folder(options, protocol.name)
+        if (folder / "journal.jsonl").exists():
+            raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
+                                       "this folder already holds a run: continue it with 'bt-lab resume "
+                                       f"{folder}', or give --out another folder")])
     folder.mkdir(parents=True, exist_ok=True)
     recorder = JournalRecorder(folder, clock, resume=replay is not None)
     if replay is None:
