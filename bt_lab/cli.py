@@ -116,6 +116,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=err)
         return 1
+    except BrokenPipeError:  # the output went to a pipe that closed (| head): not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _dispatch(args, ap, out, err) -> int:
