@@ -96,3 +96,11 @@ def test_skills_commands(tmp_path, capsys):
     for name in ("pick", "place", "pour", "predispense", "postdispense", "stirrer", "view"):
         assert name in out
     assert main(["skills", "learn", str(tmp_path / "nothing")]) == 2
+
+
+def test_validate_checks_skill_names_against_the_library(tmp_path, capsys):
+    proto = tmp_path / "p.yaml"
+    proto.write_text("protocol: p\ntree:\n  stirrer: {object: stir_plate, skill: stirer_fast}\n")
+    assert main(["validate", str(proto)]) == 2
+    err = capsys.readouterr().err
+    assert f"{proto}:3:" in err and "stirer_fast" in err and "stirrer" in err

@@ -948,12 +948,16 @@ def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None) -
         description="Check protocol files (and lab files) and report every problem.")
     parser.add_argument("files", nargs="+", metavar="FILE", help="protocol or lab files")
     parser.add_argument("--lab", metavar="LAB", help="check names against this lab file")
+    parser.add_argument("--skills", metavar="DIR", help="check skill names against this library "
+                                                         "(default: skills/)")
     try:
         args = parser.parse_intermixed_args(list(argv) if argv is not None else None)
     except SystemExit as e:
         return 0 if e.code in (0, None) else 2
     try:
-        problems = validate_files(args.files, args.lab)
+        from bt_lab.learning.library import SkillLibrary
+
+        problems = validate_files(args.files, args.lab, skills=SkillLibrary(args.skills).names() or None)
     except Exception as e:  # last resort: validate_files already guards each file
         problems = [Problem(args.files[0], 1, 1, f"internal error: {type(e).__name__}: {e}")]
     for p in problems:
