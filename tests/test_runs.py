@@ -166,8 +166,25 @@ def wait_for(folder, event, timeout=60, count=1):
     raise AssertionError(f"no {event} in the journal")
 
 
-def test_sigterm_aborts_and_switches_the_heater_off(tmp_path):
-    proc, out = start(tmp_path, "--quiet")
+@pytest.fixture
+def started(tmp_path):
+    """A magnetite run in a subprocess, killed at the end of the test whatever happened."""
+    procs = []
+
+    def _start(*extra):
+        proc, out = start(tmp_path, *extra)
+        procs.append(proc)
+        return proc, out
+
+    yield _start
+    for proc in procs:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def test_sigterm_aborts_and_switches_the_heater_off(started):
+    proc, out = started("--quiet")
     wait_for(out, "action_started")
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 1
@@ -177,8 +194,8 @@ def test_sigterm_aborts_and_switches_the_heater_off(tmp_path):
     assert last["event"] == "safe_state" and any("relays off" in s for s in last["made_safe"])
 
 
-def test_ctrl_c_pauses_at_a_safe_point_then_goes_on(tmp_path):
-    proc, out = start(tmp_path)
+def test_ctrl_c_pauses_at_a_safe_point_then_goes_on(started):
+    proc, out = started()
     wait_for(out, "action_started")
     proc.send_signal(signal.SIGINT)
     wait_for(out, "paused")

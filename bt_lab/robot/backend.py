@@ -406,6 +406,26 @@ class SimulatedRobot(RobotBackend):
     def close(self) -> None:
         self.stop()
 
+    # -- simulator only -------------------------------------------------------------------------------------
+    def set_state(self, q, gripper_width: float | None = None) -> None:
+        """Simulator only (not part of ``RobotBackend``): put the arm at rest at joint angles ``q`` (rad,
+        (7,)) with the fingers ``gripper_width`` apart (m; None keeps the width), as a resumed simulated run
+        finds the arm where the killed one left it. Raises ``RobotError`` while a motion runs, or for
+        angles outside the joint limits."""
+        self._advance()
+        if self._status.running:
+            raise RobotError("set_state: the arm is moving; stop() it first")
+        q = check_joint_path(self.robot, q)[0].copy()
+        if gripper_width is not None:
+            width = float(gripper_width)
+            low, high = sorted((self.closed_width, self.open_width))
+            if not (np.isfinite(width) and low - 1e-9 <= width <= high + 1e-9):
+                raise RobotError(f"set_state: gripper width {gripper_width!r} m is outside {low:g}..{high:g} m")
+            self._width_hold = width
+        self._q_hold = q
+        self._timed, self._phases, self._next_phase = None, [], 0
+        self._status = MotionStatus(MotionState.IDLE)
+
 
 # ---------------------------------------------------------------------------------------------------------
 # Real arms

@@ -249,6 +249,13 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
     with _Signals() as signals:
         try:
             bench = open_bench(lab, clock, seed=options.seed)
+            world = getattr(bench, "world", None)
+            if world is not None and hasattr(world, "persist_to"):  # the simulated world outlives a kill
+                saved_world = folder / "sim_state.json"
+                if replay is not None and saved_world.exists():
+                    world.restore_from_file(saved_world)
+                    recorder.event("restored", world=saved_world.name)
+                world.persist_to(saved_world)
             panda = Panda(tcp=lab.robot.tcp)
             ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
                              start_time=float(replay.run_started.get("time", 0.0)) if replay else clock.now(),
@@ -407,6 +414,8 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
                 dispenser = bench.dispensers.get(reagent)
                 if dispenser is not None and e.get("fill_left_ml") is not None:
                     dispenser.fill_ml = float(e["fill_left_ml"])
+                elif dispenser is not None:  # marked done by the operator: the dose left the reservoir
+                    dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
             elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
                 ctx.colours.setdefault(e["vial"], []).append((e["time"], (e["L"], e["a"], e["b"])))
             ctx.last_change = max(ctx.last_change, float(e["time"]))

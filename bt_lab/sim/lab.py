@@ -22,6 +22,11 @@ Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME
 - ``robot-stop``: the arm's protective stop; a running motion fails "robot-stop", nothing starts until
   ``bench.robot.recover()``.
 
+Persistence: ``bench.world.persist_to(path)`` keeps a snapshot of the world (and of the arm and the
+reservoirs) in ``path`` after every change; a new bench's ``bench.world.restore_from_file(path)`` takes it
+up again (``bt_lab.sim.world.SimWorld.restore``). ``WorldArm`` reports its joints to the world on every
+poll of a motion and at its end; ``WorldArm.set_state`` puts the simulated arm at rest where it was.
+
 ``bench.close()`` makes the bench safe, closes the driver (its heartbeat thread) and powers the emulator
 off (its thread and pty).
 """
@@ -68,8 +73,11 @@ class WorldArm(SimulatedRobot):
         self._events: list[tuple[int, str]] = []
         self._next_event = 0
         self._swept = 0.0
+        self._was_running = False
         self.on_gripper(self._gripper_done)
         world.tool_pose_now = self.tool_pose
+        world.arm = self
+        world.arm_state(self._q_hold, self._width_hold)
 
     def tool_pose(self) -> np.ndarray:
         """base_T_tool now (4x4, m)."""
@@ -94,6 +102,14 @@ class WorldArm(SimulatedRobot):
     def poll(self):
         status = super().poll()
         self._sweep(status.row)
+        running = status.running
+        if running or self._was_running:  # a motion's end (done or failed) is saved at once
+            if running:  # read where the arm is without advancing it (that could fire gripper events)
+                q, width, _ = self._pose_at(self.clock.now())
+            else:
+                q, width = self._q_hold, self._width_hold
+            self.world.arm_state(q, width, force=not running)
+        self._was_running = running
         return status
 
     def stop(self) -> None:
@@ -103,6 +119,15 @@ class WorldArm(SimulatedRobot):
     def inject_stop(self, reason: str = "robot-stop") -> None:
         super().inject_stop(reason)
         self.poll()
+
+    def set_state(self, q, gripper_width=None) -> None:
+        """Simulator only: the arm at rest at ``q`` (rad) with ``gripper_width`` (m); see
+        ``SimulatedRobot.set_state``. The world is told; what it holds is not moved (a restored world
+        already has it where the saved one had it)."""
+        super().set_state(q, gripper_width)
+        self._path, self._events, self._next_event, self._swept = None, [], 0, 0.0
+        self._was_running = False
+        self.world.arm_state(self._q_hold, self._width_hold)
 
     # -- following -------------------------------------------------------------------------------
 
@@ -131,6 +156,7 @@ class WorldArm(SimulatedRobot):
             row, _ = self._events[self._next_event]
             self._next_event += 1
             self._sweep(row)
+        self.world.arm_state(q, self._width_after(action))
         self.world.gripper(action, self.robot.fk(q), time_s)
 
 
@@ -176,6 +202,17 @@ class WorldCamera(Camera):
         self.renderer.close()
 
 
+def _valve_closes_at(emulator: ArduinoEmulator, channel: int) -> Optional[float]:
+    """Clock time at which the firmware closes valve ``channel`` by itself (the end of its timed opening),
+    or None if it cannot be told. Called from the emulator's own thread, in its change callback, where
+    the core's state is the one just reported; the emulator has no public accessor for it."""
+    try:
+        now_ms = emulator._valve_ms()
+        return emulator._t0 + emulator._unwrap(int(emulator._core.deadline(channel)), now_ms) / 1000.0
+    except Exception:  # an emulator without these internals: the restore then closes it at the save
+        return None
+
+
 def _channels(lab) -> tuple[int, int]:
     valves = [d.valve for d in lab.dispensers.values()]
     relays = [r.channel for r in lab.relays.values()]
@@ -216,12 +253,13 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         if kind == "valve" and channel in valve_reagent:
             reagent = valve_reagent[channel]
             reservoir = reservoirs[reagent]
-            was_open = reservoir.is_open
-            reservoir.valve_changed(on, at)
-            if on and not was_open:
-                world.valve_opened(reagent, at)
-            elif not on and was_open:
-                world.delivered(reagent, reservoir.take_delivered(), at)
+            with world.lock:  # the reservoir and the world change together for a snapshot
+                was_open = reservoir.is_open
+                reservoir.valve_changed(on, at)
+                if on and not was_open:
+                    world.valve_opened(reagent, at, closes_at=_valve_closes_at(emulator, channel))
+                elif not on and was_open:
+                    world.delivered(reagent, reservoir.take_delivered(), at)
         elif kind == "relay" and channel in relay_name:
             world.relay_changed(relay_name[channel], on, at)
 
