@@ -275,6 +275,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                     raise PreflightFailed(refused, folder)
             if options.viz:
                 viz = _live_view(lab, err)
+                if viz is not None and hasattr(bench.robot, "on_gripper"):
+                    bench.robot.on_gripper(viz.gripper)
             progress = None if options.quiet else Progress(clock, out=out, err=err)
             schedule = _FaultSchedule(options.faults, bench, recorder)
 
@@ -282,10 +284,11 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                 if progress is not None:
                     progress(runner)
                 if viz is not None:
-                    viz.show(bench.robot.q(), clock.now())
+                    viz.show(bench.robot.q(), clock.now(), bench.robot.gripper_width())
 
             runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
-                            extra_deadline=schedule.next_deadline, before_tick=schedule.due)
+                            extra_deadline=schedule.next_deadline, before_tick=schedule.due,
+                            wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, out)
             outcome = _step(runner, root, out) if options.step else runner.run()
             if signals.abort:
@@ -321,12 +324,14 @@ def _live_view(lab, err):
         return None
     try:
         viz = LiveView(lab)
-        url = viz.start()
-        print(f"3D view: {url}", file=err)
-        return viz
+        url = viz.start()  # None: it could not start and has said why; the run goes on
     except Exception as exc:  # the run goes on without the view
         print(f"--viz: cannot start the 3D view ({type(exc).__name__}: {exc}); running without it", file=err)
         return None
+    if url is None:
+        return None
+    print(f"3D view: {url}", file=err, flush=True)
+    return viz
 
 
 def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: float) -> None:
@@ -355,7 +360,7 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
                       "this_session_clock_s": round(outcome.ended - outcome.started, 3),
                       "wall_s": round(wall + previous.get("durations", {}).get("wall_s", 0.0), 3)},
         "ticks": outcome.ticks,
-        "sessions": previous.get("sessions", 0) + 1,
+        "sessions": sum(e.get("event") in ("run_started", "run_resumed") for e in read_journal(folder)),
         "results": results,
     }
     path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

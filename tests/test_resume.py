@@ -1,0 +1,101 @@
+"""Kill a run at random points with SIGKILL, then resume it: nothing finished is done again, nothing is
+lost, an interrupted action is never redone silently (exit 3 until the operator says how)."""
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bt_lab.cli import main
+from bt_lab.run.journal import read_journal
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
+
+
+def kill_at(folder: Path, delay_s: float) -> None:
+    """Run magnetite at 3000x real time and SIGKILL it ``delay_s`` after its journal starts."""
+    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "3000",
+                                   "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.monotonic()
+        while not (folder / "journal.jsonl").exists() and time.monotonic() - t0 < 60:
+            time.sleep(0.02)
+        time.sleep(delay_s)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def resume(folder: Path, capsys) -> tuple[int, str]:
+    code = main(["resume", str(folder), "--quiet"])
+    err = capsys.readouterr().err
+    if code == 3:  # an action was cut by the kill: the operator decides; here, redo what never started
+        events = read_journal(folder)
+        finished = {e["action_id"] for e in events if e["event"] == "action_finished"}
+        cut = [e for e in events if e["event"] == "action_started" and e["action_id"] not in finished]
+        assert cut and all(e["action_id"] in err for e in cut), err
+        choice = "redo" if all(e["kind"] in ("motion", "relay", "image") for e in cut) else "done"
+        code = main(["resume", str(folder), "--quiet", "--interrupted", choice])
+        capsys.readouterr()
+    return code, err
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_killed_at_a_random_point_then_resumed(tmp_path, capsys, seed):
+    folder = tmp_path / "run"
+    delay = random.Random(seed).uniform(0.3, 2.0)
+    kill_at(folder, delay)
+    before = read_journal(folder)
+    if before and before[-1]["event"] == "safe_state":
+        pytest.skip(f"the run finished before the kill at {delay:.2f} s")
+    code, _ = resume(folder, capsys)
+    assert code == 0, f"resume after a kill at {delay:.2f} s failed"
+    events = read_journal(folder)
+    assert events[-1]["event"] == "safe_state"
+    # every action finished once at most (a redo follows an interrupted start, never a finished one)
+    finished = [e["action_id"] for e in events if e["event"] == "action_finished" and e.get("ok", True)]
+    assert len(finished) == len(set(finished))
+    # the titration file: one row per dose, volumes strictly rising in 4 mL steps, no gap
+    rows = (folder / "data" / "titration.csv").read_text().splitlines()[1:]
+    volumes = [float(r.split(",")[0]) for r in rows]
+    steps = [b - a for a, b in zip(volumes, volumes[1:])]
+    assert all(3.5 < s < 4.5 for s in steps), steps
+    assert float(rows[-1].split(",")[1]) >= 12
+    # what reached the flask is what the journal says was dispensed
+    state = json.loads((folder / "sim_state.json").read_text())
+    naoh_journal = sum(e["volume_ml"] for e in events if e["event"] == "action_finished"
+                       and e.get("kind") == "dispense" and e.get("reagent") == "NaOH" and e.get("ok", True))
+    flask = next(v for k, v in state["things"].items() if k == "flask")
+    assert flask["contents"]["NaOH"] == pytest.approx(naoh_journal, abs=4.5)  # a dose marked done is a guess
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "success" and summary["sessions"] == 2
+
+
+def test_resume_refuses_an_interrupted_dispense_and_names_it(tmp_path, capsys):
+    finished = tmp_path / "full"
+    assert main(["run", "trees/magnetite.yaml", "--out", str(finished), "--quiet"]) == 0
+    lines = (finished / "journal.jsonl").read_text().splitlines()
+    cut = next(i for i, line in enumerate(lines)
+               if '"action_started"' in line and '"dispense"' in line and "NaOH" in line)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + '\n{"time": 12')  # + a torn line
+    capsys.readouterr()
+    assert main(["resume", str(killed)]) == 3
+    err = capsys.readouterr().err
+    started = json.loads(lines[cut])
+    assert started["action_id"] in err and "4.0 mL NaOH" in err and "--interrupted done" in err
+    assert main(["resume", str(killed), "--interrupted", "sometimes"]) == 2
+
+
+def test_resume_of_a_folder_without_a_run(tmp_path, capsys):
+    assert main(["resume", str(tmp_path)]) == 2
+    assert "not a run folder" in capsys.readouterr().err
