@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.tree.control import deepest_reason
+
 __all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
 
 
@@ -38,14 +40,12 @@ def _deadline(node):
 
 
 def failure_reason(root) -> str:
-    """The reason of the deepest failed node that gave one, else the root's feedback."""
-    best = ""
-    for node in root.iterate():
-        if node.status == Status.FAILURE:
-            reason = getattr(node, "reason", None) or node.feedback_message
-            if reason:
-                best = f"{node.name}: {reason}"
-    return best or f"{root.name} failed"
+    """The reason of the deepest failed node that gave one, else that the root failed."""
+    reason = deepest_reason(root)
+    if reason and not reason.startswith(f"{root.name}:") and root.status == Status.FAILURE \
+            and reason == (getattr(root, "reason", None) or root.feedback_message):
+        reason = f"{root.name}: {reason}"
+    return reason or f"{root.name} failed"
 
 
 class Runner:

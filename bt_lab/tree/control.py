@@ -36,6 +36,17 @@ def deepest_reason(node) -> str:
     return best
 
 
+def _adopt_child(decorator):
+    """Tick a decorator's child and take its status (stopping the decorator when the child ended)."""
+    for node in decorator.decorated.tick():
+        yield node
+    status = decorator.decorated.status
+    if status != Status.RUNNING:
+        decorator.stop(status)
+    decorator.status = status
+    yield decorator
+
+
 class _Looping(py_trees.decorators.Decorator):
     """A decorator that counts rounds in ``ctx.rounds[path]`` and asks for an immediate tick between them."""
 
@@ -133,13 +144,7 @@ class ClockTimeout(py_trees.decorators.Decorator):
             self.stop(Status.FAILURE)  # stops the running child, which cancels its action
             yield self
             return
-        for node in self.decorated.tick():
-            yield node
-        status = self.decorated.status
-        if status != Status.RUNNING:
-            self.stop(status)
-        self.status = status
-        yield self
+        yield from _adopt_child(self)
 
     def update(self) -> Status:
         return self.decorated.status
@@ -261,13 +266,7 @@ class Guard(_WithCondition):
             self.stop(Status.FAILURE)
             yield self
             return
-        for node in self.decorated.tick():
-            yield node
-        status = self.decorated.status
-        if status != Status.RUNNING:
-            self.stop(status)
-        self.status = status
-        yield self
+        yield from _adopt_child(self)
 
     def update(self) -> Status:
         return self.decorated.status
