@@ -71,16 +71,26 @@ class WallClock(Clock):
 
 
 class ScaledClock(Clock):
-    """Simulated time running at ``speed`` times real time."""
+    """Simulated time running at ``speed`` times real time. With ``held=True`` it stands still at
+    ``start`` until ``release()`` (a run holds it while the bench opens and pre-flight plans, so that
+    setting up costs no lab time)."""
 
-    def __init__(self, speed: float, start: float = 0.0):
+    def __init__(self, speed: float, start: float = 0.0, held: bool = False):
         if not speed > 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self.speed = float(speed)
         self._origin = time.monotonic()
         self._start = float(start)
+        self._held = held
+
+    def release(self) -> None:
+        if self._held:
+            self._held = False
+            self._origin = time.monotonic()
 
     def now(self) -> float:
+        if self._held:
+            return self._start
         return self._start + (time.monotonic() - self._origin) * self.speed
 
     def sleep_until(self, t: float) -> None:

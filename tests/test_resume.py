@@ -19,12 +19,12 @@ CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(
 
 
 def kill_at(folder: Path, delay_s: float) -> None:
-    """Run magnetite at 3000x real time and SIGKILL it ``delay_s`` after its journal starts."""
+    """Run magnetite at 3000x real time and SIGKILL it ``delay_s`` after its first action started."""
     proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "3000",
                                    "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         t0 = time.monotonic()
-        while not (folder / "journal.jsonl").exists() and time.monotonic() - t0 < 60:
+        while time.monotonic() - t0 < 60 and not any(e["event"] == "action_started" for e in read_journal(folder)):
             time.sleep(0.02)
         time.sleep(delay_s)
         proc.send_signal(signal.SIGKILL)
@@ -51,7 +51,7 @@ def resume(folder: Path, capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_killed_at_a_random_point_then_resumed(tmp_path, capsys, seed):
     folder = tmp_path / "run"
-    delay = random.Random(seed).uniform(0.3, 2.0)
+    delay = random.Random(seed).uniform(0.0, 1.0)  # the protocol takes about 1.1 s of wall time here
     kill_at(folder, delay)
     before = read_journal(folder)
     if before and before[-1]["event"] == "safe_state":

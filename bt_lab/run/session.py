@@ -109,7 +109,7 @@ def make_clock(speed: float | None, realtime: bool, start: float = 0.0):
     if realtime:
         return WallClock(start=start)
     if speed is not None:
-        return ScaledClock(speed, start=start)
+        return ScaledClock(speed, start=start, held=True)  # released when the tree starts ticking
     return SimulatedClock(start=start)
 
 
@@ -290,6 +290,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                             extra_deadline=schedule.next_deadline, before_tick=schedule.due,
                             wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, out)
+            if hasattr(clock, "release"):
+                clock.release()
             outcome = _step(runner, root, out) if options.step else runner.run()
             if signals.abort:
                 outcome = RunOutcome("aborted", f"stopped by {signals.abort}", runner.ticks, outcome.started,
