@@ -14,12 +14,12 @@ objects:
   vial_b_pick:      {position: [0.38, -0.38, 0.04], yaw: 0 deg}
   vial_a_stand:     {position: [0.55, -0.22, 0.04], yaw: 0 deg}
   vial_b_stand:     {position: [0.60, -0.05, 0.10], yaw: 0 deg}
-  lid_a_pick:       {position: [0.32, -0.18, 0.02], yaw: 0 deg}
-  lid_b_pick:       {position: [0.32, -0.08, 0.02], yaw: 0 deg}
-  lid_a_regrasp:    {position: [0.44, -0.14, 0.02], yaw: 90 deg}
-  lid_b_regrasp:    {position: [0.44, -0.04, 0.02], yaw: 90 deg}
-  lid_a_on_vial:    {position: [0.55, -0.22, 0.10], yaw: 0 deg}
-  lid_b_on_vial:    {position: [0.60, -0.05, 0.16], yaw: 0 deg}
+  lid_a_pick:       {position: [0.32, -0.18, -0.012], yaw: 0 deg}
+  lid_b_pick:       {position: [0.32, -0.08, -0.012], yaw: 0 deg}
+  lid_a_regrasp:    {position: [0.44, -0.14, -0.012], yaw: 90 deg}
+  lid_b_regrasp:    {position: [0.44, -0.04, -0.012], yaw: 90 deg}
+  lid_a_on_vial:    {position: [0.55, -0.22, 0.069], yaw: 0 deg}
+  lid_b_on_vial:    {position: [0.60, -0.05, 0.129], yaw: 0 deg}
   stir_plate:       {position: [0.50, -0.05, 0.05], yaw: 0 deg}
   camera_view:      {position: [0.45, -0.12, 0.30], rpy: [180 deg, 0 deg, 0 deg]}
   kaucl4_dispenser: {position: [0.45, 0.30, 0.28], yaw: 0 deg}

@@ -18,12 +18,12 @@ objects:
   vial_b_pick:      {position: [0.38, -0.38, 0.04], yaw: 0 deg, note: vpick of vial B (rack)}
   vial_a_stand:     {position: [0.55, -0.22, 0.04], yaw: 0 deg, note: vplace of vial A}
   vial_b_stand:     {position: [0.60, -0.05, 0.10], yaw: 0 deg, note: "vplace of vial B, on the stir plate"}
-  lid_a_pick:       {position: [0.36, -0.18, 0.02], yaw: 0 deg, note: cpick of lid A}
-  lid_b_pick:       {position: [0.36, -0.08, 0.02], yaw: 0 deg, note: cpick of lid B}
-  lid_a_regrasp:    {position: [0.44, -0.14, 0.02], yaw: 45 deg, note: cplacei of lid A}
-  lid_b_regrasp:    {position: [0.44, -0.04, 0.02], yaw: 45 deg, note: cplacei of lid B}
-  lid_a_on_vial:    {position: [0.55, -0.22, 0.10], yaw: 0 deg, note: cplace of lid A}
-  lid_b_on_vial:    {position: [0.60, -0.05, 0.16], yaw: 0 deg, note: cplace of lid B}
+  lid_a_pick:       {position: [0.36, -0.18, -0.012], yaw: 0 deg, note: cpick of lid A}
+  lid_b_pick:       {position: [0.36, -0.08, -0.012], yaw: 0 deg, note: cpick of lid B}
+  lid_a_regrasp:    {position: [0.44, -0.14, -0.012], yaw: 45 deg, note: cplacei of lid A}
+  lid_b_regrasp:    {position: [0.44, -0.04, -0.012], yaw: 45 deg, note: cplacei of lid B}
+  lid_a_on_vial:    {position: [0.55, -0.22, 0.069], yaw: 0 deg, note: cplace of lid A}
+  lid_b_on_vial:    {position: [0.60, -0.05, 0.129], yaw: 0 deg, note: cplace of lid B}
   stir_plate:       {position: [0.50, -0.05, 0.05], yaw: 45 deg, note: the stir plate's knob}
   camera_view:      {position: [0.45, -0.12, 0.30], rpy: [180 deg, 0 deg, 0 deg], note: a neutral pose looking down at the stands}
   # dispenser spouts (the predispense skill goes under them)

@@ -101,8 +101,15 @@ def test_glassware_and_camera_geometry_are_those_of_the_demonstration_scene():
     scene = load_demo_scene(DEMO_SCENE)
     for kind in ("vial", "beaker", "lid"):
         v = scene.vessels[kind]
-        assert (VESSELS[kind].diameter_m, VESSELS[kind].height_m, VESSELS[kind].grasp_height_m) == \
-            pytest.approx((v["diameter"], v["height"], v["grasp_height"]))
+        assert (VESSELS[kind].diameter_m, VESSELS[kind].height_m) == pytest.approx((v["diameter"], v["height"]))
+        if kind != "lid":
+            assert VESSELS[kind].grasp_height_m == pytest.approx(v["grasp_height"])
+    # A lid is handled with the skills taught on a vial: its lab frame is that skill's (docs/lab-file.md),
+    # so its grasp point sits where a vial's does, which is the lid's rim.
+    lid, vial = scene.vessels["lid"], scene.vessels["vial"]
+    assert VESSELS["lid"].grasp_height_m == pytest.approx(vial["grasp_height"])
+    assert vial["grasp_height"] - VESSELS["lid"].grasp_height_m + 0.032 == pytest.approx(0.032)
+    assert lid["grasp_height"] < lid["height"]
     assert VESSELS["knob"].grasp_height_m == pytest.approx(-scene.vessels["knob"]["grasp_depth"])
     np.testing.assert_allclose(WRIST_CAMERA_MOUNT, scene.camera_mount, atol=1e-12)
     assert VIEW_DISTANCE_M == pytest.approx(scene.view_distance)

@@ -211,3 +211,18 @@ def test_gold_the_stirred_vial_changes_colour_earlier(gold):
         assert len(series) == 3
         assert series[2] > 20.0, (vial, series)
         assert series[0] <= series[1] + 1.0 and series[1] <= series[2] + 1.0, (vial, series)
+
+
+def test_gold_moves_the_lids_with_a_regrasp_and_leaves_them_on_their_vials(gold):
+    """The lids really travel (the simulated fingers hold them) and end covering their vials."""
+    import json
+
+    state = json.loads((gold.folder / "sim_state.json").read_text())
+    lab = __import__("bt_lab.config.lab", fromlist=["load_lab"]).load_lab(str(ROOT / "devices" / "sim_lab.yaml"))
+    for lid in ("lid_a", "lid_b"):
+        pose = state["things"][lid]["pose"]
+        on_vial = lab.objects[f"{lid}_on_vial"].position
+        assert abs(pose[0][3] - on_vial[0]) < 0.01 and abs(pose[1][3] - on_vial[1]) < 0.01
+        assert abs(pose[2][3] - on_vial[2]) < 0.01
+    grasps = [e for e in state["log"] if (e.get("event") if isinstance(e, dict) else None) == "grasped"]
+    assert len(grasps) >= 2 + 2 * 2 + 3 * 2 * 2  # vials, lid covers (2 picks each), 3 inspections x 2 lids x 2

@@ -114,7 +114,10 @@ class Vessel:
 VESSELS = {
     "vial": Vessel("vial", 0.028, 0.061, 0.040, 20.0),       # 20 mL scintillation vial
     "beaker": Vessel("beaker", 0.070, 0.095, 0.040, 250.0),  # 250 mL beaker
-    "lid": Vessel("lid", 0.030, 0.015, 0.008, 0.0),
+    # A lid is picked with the pick skill taught on a vial (as in the paper), so a lid's lab pose is the
+    # frame that skill expects: where a vial would stand to be grasped at the lid's rim, 32 mm below
+    # the lid's own base. Its grasp point is then a vial's (40 mm up).
+    "lid": Vessel("lid", 0.030, 0.015, 0.040, 0.0),
     "flask": Vessel("flask", 0.030, 0.0, 0.0, 500.0),        # 500 mL round-bottom flask, frame at the mouth
     "knob": Vessel("knob", 0.030, 0.0, -0.012, 0.0),         # grasped 12 mm into the knob
 }
