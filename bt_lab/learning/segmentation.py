@@ -30,6 +30,9 @@ from bt_lab.geometry import quaternion_from_matrix
 __all__ = ["filter_poses", "segment", "segment_property", "nearest_on_screw"]
 
 _GRID = np.linspace(0.0, 1.0, 17)
+#: Newton steps after the grid: the grid cell is 1/16 of the curve and the distance is quadratic in the
+#: error of t near the minimum, so one step leaves an error far below eps_p.
+NEWTON_STEPS = 1
 #: Below this rotation (rad) a candidate screw is treated as a pure translation.
 _TRANSLATION = 1e-9
 #: A candidate whose tool point travels less than this (m) is a turn in place: ``t_k`` is then the
@@ -44,28 +47,35 @@ def filter_poses(poses, delta_p: float = 0.005, delta_phi: float = 0.01) -> np.n
     n = len(poses)
     if n == 0:
         return np.zeros(0, dtype=int)
-    P = poses[:, :3, 3]
-    Q = quaternion_from_matrix(poses[:, :3, :3])
+    # The test is sequential (distance from the last pose kept), so loop, in plain floats: per-pose numpy
+    # calls would cost more than the arithmetic. For unit quaternions the chord^2 is 2 - 2 |q1 . q2|.
+    P = poses[:, :3, 3].tolist()
+    Q = quaternion_from_matrix(poses[:, :3, :3]).tolist()
+    dp2_min = delta_p * delta_p
+    dot_max = 1.0 - 0.5 * delta_phi * delta_phi
     kept = [0]
-    last_p, last_q = P[0], Q[0]
+    (x0, y0, z0), (w0, a0, b0, c0) = P[0], Q[0]
     for k in range(1, n):
-        dp = P[k] - last_p
-        dq = Q[k] - last_q
-        dq2 = Q[k] + last_q
-        chord2 = min(dq @ dq, dq2 @ dq2)
-        if dp @ dp >= delta_p * delta_p or chord2 >= delta_phi * delta_phi:
+        x, y, z = P[k]
+        w, a, b, c = Q[k]
+        dx, dy, dz = x - x0, y - y0, z - z0
+        if dx * dx + dy * dy + dz * dz >= dp2_min or abs(w * w0 + a * a0 + b * b0 + c * c0) <= dot_max:
             kept.append(k)
-            last_p, last_q = P[k], Q[k]
+            (x0, y0, z0), (w0, a0, b0, c0) = (x, y, z), (w, a, b, c)
     if kept[-1] != n - 1:
         kept.append(n - 1)
     return np.asarray(kept, dtype=int)
 
 
+def _cross3(a, b) -> list[float]:
+    """Cross product of two 3-vectors given as sequences of floats (np.cross costs ~40 us a call here)."""
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~40 us a call here; this costs ~2)."""
-    a0, a1, a2 = a.tolist()
-    b0, b1, b2 = b.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return np.array(_cross3(a.tolist(), b.tolist()))
 
 
 class _Screw:
@@ -87,15 +97,18 @@ class _Screw:
         om = w / self.theta
         self.omega = om
         # p(t) = q + t lin + sin(phi) W q + (1 - cos phi)(W^2 q + W lin / theta) + (phi - sin phi) W^2 lin / theta
-        Wq = _cross(om, self.q)
-        W2q = _cross(om, Wq)
-        Wl = _cross(om, self.lin) / self.theta
-        W2l = _cross(om, Wl)
-        self.a1, self.a2b1, self.b2 = Wq, W2q + Wl, W2l
-        self.basis = np.stack([self.lin, Wq, W2q + Wl, W2l])  # rows multiply (t, sin, 1 - cos, phi - sin)
+        # (built in plain floats: for a handful of 3-vectors numpy's per-call cost outweighs the arithmetic)
+        o, q, lin, th = om.tolist(), self.q.tolist(), self.lin.tolist(), self.theta
+        Wq = _cross3(o, q)
+        W2q = _cross3(o, Wq)
+        Wl = [x / th for x in _cross3(o, lin)]
+        W2l = _cross3(o, Wl)
+        a2b1 = [a + b for a, b in zip(W2q, Wl)]
+        self.basis = np.array([lin, Wq, a2b1, W2l])  # rows multiply (t, sin, 1 - cos, phi - sin)
+        self.a1, self.a2b1, self.b2 = self.basis[1], self.basis[2], self.basis[3]
         # the tool point moves at constant speed |lin + w x q| along a screw
-        v = self.lin + self.theta * Wq
-        self.speed = math.sqrt(v.dot(v))
+        v = [a + th * b for a, b in zip(lin, Wq)]
+        self.speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
     def positions(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
@@ -163,13 +176,13 @@ def nearest_on_screw(screw: _Screw, P: np.ndarray) -> np.ndarray:
     t = _GRID[np.argmin(d2, axis=1)]
     lo = np.maximum(t - _GRID[1], 0.0)
     hi = np.minimum(t + _GRID[1], 1.0)
-    for _ in range(2):
+    for _ in range(NEWTON_STEPS):
         p, d1, dd = screw.with_derivatives(t)
         r = p - P
         g = np.einsum("ij,ij->i", r, d1)
         h = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", r, dd)
-        ok = h > 1e-12
-        t = np.clip(t - np.where(ok, g / np.where(ok, h, 1.0), 0.0), lo, hi)
+        step = np.divide(g, h, out=np.zeros_like(g), where=h > 1e-12)
+        t = np.clip(t - step, lo, hi)
     return t
 
 
