@@ -14,6 +14,16 @@ from bt_lab import __version__
 __all__ = ["main"]
 
 
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be more than 0, got {text}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="bt-lab",
@@ -27,7 +37,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--lab", metavar="LAB", help="lab file (default: devices/sim_lab.yaml)")
     run.add_argument("--out", metavar="DIR", help="run folder (default: a new folder under runs/)")
     clock = run.add_mutually_exclusive_group()
-    clock.add_argument("--speed", metavar="FACTOR", type=float,
+    clock.add_argument("--speed", metavar="FACTOR", type=_positive,
                        help="run the simulated clock at FACTOR times real time instead of jumping")
     clock.add_argument("--realtime", action="store_true", help="use the wall clock (real hardware)")
     run.add_argument("--step", action="store_true", help="tick once per key press and show every node's status")
@@ -45,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     resume.add_argument("--interrupted", choices=("done", "redo"),
                         help="how to treat an action that started and did not finish (a dispense killed "
                              "halfway): count it as done, or do it again")
-    resume.add_argument("--speed", metavar="FACTOR", type=float, help="as for run")
+    resume.add_argument("--speed", metavar="FACTOR", type=_positive, help="as for run")
     resume.add_argument("--quiet", action="store_true")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
 
@@ -162,7 +172,6 @@ def _dispatch(args, ap, out, err) -> int:
         return 0 if outcome.status == "success" else 1
 
     if args.command == "plan":
-        from bt_lab.learning import SkillLibrary
         from bt_lab.robot import Panda
         from bt_lab.run.preflight import preflight
         from bt_lab.run.session import RunOptions, prepare
@@ -208,7 +217,7 @@ def _dispatch(args, ap, out, err) -> int:
             return skills_learn(args.folder)
         if args.skills_command == "list":
             return skills_list(args.library or default_skills_path())
-        ap.parse_args(["skills", "--help"])
+        print("bt-lab skills: say 'learn FOLDER' or 'list'", file=err)
         return 2
     ap.print_help(err)
     return 2

@@ -219,3 +219,23 @@ def test_tick_until_says_what_happened(run_context, sim_clock):
     root = tree(run_context, "  wait: 1 h\n")
     with pytest.raises(TickTimeout, match="still RUNNING"):
         tick_until(root, sim_clock, max_time_s=60)
+
+
+def test_a_pause_defers_new_actions_and_lets_running_ones_finish(run_context, sim_clock):
+    from bt_lab.run.runner import Runner
+
+    root = tree(run_context, "  sequence:\n    - dispense: {reagent: NaOH, volume: 4 mL}\n"
+                             "    - dispense: {reagent: FeSO4, volume: 4 mL}\n")
+    runner = Runner(root, sim_clock)
+    runner.tick()  # the NaOH dose is under way
+    run_context.pausing = True
+    for _ in range(20):
+        runner.wait()
+        runner.tick()
+    naoh, feso4 = run_context.bench.dispensers["NaOH"], run_context.bench.dispensers["FeSO4"]
+    assert naoh.called("start") and not naoh.busy  # the running dose finished
+    assert not feso4.called("start")  # the next one waits for the pause to end
+    assert runner.next_deadline() is None  # a deferred leaf has nothing on the clock
+    run_context.pausing = False
+    assert tick_until(root, sim_clock) == Status.SUCCESS
+    assert feso4.called("start") == [("start", 4.0)]

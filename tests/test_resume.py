@@ -18,14 +18,16 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
 
 
-def kill_at(folder: Path, delay_s: float) -> None:
-    """Run magnetite at 3000x real time and SIGKILL it ``delay_s`` after its first action started."""
-    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "3000",
+def kill_at(folder: Path, actions: int, delay_s: float) -> None:
+    """Run magnetite at 1000x real time and SIGKILL it ``delay_s`` after its ``actions``-th action
+    started (the protocol has about 65 actions: motions, relay switches, dispenses)."""
+    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "1000",
                                    "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 60 and not any(e["event"] == "action_started" for e in read_journal(folder)):
-            time.sleep(0.02)
+        while time.monotonic() - t0 < 60 and sum(
+                e["event"] == "action_started" for e in read_journal(folder)) < actions:
+            time.sleep(0.005)
         time.sleep(delay_s)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
@@ -51,13 +53,13 @@ def resume(folder: Path, capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_killed_at_a_random_point_then_resumed(tmp_path, capsys, seed):
     folder = tmp_path / "run"
-    delay = random.Random(seed).uniform(0.0, 1.0)  # the protocol takes about 1.1 s of wall time here
-    kill_at(folder, delay)
+    rng = random.Random(seed)
+    actions, delay = rng.randint(1, 60), rng.uniform(0.0, 0.05)
+    kill_at(folder, actions, delay)
     before = read_journal(folder)
-    if before and before[-1]["event"] == "safe_state":
-        pytest.skip(f"the run finished before the kill at {delay:.2f} s")
+    assert before[-1]["event"] != "safe_state", "the run ended before the kill"
     code, _ = resume(folder, capsys)
-    assert code == 0, f"resume after a kill at {delay:.2f} s failed"
+    assert code == 0, f"resume after a kill {delay:.3f} s after action {actions} failed"
     events = read_journal(folder)
     assert events[-1]["event"] == "safe_state"
     # every action finished once at most (a redo follows an interrupted start, never a finished one)
@@ -99,3 +101,53 @@ def test_resume_refuses_an_interrupted_dispense_and_names_it(tmp_path, capsys):
 def test_resume_of_a_folder_without_a_run(tmp_path, capsys):
     assert main(["resume", str(tmp_path)]) == 2
     assert "not a run folder" in capsys.readouterr().err
+
+
+def test_a_dispense_cut_short_by_an_abort_is_not_redone_silently(tmp_path, capsys):
+    """SIGTERM during the 100 mL FeSO4 dose: the valve closes, the cut volume is journaled, and resume
+    stops (exit 3) until the operator decides; 'done' then counts the dose once."""
+    folder = tmp_path / "run"
+    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "100",
+                                   "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60 and not any(
+                e["event"] == "action_started" and e.get("kind") == "dispense" for e in read_journal(folder)):
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    events = read_journal(folder)
+    cut = [e for e in events if e["event"] == "dispense_cancelled"]
+    assert cut and cut[0]["volume_ml"] < 100
+    assert any(e["event"] == "action_finished" and not e["ok"] and e.get("reason") == "interrupted" for e in events)
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet"]) == 3
+    assert "100.0 mL FeSO4" in capsys.readouterr().err
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done"]) == 0
+    events = read_journal(folder)
+    feso4 = [e for e in events if e["event"] == "action_finished" and e.get("reagent") == "FeSO4" and e["ok"]]
+    assert feso4 == []  # not dispensed again
+    assert [e["action_id"] for e in events if e["event"] == "interrupted_marked_done"] == [cut[0]["action_id"]]
+
+
+def test_an_interrupted_relay_marked_done_is_switched_back_on(tmp_path, capsys):
+    full = tmp_path / "full"
+    assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
+    lines = (full / "journal.jsonl").read_text().splitlines()
+    cut = next(i for i, line in enumerate(lines)
+               if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + '\n{"time": 9, "ev')  # torn tail
+    (killed / "sim_state.json").write_text((full / "sim_state.json").read_text())
+    capsys.readouterr()
+    assert main(["resume", str(killed), "--quiet", "--interrupted", "done"]) == 0
+    events = read_journal(killed)
+    decision = [e for e in events if e["event"] == "interrupted_marked_done"]
+    assert len(decision) == 1 and decision[0]["relay"] == "heater"  # kept although the journal was torn
+    assert {"relay": "heater", "on": True}.items() <= next(
+        e for e in events if e["event"] == "restored" and e.get("relay") == "heater").items()
+    assert events[-1]["event"] == "safe_state"

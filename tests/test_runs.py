@@ -3,7 +3,6 @@ data files, pre-flight refusal, fault injection, Ctrl-C and SIGTERM."""
 
 import csv
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -151,7 +150,8 @@ def test_titration_file_matches_the_journal(tmp_path):
 
 def start(tmp_path, *extra):
     out = tmp_path / "run"
-    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(out), "--speed", "600",
+    # 100x real time: the protocol takes ~30 s of wall time, far longer than the test needs
+    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(out), "--speed", "100",
                                    *extra], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             stdin=subprocess.DEVNULL, text=True)
     return proc, out

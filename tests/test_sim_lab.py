@@ -108,8 +108,7 @@ def test_glassware_and_camera_geometry_are_those_of_the_demonstration_scene():
     # so its grasp point sits where a vial's does, which is the lid's rim.
     lid, vial = scene.vessels["lid"], scene.vessels["vial"]
     assert VESSELS["lid"].grasp_height_m == pytest.approx(vial["grasp_height"])
-    assert vial["grasp_height"] - VESSELS["lid"].grasp_height_m + 0.032 == pytest.approx(0.032)
-    assert lid["grasp_height"] < lid["height"]
+    assert lid["grasp_height"] < lid["height"]  # the lid's own rim is lower than a vial's grasp
     assert VESSELS["knob"].grasp_height_m == pytest.approx(-scene.vessels["knob"]["grasp_depth"])
     np.testing.assert_allclose(WRIST_CAMERA_MOUNT, scene.camera_mount, atol=1e-12)
     assert VIEW_DISTANCE_M == pytest.approx(scene.view_distance)

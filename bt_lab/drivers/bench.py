@@ -73,8 +73,9 @@ class Bench:
             attempt(f"dispenser {reagent} stopped", dispenser.cancel)
         if self.arduino is not None:
             attempt("valves closed and relays off (all_off)", self.arduino.all_off)
-        for relay in self.relays.values():
-            relay.state = False
+            off = "FAILED" not in done[-1]
+            for relay in self.relays.values():
+                relay.state = False if off else None  # None: not known, the board did not confirm
         if self.robot is not None:
             attempt("arm stopped", self.robot.stop)
         return done
@@ -82,9 +83,11 @@ class Bench:
     def on_close(self, fn: Callable[[], None]) -> None:
         self._closers.append(fn)
 
-    def close(self) -> None:
-        """Make safe, then release every device (in reverse order of opening)."""
-        self.make_safe()
+    def close(self, make_safe: bool = True) -> None:
+        """Make safe (unless the caller just did), then release every device (in reverse order of
+        opening)."""
+        if make_safe:
+            self.make_safe()
         for fn in reversed(self._closers):
             try:
                 fn()

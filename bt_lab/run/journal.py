@@ -14,6 +14,7 @@ import csv
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +52,6 @@ class JournalRecorder(Recorder):
         self.titrant = titrant
         self._titration_rows: list[tuple[float, float]] = []
         self._last_reagent: str | None = None
-        self._finished: set[str] = set()
         if resume:
             self._rebuild_from_journal()
         self._journal = open(self.folder / "journal.jsonl", "a", encoding="utf-8")
@@ -64,7 +64,9 @@ class JournalRecorder(Recorder):
         from it, so that they have neither the duplicate nor the missing row a kill can leave."""
         path = self.folder / "journal.jsonl"
         events = read_journal(self.folder)
-        path.write_text("".join(json.dumps(e) + "\n" for e in events), encoding="utf-8")
+        raw = path.read_text(encoding="utf-8") if path.exists() else ""
+        if raw and (not raw.endswith("\n") or len(raw.splitlines()) != len(events)):
+            write_clean_journal(self.folder, events)  # drop the torn line a kill left
         titration, colour = [], []
         for e in events:
             if e.get("event") == "measurement" and e.get("kind") == "ph" and "total_dispensed_ml" in e:
@@ -72,7 +74,6 @@ class JournalRecorder(Recorder):
                                   e.get("time_s", e["time"]), e.get("temperature_C", "")])
                 self._titration_rows.append((float(e["total_dispensed_ml"]), float(e["value"])))
             elif e.get("event") == "action_finished" and e.get("ok", True):
-                self._finished.add(e["action_id"])
                 if e.get("kind") == "dispense":
                     self._last_reagent = e.get("reagent")
                 if e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
@@ -106,8 +107,6 @@ class JournalRecorder(Recorder):
 
     def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
         super().action_finished(action_id, kind, ok=ok, **fields)
-        if ok:
-            self._finished.add(action_id)
         if kind == "dispense" and ok:
             self._last_reagent = fields.get("reagent")
 
@@ -152,7 +151,8 @@ class JournalRecorder(Recorder):
         import cv2
 
         stamp = f"{self.clock.now():09.1f}".replace(".", "_")
-        rel = Path("images") / f"{name}_{stamp}s.png"
+        where = re.sub(r"[^A-Za-z0-9]+", "-", str(fields.get("action_id", ""))).strip("-")
+        rel = Path("images") / f"{name}_{where}_{stamp}s.png"  # the action id keeps two captures apart
         cv2.imwrite(str(self.folder / rel), image)
         if fields.get("vial") is not None and "L" in fields:
             fh, writer = self._colour
@@ -161,15 +161,25 @@ class JournalRecorder(Recorder):
             fh.flush()
         return str(rel)
 
-    def finished(self, action_id: str) -> bool:
-        return action_id in self._finished
-
     def close(self) -> None:
         for fh in (self._journal, self._titration[0], self._colour[0]):
             try:
                 fh.close()
             except Exception:
                 pass
+
+
+def write_clean_journal(folder, events: list[dict]) -> None:
+    """Replace a journal by ``events`` (complete lines only) atomically: a temp file, fsync, rename.
+    A kill during it leaves the old journal or the new one, never an empty one."""
+    path = Path(folder) / "journal.jsonl"
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        for e in events:
+            fh.write(json.dumps(e, default=str) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
 
 
 def read_journal(folder) -> list[dict]:

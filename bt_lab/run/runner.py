@@ -35,6 +35,9 @@ def running_leaves(root) -> list:
 
 
 def _deadline(node):
+    # a leaf that has not started its work (deferred by a pause, or done before a resume) has none
+    if getattr(node, "_deferred", False) or getattr(node, "_replayed", False):
+        return None
     fn = getattr(node, "next_deadline", None)
     return fn() if callable(fn) else None
 
@@ -91,7 +94,14 @@ class Runner:
             self.progress(self)
         return self.root.status
 
+    def waiting_on_wall(self) -> bool:
+        return any(node.status == Status.RUNNING and getattr(node, "waiting_on_wall", lambda: False)()
+                   for node in self.root.iterate())
+
     def wait(self) -> None:
+        if self.waiting_on_wall():  # a worker thread (a camera frame) takes real time: the clock stands
+            time.sleep(0.002)
+            return
         now = self.clock.now()
         deadline = self.next_deadline()
         if deadline is None:
@@ -141,7 +151,7 @@ class Progress:
         now = self.clock.now()
         leaves = running_leaves(runner.root)
         for leaf in leaves:
-            if id(leaf) not in self._seen or leaf.status == Status.RUNNING and getattr(leaf, "_fresh", False):
+            if id(leaf) not in self._seen:
                 self._seen.add(id(leaf))
                 print(f"[{self.hms(now)}] {leaf.name}", file=self.out, flush=True)
         self._seen = {id(leaf) for leaf in leaves}

@@ -37,14 +37,14 @@ from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
-from .journal import JournalRecorder, read_journal
+from .journal import JournalRecorder, read_journal, write_clean_journal
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
 
 __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
            "Interrupted", "PreflightFailed"]
 
-FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop")
+from bt_lab.sim.lab import FAULTS  # noqa: E402  (the faults a simulated bench can inject)
 
 
 @dataclass
@@ -102,6 +102,8 @@ def parse_fault(text: str) -> tuple[str, float]:
         seconds = parse_quantity(when.strip(), "duration")
     except QuantityError as exc:
         raise ValueError(f"--fault {text!r}: {exc}") from None
+    if seconds < 0:
+        raise ValueError(f"--fault {text!r}: the time is on the run's clock, which starts at 0")
     return name, seconds
 
 
@@ -230,7 +232,10 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
             raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
                                        "this folder already holds a run: continue it with 'bt-lab resume "
                                        f"{folder}', or give --out another folder")])
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError([Problem(str(folder), 1, 1, f"cannot make the run folder: {exc.strerror or exc}")]) from None
     recorder = JournalRecorder(folder, clock, resume=replay is not None)
     if replay is None:
         recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
@@ -312,7 +317,7 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
             recorder.event("run_finished", status=outcome.status, reason=outcome.reason)
             recorder.event("safe_state", made_safe=made_safe)
             if bench is not None:
-                bench.close()
+                bench.close(make_safe=False)  # made safe just above
             _write_summary(folder, protocol, outcome, wall_start)
             recorder.close()
     return outcome, folder
@@ -412,9 +417,11 @@ class _PauseControl:
 
 def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) -> None:
     """Put the context and the devices back as the journal left them."""
+    marked_done = {e["action_id"] for e in replay.events
+                   if e.get("event") == "interrupted_marked_done" or e.get("marked_done")}
     for e in replay.events:
         kind = e.get("event")
-        if kind == "action_finished" and e.get("ok", True):
+        if kind in ("action_finished", "interrupted_marked_done") and e.get("ok", True):
             if e.get("kind") == "dispense":
                 reagent = e.get("reagent")
                 ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
@@ -426,16 +433,21 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
             elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
                 ctx.colours.setdefault(e["vial"], []).append((e["time"], (e["L"], e["a"], e["b"])))
             ctx.last_change = max(ctx.last_change, float(e["time"]))
-        elif kind == "dispense_cancelled":
+        elif kind == "dispense_cancelled" and e.get("action_id") not in marked_done:
+            # (a cut dose the operator called done counts once, as the dose it was meant to be)
             reagent = e.get("reagent")
             ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
+            dispenser = bench.dispensers.get(reagent)
+            if dispenser is not None:  # what a cut dose delivered left the reservoir too
+                dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
         elif kind == "measurement" and e.get("probe"):
             ctx.readings[e["probe"]] = (float(e.get("time_s", e["time"])), float(e["value"]))
     # Relays as the protocol last set them (the firmware's watchdog switched everything off when the
     # host died): a heater that was on is switched on again, and the journal says so.
     relays = {}
     for e in replay.events:
-        if e.get("event") == "action_finished" and e.get("kind") == "relay" and e.get("ok", True):
+        if e.get("event") in ("action_finished", "interrupted_marked_done") and e.get("kind") == "relay" \
+                and e.get("ok", True):
             relays[e["relay"]] = bool(e["on"])
     for name, on in relays.items():
         if on and name in bench.relays:
@@ -449,7 +461,8 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
 def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
                faults=()) -> tuple[RunOutcome, Path]:
     """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
-    finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again."""
+    finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again. A run that
+    ended (success or failure) is not resumed; an aborted one is."""
     folder = Path(folder)
     events = read_journal(folder)
     if not events:
@@ -457,6 +470,13 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
     replay = Replay.from_events(events)
     if not replay.run_started:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "the journal has no run_started event")])
+    ended = [e for e in events if e.get("event") == "run_finished"]
+    last_start = max(i for i, e in enumerate(events) if e.get("event") in ("run_started", "run_resumed"))
+    if ended and events.index(ended[-1]) > last_start and ended[-1].get("status") in ("success", "failed"):
+        raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
+                                   f"this run ended ({ended[-1]['status']}"
+                                   f"{': ' + ended[-1]['reason'] if ended[-1].get('reason') else ''}); "
+                                   "there is nothing to resume: start a new run")])
     pending = replay.interrupted
     if pending and interrupted is None:
         raise Interrupted(pending)
@@ -466,18 +486,20 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
                          realtime=bool(started.get("realtime")), skills=started.get("skills"), quiet=quiet,
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
-        recorder_note = []
+        decisions = []
         for a in pending:
             if interrupted == "done":
-                replay.finished[a["action_id"]] = dict(a, ok=True, event="interrupted_marked_done")
-                if a.get("kind") == "dispense":
-                    replay.events.append(dict(a, event="action_finished", ok=True))
-            recorder_note.append(a)
-        # the decision goes into the journal before anything else happens
-        with open(folder / "journal.jsonl", "a", encoding="utf-8") as fh:
-            for a in recorder_note:
-                fh.write(json.dumps({"time": replay.last_time, "event": f"interrupted_{'marked_done' if interrupted == 'done' else 'redo'}",
-                                     "action_id": a["action_id"], "kind": a.get("kind")}) + "\n")
+                # as if it had finished: its effects (a relay's state, a dose's volume) are restored with it
+                done = dict(a, event="action_finished", ok=True, marked_done=True)
+                replay.finished[a["action_id"]] = done
+                replay.events.append(done)
+                decisions.append(dict(done, event="interrupted_marked_done", time=replay.last_time))
+            else:
+                replay.finished.pop(a["action_id"], None)
+                decisions.append({"time": replay.last_time, "event": "interrupted_redo",
+                                  "action_id": a["action_id"], "kind": a.get("kind")})
+        # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
+        write_clean_journal(folder, events + decisions)
     return run_protocol(options, out=out, err=err, replay=replay, folder=folder)
 
 

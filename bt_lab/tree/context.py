@@ -42,10 +42,6 @@ class Recorder:
         self.event("image", name=name, **fields)
         return None
 
-    def finished(self, action_id: str) -> bool:
-        """Whether an action with this id already finished (a resumed run skips it)."""
-        return False
-
 
 @dataclass
 class RunContext:

@@ -123,6 +123,10 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     def next_deadline(self) -> float | None:
         return None
 
+    def waiting_on_wall(self) -> bool:
+        """Whether the leaf waits on work that takes real time (a worker thread), not on the clock."""
+        return False
+
     # -- helpers ------------------------------------------------------------------------------------------
     @property
     def action_id(self) -> str:
@@ -142,6 +146,10 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         self.reason = reason
         self.feedback_message = reason
         if self._action_open:
+            try:  # an action that fails halfway leaves its device safe (a valve closed, the arm stopped)
+                self.cancel()
+            except Exception as exc:
+                self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
             self.finish_action(ok=False, reason=reason)
         self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
         return Status.FAILURE
@@ -274,25 +282,57 @@ class RelayLeaf(BenchLeaf):
 
 class CaptureLeaf(BenchLeaf):
     """Takes an image and stores it; with ``vial``, measures the liquid's colour at the vial's click point
-    (CIELAB) and its delta E against the vial's first image."""
+    (CIELAB) and its delta E against the vial's first image.
+
+    A camera frame can take a while (a RealSense waits for its next frame) and the colour segmentation
+    ~0.1 s, so both run on a worker thread started in ``initialise``; ``update`` polls it."""
 
     kind = "image"
 
     def start(self) -> None:
-        from bt_lab.drivers.colour import delta_e, vial_colour
+        import threading
 
-        name = self.spec.params["name"]
-        vial = self.spec.params.get("vial")
-        self.start_action(name=name, vial=vial)
-        image = self.bench.camera.capture()
-        fields: dict[str, Any] = {"vial": vial}
-        if vial is not None:
-            lab = tuple(float(x) for x in vial_colour(image, self.bench.vials[vial]))
-            series = self.ctx.colours.setdefault(vial, [])
+        self.name = self.spec.params["name"]
+        self.vial = self.spec.params.get("vial")
+        self.start_action(name=self.name, vial=self.vial)
+        self._result: dict[str, Any] = {}
+        camera, click = self.bench.camera, self.bench.vials.get(self.vial)
+
+        def work():
+            try:
+                image = camera.capture()
+                self._result["image"] = image
+                if self.vial is not None:
+                    from bt_lab.drivers.colour import vial_colour
+
+                    self._result["lab"] = tuple(float(x) for x in vial_colour(image, click))
+            except Exception as exc:  # handed to update(), which fails the leaf with it
+                self._result["error"] = exc
+
+        self._worker = threading.Thread(target=work, name=f"capture {self.name}", daemon=True)
+        self._worker.start()
+
+    def poll(self) -> Status:
+        if self._worker.is_alive():
+            return Status.RUNNING
+        if "error" in self._result:
+            raise self._result["error"]
+        from bt_lab.drivers.colour import delta_e
+
+        fields: dict[str, Any] = {"vial": self.vial}
+        if self.vial is not None:
+            lab = self._result["lab"]
+            series = self.ctx.colours.setdefault(self.vial, [])
             series.append((self.ctx.now(), lab))
             fields.update(L=lab[0], a=lab[1], b=lab[2], delta_e=float(delta_e(series[0][1], lab)))
-        where = self.ctx.recorder.image(name, image, action_id=self.action_id, **fields)
-        self.finish_action(name=name, file=where, **fields)
+        where = self.ctx.recorder.image(self.name, self._result["image"], action_id=self.action_id, **fields)
+        self.finish_action(name=self.name, file=where, **fields)
+        return Status.SUCCESS
+
+    def waiting_on_wall(self) -> bool:
+        """True while the worker runs: the runner then waits in real time and leaves the clock alone."""
+        worker = getattr(self, "_worker", None)
+        return bool(worker is not None and worker.is_alive())
 
 
 class WaitLeaf(BenchLeaf):

@@ -58,8 +58,14 @@ class Replay:
 
     @property
     def interrupted(self) -> list[dict]:
-        """Actions that started and never finished (a dispense killed halfway, say)."""
-        return [e for a, e in self.started.items() if a not in self.finished]
+        """Actions that started and never finished: killed halfway (no finish at all), or stopped halfway
+        by an abort (finished with ``reason: interrupted``, a dispense cut short, say)."""
+        out = []
+        for a, e in self.started.items():
+            done = self.finished.get(a)
+            if done is None or (not done.get("ok", True) and done.get("reason") == "interrupted"):
+                out.append(e)
+        return out
 
     def finished_ok(self, action_id: str) -> bool:
         e = self.finished.get(action_id)
