@@ -496,8 +496,11 @@ def test_main_schema_prints_json():
 
 def test_protocols_doc_has_every_node_type_and_its_examples_load(lab):
     text = open(os.path.join(ROOT, "docs", "protocols.md"), encoding="utf-8").read()
-    for name in registry.REGISTRY:
+    for name, node in registry.REGISTRY.items():
         assert f"#### `{name}`" in text
+        section = text.split(f"#### `{name}`", 1)[1].split("#### ", 1)[0]
+        for param in node.params:  # the reference is written from the registry: keep them in step
+            assert f"| `{param.name}` |" in section, (name, param.name)
     blocks = re.findall(r"```yaml\n(.*?)```", text, re.S)
     full = [b for b in blocks if b.lstrip().startswith(("subtrees:", "protocol:"))]
     assert full
