@@ -5,30 +5,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 import serial
 
 from bt_lab.drivers.arduino import Arduino, frame_request, parse_reply
+from bt_lab.clock import SimulatedClock
 from bt_lab.sim.arduino import ArduinoEmulator
-
-
-class SimClock:
-    """A settable clock, as the simulated lab has."""
-
-    def __init__(self, t: float = 0.0):
-        self.t = t
-        self._lock = threading.Lock()
-
-    def now(self) -> float:
-        with self._lock:
-            return self.t
-
-    def advance(self, dt: float) -> None:
-        with self._lock:
-            self.t += dt
 
 
 @pytest.fixture(params=["compiled", "python"])
@@ -43,7 +27,7 @@ def core(request):
 
 @pytest.fixture
 def board(core):
-    clock = SimClock(100.0)
+    clock = SimulatedClock(100.0)
     emulator = ArduinoEmulator(clock=clock, watchdog_s=0.3, n_valves=4, n_relays=2, core=core)
     events = []
     emulator.on_change(lambda *e: events.append(e))
@@ -111,7 +95,7 @@ def test_watchdog_measures_wall_time(board):
 
 
 def test_stop_is_a_power_off(core):
-    clock = SimClock()
+    clock = SimulatedClock()
     emulator = ArduinoEmulator(clock=clock, core=core)
     events = []
     emulator.on_change(lambda *e: events.append(e))

@@ -14,7 +14,6 @@ dose must be within (|eps| + 0.5 %) of 4 mL.  An uncompensated constant-flow dri
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 import pytest
@@ -34,22 +33,9 @@ from bt_lab.drivers.dispenser import (
 )
 from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.reservoir import GravityReservoir, drain_volume_ml
+from bt_lab.clock import SimulatedClock
 
 CAL = Calibration(flow_ml_per_s=0.80, at_volume_ml=400.0)
-
-
-class SimClock:
-    def __init__(self, t: float = 0.0):
-        self.t = t
-        self._lock = threading.Lock()
-
-    def now(self) -> float:
-        with self._lock:
-            return self.t
-
-    def advance_to(self, t: float) -> None:
-        with self._lock:
-            self.t = max(self.t, t)
 
 
 class Bench:
@@ -57,7 +43,7 @@ class Bench:
 
     def __init__(self, *, flow_error=0.0, fill_ml=400.0, head_ml=0.0, watchdog_s=2.0, heartbeat=True,
                  valve_cap_ms=10000):
-        self.clock = SimClock(1000.0)
+        self.clock = SimulatedClock(1000.0)
         self.emulator = ArduinoEmulator(clock=self.clock, watchdog_s=watchdog_s, valve_cap_ms=valve_cap_ms)
         self.reservoir = GravityReservoir.from_calibration(
             CAL.flow_ml_per_s, CAL.at_volume_ml, fill_ml, flow_error=flow_error, head_ml=head_ml,
