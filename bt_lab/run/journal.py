@@ -77,7 +77,7 @@ class JournalRecorder(Recorder):
                 if e.get("kind") == "dispense":
                     self._last_reagent = e.get("reagent")
                 if e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
-                    colour.append([e["time"], e["vial"], e["L"], e["a"], e["b"], e["delta_e"]])
+                    colour.append([e.get("time_s", e["time"]), e["vial"], e["L"], e["a"], e["b"], e["delta_e"]])
         for name, columns, rows in (("titration.csv", TITRATION_COLUMNS, titration),
                                     ("colour.csv", COLOUR_COLUMNS, colour)):
             with open(self.folder / "data" / name, "w", newline="", encoding="utf-8") as fh:
@@ -150,13 +150,14 @@ class JournalRecorder(Recorder):
     def image(self, name: str, image, **fields: Any) -> str | None:
         import cv2
 
-        stamp = f"{self.clock.now():09.1f}".replace(".", "_")
+        taken = float(fields.get("time_s", self.clock.now()))
+        stamp = f"{taken:09.1f}".replace(".", "_")
         where = re.sub(r"[^A-Za-z0-9]+", "-", str(fields.get("action_id", ""))).strip("-")
         rel = Path("images") / f"{name}_{where}_{stamp}s.png"  # the action id keeps two captures apart
         cv2.imwrite(str(self.folder / rel), image)
         if fields.get("vial") is not None and "L" in fields:
             fh, writer = self._colour
-            writer.writerow([round(float(self.clock.now()), 3), fields["vial"], round(fields["L"], 4),
+            writer.writerow([round(taken, 3), fields["vial"], round(fields["L"], 4),
                              round(fields["a"], 4), round(fields["b"], 4), round(fields["delta_e"], 4)])
             fh.flush()
         return str(rel)

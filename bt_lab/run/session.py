@@ -431,7 +431,7 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
                 elif dispenser is not None:  # marked done by the operator: the dose left the reservoir
                     dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
             elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
-                ctx.colours.setdefault(e["vial"], []).append((e["time"], (e["L"], e["a"], e["b"])))
+                ctx.colours.setdefault(e["vial"], []).append((e.get("time_s", e["time"]), (e["L"], e["a"], e["b"])))
             ctx.last_change = max(ctx.last_change, float(e["time"]))
         elif kind == "dispense_cancelled" and e.get("action_id") not in marked_done:
             # (a cut dose the operator called done counts once, as the dose it was meant to be)

@@ -294,6 +294,7 @@ class CaptureLeaf(BenchLeaf):
 
         self.name = self.spec.params["name"]
         self.vial = self.spec.params.get("vial")
+        self.taken_at = self.ctx.now()  # the frame's time, whenever the worker is done with it
         self.start_action(name=self.name, vial=self.vial)
         self._result: dict[str, Any] = {}
         camera, click = self.bench.camera, self.bench.vials.get(self.vial)
@@ -319,11 +320,11 @@ class CaptureLeaf(BenchLeaf):
             raise self._result["error"]
         from bt_lab.drivers.colour import delta_e
 
-        fields: dict[str, Any] = {"vial": self.vial}
+        fields: dict[str, Any] = {"vial": self.vial, "time_s": self.taken_at}
         if self.vial is not None:
             lab = self._result["lab"]
             series = self.ctx.colours.setdefault(self.vial, [])
-            series.append((self.ctx.now(), lab))
+            series.append((self.taken_at, lab))
             fields.update(L=lab[0], a=lab[1], b=lab[2], delta_e=float(delta_e(series[0][1], lab)))
         where = self.ctx.recorder.image(self.name, self._result["image"], action_id=self.action_id, **fields)
         self.finish_action(name=self.name, file=where, **fields)
@@ -333,6 +334,9 @@ class CaptureLeaf(BenchLeaf):
         """True while the worker runs: the runner then waits in real time and leaves the clock alone."""
         worker = getattr(self, "_worker", None)
         return bool(worker is not None and worker.is_alive())
+
+    def next_deadline(self) -> float | None:
+        return self.ctx.now()  # the worker's result is wanted at once: no time passes for it
 
 
 class WaitLeaf(BenchLeaf):
