@@ -123,6 +123,7 @@ def test_planner_reaches_goals_and_stays_on_the_screw(panda):
         assert dev_c < 0.01, dev_c
         assert plan.iterations >= len(plan.joint_path)
         assert all(panda.within_limits(q) for q in plan.joint_path)
+        assert np.abs(np.diff(plan.joint_path, axis=0)).max() <= 0.15 + 1e-9  # max_joint_step per row
 
 
 def test_pour_like_rotation_about_an_offset_axis_follows_the_arc(panda):

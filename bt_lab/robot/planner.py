@@ -92,12 +92,14 @@ def plan_screw_motion(
     damping: float = 0.05,
     singular_manipulability: float = 5e-3,
     limit_margin: float = 1e-6,
+    max_joint_step: float = 0.15,
 ) -> Plan:
     """Plan a joint path from ``q_start`` whose tool pose follows the constant-screw curve to ``G_goal``.
 
     ``step_m`` / ``step_rad`` bound how far the tool moves along the curve per step (translation of the tool
     point, rotation angle); ``path_tol_*`` bound the deviation of every path point from the curve;
-    ``goal_tol_*`` bound the final error. ``damping`` is the largest damping factor lambda of damped least
+    ``goal_tol_*`` bound the final error; ``max_joint_step`` (rad) bounds how far any joint moves between
+    two rows. ``damping`` is the largest damping factor lambda of damped least
     squares, reached as the manipulability ``sqrt(det(J J^T))`` falls to 0 from ``singular_manipulability``.
     The returned path never leaves ``[q_min, q_max]``.
     """
@@ -171,6 +173,14 @@ def plan_screw_motion(
             u_new = (q_new - mid) * inv_half
             u_new_max = float(abs(u_new).max())
 
+        if not at_end and float(abs(q_new - q).max()) > max_joint_step:
+            # A row must not jump far in joint space (the arm interpolates between rows, and a backend
+            # refuses big jumps): a shorter step along the curve, without spending a kinematics call.
+            iterations += 1
+            dt *= 0.5
+            if dt < min_dt:
+                break
+            continue
         M_new, J_new = robot.fk_and_body_jacobian(q_new)
         iterations += 1
         err = M_new.actInv(target)
@@ -187,7 +197,7 @@ def plan_screw_motion(
             if t >= 1.0 and dev_m <= goal_tol_m and dev_c <= goal_tol_chord:
                 return Plan(True, np.array(path), iterations, None, None, "reached the goal",
                             max_dev_m, max_dev_c, dev_m, dev_c, math.sqrt(max(min_manip2, 0.0)))
-            if not at_end and dev_m < 0.25 * path_tol_m and dev_c < 0.25 * path_tol_chord:
+            if not at_end and dev_m < 0.5 * path_tol_m and dev_c < 0.5 * path_tol_chord:
                 dt = min(dt * 1.5, dt_max)
             continue
         # Rejected: the step left the curve. Try a shorter one, down to min_dt. At the goal itself there is
