@@ -29,6 +29,23 @@ objects:
   beaker_pick:      {position: [0.40, 0.15, 0.05], yaw: 0 deg}
   flask:            {position: [0.55, 0.15, 0.14], yaw: 0 deg}
 
+# What each thing on the bench is: its kind gives its size, collision shape, capacity and grasp
+# width (docs/lab-file.md). `at` puts it at an object's pose; `position` (+ yaw/rpy) anywhere.
+# Pre-flight checks every motion against these, the bench top and the arm itself.
+bench_height: 0.0 m         # the bench top; the Panda's base stands on it
+labware:
+  vial_a:           {kind: vial, at: vial_a_pick}
+  vial_b:           {kind: vial, at: vial_b_pick}
+  lid_a:            {kind: lid, at: lid_a_pick}
+  lid_b:            {kind: lid, at: lid_b_pick}
+  beaker:           {kind: beaker, at: beaker_pick}
+  flask:            {kind: flask, at: flask}
+  stir_plate:       {kind: stir_plate, at: stir_plate}
+  kaucl4_dispenser: {kind: dispenser, at: kaucl4_dispenser}
+  t80_dispenser:    {kind: dispenser, at: t80_dispenser}
+  feso4_dispenser:  {kind: dispenser, at: feso4_dispenser}
+  naoh_dispenser:   {kind: dispenser, at: naoh_dispenser}
+
 arduino:
   port: /dev/ttyACM0         # Arduino UNO R4 WiFi with the L293D shield
   baud: 115200

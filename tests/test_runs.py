@@ -59,7 +59,8 @@ def infeasible_lab(tmp_path) -> Path:
     old = "flask:            {position: [0.55, 0.15, 0.14]"
     assert old in text
     lab = tmp_path / "far_lab.yaml"
-    lab.write_text(text.replace(old, "flask:            {position: [1.45, 0.15, 0.14]"))
+    # out of the tool's reach (0.95 m from the shoulder), not of the flask's nearest point (the lab check)
+    lab.write_text(text.replace(old, "flask:            {position: [1.00, 0.15, 0.14]"))
     return lab
 
 

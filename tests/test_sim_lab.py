@@ -21,7 +21,8 @@ from bt_lab.learning.library import SkillLibrary
 from bt_lab.learning.synthetic import load_demo_scene
 from bt_lab.robot.backend import RobotError
 from bt_lab.sim.lab import FAULTS, simulated_bench
-from bt_lab.sim.world import VESSELS, VIEW_DISTANCE_M, WRIST_CAMERA_MOUNT, SimWorld
+from bt_lab.config.labware import VESSELS
+from bt_lab.sim.world import VIEW_DISTANCE_M, WRIST_CAMERA_MOUNT, SimWorld
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIM_LAB = os.path.join(ROOT, "devices", "sim_lab.yaml")

@@ -24,7 +24,8 @@ from bt_lab.config.located import ConfigError
 from bt_lab.sim.chemistry import TitrationModel
 from bt_lab.sim.lab import simulated_bench
 from bt_lab.sim.reservoir import drain_volume_ml
-from bt_lab.sim.world import POUR_TILT_RAD, VESSELS, SimWorld
+from bt_lab.config.labware import VESSELS
+from bt_lab.sim.world import POUR_TILT_RAD, SimWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_LAB = ROOT / "devices" / "sim_lab.yaml"

@@ -26,6 +26,8 @@ from typing import Mapping
 import numpy as np
 
 from bt_lab.config.fields import INVALID, Reader, suggest
+from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, implied_labware,
+                                   read_labware, moved_labware)
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
 
 BACKENDS = ("sim", "real")
@@ -183,6 +185,10 @@ class Lab:
     probes: Mapping[str, Probe]
     camera: Camera | None
     vials: Mapping[str, Vial]
+    #: what each thing on the bench is (``bt_lab.config.labware``), by name
+    labware: Mapping[str, Labware] = dataclasses.field(default_factory=dict)
+    #: z of the bench top (m, base frame)
+    bench_height_m: float = DEFAULT_BENCH_HEIGHT_M
 
     def pose(self, name: str) -> np.ndarray:
         """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
@@ -218,7 +224,9 @@ class Lab:
                 raise ValueError(f"pose of '{name}' must be 4x4, got {pose.shape}")
             objects[name] = dataclasses.replace(objects[name], pose=_frozen(pose),
                                                 rpy=rpy_from_rotation(pose[:3, :3]))
-        return dataclasses.replace(self, objects=objects)
+        labware = {n: moved_labware(w, objects[w.at].pose) if w.at in poses else w
+                   for n, w in self.labware.items()}
+        return dataclasses.replace(self, objects=objects, labware=labware)
 
 
 # --------------------------------------------------------------------------------------------
@@ -261,8 +269,8 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Loading
 
-TOP_KEYS = ("lab", "backend", "robot", "objects", "arduino", "dispensers", "relays", "probes",
-            "camera", "vials")
+TOP_KEYS = ("lab", "backend", "robot", "bench_height", "objects", "labware", "arduino", "dispensers",
+            "relays", "probes", "camera", "vials")
 
 
 def load_lab(path: str) -> Lab:
@@ -329,11 +337,20 @@ class _LabReader:
         camera = self.camera(top.get("camera"), real) if "camera" in top else None
         vials = self.vials(top.get("vials"), camera)
         probes = self.probes(top.get("probes"), real, objects, vials)
+        bench = self.bench_height(top.get("bench_height")) if "bench_height" in top \
+            else DEFAULT_BENCH_HEIGHT_M
+        if "labware" in top:
+            labware = read_labware(top.get("labware"), objects, self.problems, self.r, self.pose)
+        else:
+            labware = implied_labware(objects, vials)
+        if len(self.problems) > self.before:
+            return None
+        check_labware(labware, bench, self.problems, implied="labware" not in top)
         if len(self.problems) > self.before:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,
                    arduino=arduino, dispensers=dispensers, relays=relays, probes=probes,
-                   camera=camera, vials=vials)
+                   camera=camera, vials=vials, labware=labware, bench_height_m=bench)
 
     # -- sections ----------------------------------------------------------------------------
 
@@ -378,27 +395,43 @@ class _LabReader:
                                required=("position",), at=key.mark)
             if m is INVALID:
                 continue
-            position = self.r.numbers(m.get("position"), f"{what} position (metres)", 3)
-            rpy = (0.0, 0.0, 0.0)
-            yaw = INVALID
-            if "yaw" in m:
-                yaw = self.r.quantity(m.get("yaw"), f"{what} yaw", "angle")
-                if yaw is not INVALID:
-                    rpy = (0.0, 0.0, yaw)
-            if "rpy" in m:
-                angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
-                if angles is not INVALID:
-                    if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
-                        self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
-                                          "give either yaw or rpy")
-                    rpy = tuple(angles)
+            pose, rpy = self.pose_and_rpy(m, what)
             note = self.r.string(m.get("note"), f"{what} note", allow_empty=True) \
                 if "note" in m else ""
-            if position is INVALID:
+            if pose is INVALID:
                 continue
-            objects[name] = LabObject(name, pose_from(position, rpy), tuple(rpy), key.mark,
-                                      note or "")
+            objects[name] = LabObject(name, pose, tuple(rpy), key.mark, note or "")
         return objects
+
+    def pose_and_rpy(self, m, what):
+        """``position`` (metres) and ``yaw`` or ``rpy`` of mapping ``m``: (4x4 pose or INVALID, rpy)."""
+        position = self.r.numbers(m.get("position"), f"{what} position (metres)", 3)
+        rpy = (0.0, 0.0, 0.0)
+        yaw = INVALID
+        if "yaw" in m:
+            yaw = self.r.quantity(m.get("yaw"), f"{what} yaw", "angle")
+            if yaw is not INVALID:
+                rpy = (0.0, 0.0, yaw)
+        if "rpy" in m:
+            angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
+            if angles is not INVALID:
+                if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
+                    self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
+                                      "give either yaw or rpy")
+                rpy = tuple(angles)
+        if position is INVALID:
+            return INVALID, rpy
+        return pose_from(position, rpy), rpy
+
+    def pose(self, m, what):
+        return self.pose_and_rpy(m, what)[0]
+
+    def bench_height(self, node):
+        if isinstance(node, YScalar) and isinstance(node.value, str):
+            v = self.r.quantity(node, "bench_height", "length")
+        else:
+            v = self.r.number(node, "bench_height (metres)")
+        return DEFAULT_BENCH_HEIGHT_M if v is INVALID else v
 
     def arduino(self, node, real, top):
         if node is None:

@@ -10,15 +10,14 @@ a vial's, a beaker's or a lid's origin is the centre of its base, z up; the flas
 of its mouth; a dispenser's origin is its spout's outlet; ``stir_plate`` is the speed knob (origin on
 the knob's axis at its top face, z along the axis).
 
-What is what, from the lab file's names
----------------------------------------
-- Every object ``<thing>_pick`` makes a movable ``<thing>`` that starts there (``vial_a_pick`` ->
-  ``vial_a``, ``beaker_pick`` -> ``beaker``, ``lid_a_pick`` -> ``lid_a``). A lab vial without a
-  ``_pick`` object starts at ``<vial>_stand``. The objects ``<thing>_*`` are the thing's places
-  (``vial_a_stand``, ``lid_a_regrasp``, ``lid_a_on_vial``).
-- Its kind: a name in the lab's ``vials`` is a vial, a name starting with ``lid`` a lid (not a
-  container), ``beaker...`` a beaker; any other movable thing is a vial-sized vessel.
-- The object ``flask`` (or ``*_flask``) is a fixed container, the pour target, in the heating mantle.
+What is what: the lab's labware
+-------------------------------
+- Each movable item of ``lab.labware`` (a vial, a beaker, a lid, a held box or cylinder) is a ``Thing``
+  that starts at its pose, with its size and grasp height; a vessel (``capacity_ml``) is a container, a
+  lid is not. The objects ``<thing>_*`` are the thing's places (``vial_a_stand``, ``lid_a_regrasp``,
+  ``lid_a_on_vial``). A lab file without a ``labware`` section gets the items its object names imply
+  (``bt_lab.config.labware.implied_labware``).
+- A ``flask`` item is a fixed container, the pour target, in the heating mantle.
 - The object ``stir_plate`` is the stir plate's knob. A vessel stands on the plate when its base is
   within 4 cm (horizontally) of an object ``stir_plate_top`` if the lab has one, else within
   ``STIR_PLATE_REACH_M`` (15 cm) of the knob.
@@ -76,12 +75,13 @@ from typing import Callable, Optional
 import numpy as np
 
 from bt_lab.clock import WallClock
+from bt_lab.config.labware import VESSELS, Vessel
 from bt_lab.config.located import ConfigError, Problem
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes import ProbeError
 from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
 
-__all__ = ["SimWorld", "Thing", "Spill", "Vessel", "VESSELS", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
+__all__ = ["SimWorld", "Thing", "Spill", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
            "GRASP_REACH_M", "PLACE_SNAP_M", "SPOUT_REACH_M", "SPOUT_DROP_M", "STIR_PLATE_REACH_M",
            "SNAPSHOT_FORMAT", "PERSIST_MIN_INTERVAL_S"]
 
@@ -95,32 +95,8 @@ PERSIST_MIN_INTERVAL_S = 0.2
 
 
 # --------------------------------------------------------------------------------------------
-# Geometry of the glassware and the hand (as in devices/demo_scene.yaml)
-
-
-@dataclass(frozen=True)
-class Vessel:
-    """A kind of vessel: outer ``diameter_m``, ``height_m``, ``grasp_height_m`` (the tool point above
-    the base when held; for the knob, minus the grasp depth), ``capacity_ml``. For the flask, whose frame
-    is at its mouth, ``height_m`` is 0 and ``diameter_m`` is the neck's."""
-
-    kind: str
-    diameter_m: float
-    height_m: float
-    grasp_height_m: float
-    capacity_ml: float
-
-
-VESSELS = {
-    "vial": Vessel("vial", 0.028, 0.061, 0.040, 20.0),       # 20 mL scintillation vial
-    "beaker": Vessel("beaker", 0.070, 0.095, 0.040, 250.0),  # 250 mL beaker
-    # A lid is picked with the pick skill taught on a vial (as in the paper), so a lid's lab pose is the
-    # frame that skill expects: where a vial would stand to be grasped at the lid's rim, 32 mm below
-    # the lid's own base. Its grasp point is then a vial's (40 mm up).
-    "lid": Vessel("lid", 0.030, 0.015, 0.040, 0.0),
-    "flask": Vessel("flask", 0.030, 0.0, 0.0, 500.0),        # 500 mL round-bottom flask, frame at the mouth
-    "knob": Vessel("knob", 0.030, 0.0, -0.012, 0.0),         # grasped 12 mm into the knob
-}
+# Geometry of the glassware and the hand: the lab's labware (bt_lab.config.labware), as in
+# devices/demo_scene.yaml
 
 #: The wrist camera's optical frame in the tool frame (z: optical axis), as in devices/demo_scene.yaml.
 WRIST_CAMERA_MOUNT = np.array([[1.0, 0.0, 0.0, 0.060], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -0.085],
@@ -294,29 +270,17 @@ class SimWorld:
     def _build(self) -> None:
         lab = self.lab
         objects = lab.objects
-        movables = [n[: -len("_pick")] for n in objects if n.endswith("_pick") and len(n) > len("_pick")]
-        for vial in lab.vials:
-            if vial not in movables and f"{vial}_stand" in objects:
-                movables.append(vial)
-        for name in movables:
-            if name in lab.vials:
-                vessel = VESSELS["vial"]
-            elif name.startswith("lid"):
-                vessel = VESSELS["lid"]
-            elif name.startswith("beaker"):
-                vessel = VESSELS["beaker"]
-            else:
-                vessel = VESSELS["vial"]
-            places = tuple(n for n in objects if n.startswith(name + "_"))
-            start = f"{name}_pick" if f"{name}_pick" in objects else f"{name}_stand"
-            vial = lab.vials.get(name)
-            self.things[name] = Thing(
-                name, vessel, lab.pose(start), True, places, at=start,
-                contents=None if vessel.kind == "lid" else {},
-                stir_bar=bool(vial.stir_bar) if vial is not None else False)
-        for name in objects:
-            if name == "flask" or name.endswith("_flask"):
-                flask = Thing(name, VESSELS["flask"], lab.pose(name), False, (name,), at=name, contents={})
+        for name, item in lab.labware.items():
+            if item.movable:
+                places = tuple(n for n in objects if n.startswith(name + "_"))
+                vial = lab.vials.get(name)
+                self.things[name] = Thing(
+                    name, item.vessel, np.array(item.pose), True, places, at=item.at,
+                    contents={} if item.is_vessel else None,
+                    stir_bar=bool(vial.stir_bar) if vial is not None else False)
+            elif item.kind == "flask":
+                flask = Thing(name, item.vessel, np.array(item.pose), False, (name,), at=item.at or name,
+                              contents={})
                 flask.mantle = HeatingMantle(self.clock, room_temperature_c=ROOM_TEMPERATURE_C,
                                              heat_capacity_j_per_k=EMPTY_FLASK_J_PER_K)
                 self.things[name] = flask
