@@ -12,8 +12,8 @@ in two steps that never block:
   (lost connection, dropout, timeout);
 - ``cancel()`` forgets a pending request.
 
-A ``Reading`` carries its value, its unit (``"pH"`` or ``"degC"``) and the clock time it was
-taken, in seconds of the probe's clock. ``read()`` is a blocking convenience for scripts and
+A ``Reading`` carries its value, its unit (``"pH"`` or ``"degC"``) and a time in seconds of the
+injected clock: when a simulated probe measured, when a Go Direct sample reached the host. ``read()`` is a blocking convenience for scripts and
 the command line (request, then poll until done or ``timeout_s``); behaviour-tree leaves use
 ``request``/``poll``.
 
@@ -23,15 +23,16 @@ given, ``bt_lab.clock.WallClock`` is used.
 The real probe (``GoDirectProbe``)
 ----------------------------------
 Through Vernier's ``godirect`` package (``pip install 'bt-lab[godirect]'``), over BLE or USB.
-The package is imported only when a probe is opened. ``open()`` connects (a BLE scan takes
-seconds: call it before the protocol starts) and starts a background thread that reads the
-sensor's stream; ``request()`` then waits for the first sample taken after it.
+The package is imported only when a probe is opened. One thread (``godirect_link.GoDirectLink``)
+owns godirect's asyncio loop and every device, so several probes run together; ``open()``
+connects (a BLE scan takes seconds: call it before the protocol starts), ``request()`` then
+waits for the first sample the host receives after it. A Go Direct reading's ``time_s`` is the
+clock time the host received it (see ``GoDirectProbe``).
 """
 
 from __future__ import annotations
 
-import importlib
-import threading
+import logging
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -119,16 +120,6 @@ class TemperatureProbe(Probe):
 # --------------------------------------------------------------------------- Go Direct
 
 
-def _import_godirect():
-    try:
-        return importlib.import_module("godirect")
-    except ImportError as exc:
-        raise ProbeError(
-            "the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
-            "pip install 'bt-lab[godirect]' (or use driver: sim in the lab file)"
-        ) from exc
-
-
 _TEMPERATURE_TO_C = {
     "°C": lambda v: v,
     "degC": lambda v: v,
@@ -141,11 +132,20 @@ _TEMPERATURE_TO_C = {
 class GoDirectProbe(Probe):
     """A Vernier Go Direct sensor (pH or temperature) through the ``godirect`` package.
 
-    ``device`` selects the sensor by name or serial number (e.g. ``"GDX-PH 0F1002Q7"`` or
-    ``"0F1002Q7"``); ``None`` takes the nearest BLE device or the first USB one. ``sensor`` is
-    the channel number on the device; ``None`` uses the device's default sensor (the pH channel
-    on a GDX-PH). ``period_s`` is the sample period; ``timeout_s`` bounds how long a request
-    may wait for a sample (clock seconds). Temperatures in degF or K are converted to degC.
+    ``device`` selects the sensor by its name or serial number, compared exactly and
+    case-insensitively (``"GDX-PH 0F1002Q7"`` or ``"0F1002Q7"``); ``None`` takes the one device
+    of this kind that the scan finds (a GDX-PH for pH; GDX-TMP, GDX-ST or GDX-TC for
+    temperature), at any signal strength, and fails listing what was found when there is none or
+    more than one. ``sensor`` is the channel number on the device; ``None`` uses the device's
+    default sensor (the pH channel on a GDX-PH). ``period_s`` is the sample period; ``timeout_s``
+    bounds how long a request may wait for a sample (clock seconds). Temperatures in degF or K
+    are converted to degC. ``name`` is the probe's name in the lab file, for messages.
+
+    Every call into ``godirect`` runs on one ``GoDirectLink`` thread (by default the process's
+    shared one), which owns the vendor's asyncio loop and all devices; see
+    ``bt_lab.drivers.godirect_link``. A ``Reading``'s ``time_s`` is the clock time at which the
+    host received the sample (godirect does not pass on the sensor's timestamps): the sensor took
+    it up to one ``period_s`` plus the BLE latency earlier, and never before the request.
     """
 
     def __init__(
@@ -158,6 +158,8 @@ class GoDirectProbe(Probe):
         period_s: float = 1.0,
         timeout_s: float = 10.0,
         clock=None,
+        name: Optional[str] = None,
+        link=None,
     ):
         if kind not in PROBE_UNITS:
             raise ValueError(f"probe kind must be one of {sorted(PROBE_UNITS)}, got {kind!r}")
@@ -171,135 +173,107 @@ class GoDirectProbe(Probe):
         self.use_usb = use_usb
         self.period_s = period_s
         self.timeout_s = timeout_s
+        self.name = name or kind
         self._clock = clock if clock is not None else WallClock()
-        self._lock = threading.Lock()
-        self._godirect = None
-        self._device = None
-        self._sensor = None
-        self._thread: Optional[threading.Thread] = None
-        self._stop = threading.Event()
-        self._latest: Optional[Reading] = None
-        self._failure: Optional[str] = None
+        self._given_link = link
+        self._link = None
+        self._handle: Optional[int] = None
+        self._future = None
         self._requested_at: Optional[float] = None
 
     # -- connection
 
     @property
     def is_open(self) -> bool:
-        return self._device is not None
+        return self._handle is not None
 
-    def _select_device(self, gd):
-        if self.device_selector is None:
-            device = gd.get_device()
-            if device is None:
-                raise ProbeError("no Go Direct device found over BLE or USB: is it on and in range?")
-            return device
-        devices = gd.list_devices() or []
-        wanted = str(self.device_selector)
-        for device in devices:
-            names = {str(getattr(device, "name", "")), str(getattr(device, "serial_number", ""))}
-            if wanted in names or any(wanted and wanted in n for n in names):
-                return device
-        seen = ", ".join(str(getattr(d, "name", d)) for d in devices) or "none"
-        raise ProbeError(f"no Go Direct device matches {wanted!r} (found: {seen})")
+    @property
+    def device_name(self) -> Optional[str]:
+        """The connected device's name ("GDX-PH 0F1002Q7"), or None when not open."""
+        if self._link is None or self._handle is None:
+            return None
+        return self._link.device_name(self._handle)
 
-    def open(self) -> None:
-        """Connect, start measurements and the reader thread. Blocks for the BLE scan."""
+    def _what(self) -> str:
+        return f"probe '{self.name}'" + (f" [{self.device_selector}]" if self.device_selector else "")
+
+    def open(self, timeout_s: float = 60.0) -> None:
+        """Scan, connect and start measurements on the link's thread; blocks for the BLE scan
+        (seconds: call it before the protocol starts). Raises ``ProbeError`` naming the probe."""
         if self.is_open:
             return
-        module = _import_godirect()
-        gd = module.GoDirect(use_ble=self.use_ble, use_usb=self.use_usb)
+        from bt_lab.drivers.godirect_link import GoDirectLink
+
+        link = self._given_link if self._given_link is not None else GoDirectLink.shared()
+        future = link.open_device(what=self._what(), kind=self.kind, selector=self.device_selector,
+                                  sensor=self.sensor_number, period_s=self.period_s, use_ble=self.use_ble,
+                                  use_usb=self.use_usb, clock=self._clock, convert=self._converter)
         try:
-            device = self._select_device(gd)
-            if not device.open(auto_start=False):
-                raise ProbeError(f"could not open Go Direct device {getattr(device, 'name', device)}")
-            if self.sensor_number is None:
-                device.enable_default_sensors()
-            else:
-                device.enable_sensors([int(self.sensor_number)])
-            sensors = device.get_enabled_sensors()
-            if not sensors:
-                device.close()
-                raise ProbeError(f"Go Direct device {device.name}: sensor {self.sensor_number} is not available")
-            if not device.start(period=int(round(self.period_s * 1000))):
-                device.close()
-                raise ProbeError(f"Go Direct device {device.name} refused to start measurements")
+            handle = future.result(timeout=timeout_s)
         except ProbeError:
-            gd.quit()
+            self._release(link)
             raise
-        self._godirect, self._device, self._sensor = gd, device, sensors[0]
-        self._stop.clear()
-        self._failure = None
-        self._thread = threading.Thread(target=self._reader, name=f"godirect-{self.kind}", daemon=True)
-        self._thread.start()
+        except Exception as exc:  # a timeout, or a vendor error that slipped past the link
+            future.cancel()
+            self._release(link)
+            raise ProbeError(f"{self._what()}: Go Direct open failed: {type(exc).__name__}: {exc}") from exc
+        self._link, self._handle = link, handle
 
-    def _convert(self, value: float) -> float:
+    def _release(self, link) -> None:
+        if self._given_link is None:
+            link.release()
+
+    def _converter(self, sensor):
         if self.kind != "temperature":
-            return value
-        units = str(getattr(self._sensor, "sensor_units", "°C")).strip()
-        return _TEMPERATURE_TO_C.get(units, lambda v: v)(value)
-
-    def _reader(self) -> None:
-        timeout_ms = int(max(self.period_s * 3, 1.0) * 1000)
-        while not self._stop.is_set():
-            try:
-                ok = self._device.read(timeout=timeout_ms)
-            except Exception as exc:  # the BLE/USB stack raises many kinds; all mean "link lost"
-                with self._lock:
-                    self._failure = f"Go Direct read failed: {exc}"
-                return
-            if self._stop.is_set():
-                return
-            if not ok:
-                continue  # a missed sample; the request's timeout decides whether it matters
-            values = list(self._sensor.values)
-            self._sensor.clear()
-            if not values:
-                continue
-            reading = Reading(self._convert(float(values[-1])), self.unit, self._clock.now())
-            with self._lock:
-                self._latest = reading
+            return lambda v: v
+        units = str(getattr(sensor, "sensor_units", "°C")).strip()
+        return _TEMPERATURE_TO_C.get(units, lambda v: v)
 
     def close(self) -> None:
-        if self._device is None:
+        if self._handle is None:
             return
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=max(self.period_s * 4, 2.0))
+        link, handle = self._link, self._handle
+        self._link = self._handle = self._future = None
+        self._requested_at = None
         try:
-            self._device.stop()
-            self._device.close()
+            link.close_device(handle).result(timeout=max(self.period_s * 4, 5.0))
+        except Exception as exc:  # closing goes on: the link's end closes it anyway
+            logging.getLogger(__name__).warning("%s: close: %s", self._what(), exc)
         finally:
-            self._godirect.quit()
-            self._device = self._sensor = self._godirect = self._thread = None
-            self._requested_at = None
+            self._release(link)
 
     # -- request / poll
 
     def request(self) -> None:
         if not self.is_open:
-            raise ProbeError(f"Go Direct {self.kind} probe is not open: call open() first")
-        if self._requested_at is None:
+            raise ProbeError(f"Go Direct {self.kind} probe {self.name!r} is not open: call open() first")
+        if self._future is None:
             self._requested_at = self._clock.now()
+            self._future = self._link.sample(self._handle, self._requested_at)
 
     def poll(self) -> Optional[Reading]:
-        if self._requested_at is None:
+        future = self._future
+        if future is None:
             return None
-        with self._lock:
-            failure, latest = self._failure, self._latest
-        if failure is not None:
-            self._requested_at = None
-            raise ProbeError(failure)
-        if latest is not None and latest.time_s >= self._requested_at:
-            self._requested_at = None
-            return latest
+        if future.done():
+            self._future = self._requested_at = None
+            try:
+                sample = future.result()
+            except ProbeError:
+                raise
+            except Exception as exc:
+                raise ProbeError(f"{self._what()}: {type(exc).__name__}: {exc}") from exc
+            return Reading(sample.value, self.unit, sample.time_s)
         if self._clock.now() - self._requested_at > self.timeout_s:
-            self._requested_at = None
-            raise ProbeError(f"Go Direct {self.kind} probe sent no sample within {self.timeout_s:g} s")
+            future.cancel()
+            self._future = self._requested_at = None
+            raise ProbeError(f"Go Direct {self.kind} probe {self.name!r} sent no sample within {self.timeout_s:g} s")
         return None
 
     def cancel(self) -> None:
-        self._requested_at = None
+        if self._future is not None:
+            self._future.cancel()
+        self._future = self._requested_at = None
 
     def next_deadline(self) -> Optional[float]:
         """When the next sample after a pending request is due (clock time), or None."""

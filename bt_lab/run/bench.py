@@ -52,7 +52,7 @@ def _probe(p, clock):
     if p.driver != "godirect":
         raise ValueError(f"probe {p.name}: driver {p.driver!r} is not a real driver (a real lab uses godirect)")
     cls = GoDirectPhProbe if p.kind == "ph" else GoDirectTemperatureProbe
-    probe = cls(device=p.device, clock=clock)
+    probe = cls(device=p.device, clock=clock, name=p.name)
     probe.open()
     return probe
 

@@ -1,0 +1,296 @@
+"""Go Direct probes against a stand-in ``godirect`` that keeps the vendor's single-loop rule.
+
+godirect 1.2.1 (over bleak) captures ``asyncio.get_event_loop()`` of the scanning thread in every
+BLE device object and runs that loop with ``run_until_complete`` for every open, read and close.
+The stand-in below does exactly that with a real asyncio loop, so two probes read from two threads
+fail here as they fail on the bench ("This event loop is already running"). The adapter code under
+test is the real one (``GoDirectProbe`` and ``GoDirectLink``).
+"""
+
+import asyncio
+import sys
+import threading
+import time
+import types
+
+import pytest
+
+from bt_lab.drivers.godirect_link import GoDirectLink
+from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe, ProbeError
+
+
+class BleakError(Exception):
+    """bleak.exc.BleakError's stand-in."""
+
+
+class StandInSensor:
+    def __init__(self, number, description, units):
+        self.sensor_number = number
+        self.sensor_description = description
+        self.sensor_units = units
+        self.values = []
+        self.enabled = False
+
+    def clear(self):
+        self.values = []
+
+
+class StandInDevice:
+    """A GoDirectDeviceBleak: bound to the event loop of the thread that scanned for it."""
+
+    def __init__(self, spec, state):
+        self._loop = asyncio.get_event_loop()  # what godirect's GoDirectDeviceBleak.__init__ does
+        self._state = state
+        self.spec = spec
+        self.name = spec["name"]
+        self.serial_number = ""  # known only after open(), as with BLE advertisements
+        self.type = "BLE"
+        self.rssi = spec.get("rssi", -60)
+        self._sensors = {1: StandInSensor(1, spec.get("description", "pH"), spec.get("units", "pH"))}
+        self._next_due = None
+        self._period_s = 1.0
+        self.reads = 0
+        state["devices"].append(self)
+
+    def _run_loop(self, seconds):
+        self._state["threads"].add(threading.get_ident())
+        self._loop.run_until_complete(asyncio.sleep(seconds))
+
+    def open(self, auto_start=False):
+        self._run_loop(0.005)
+        if self.spec.get("open_raises"):
+            raise self.spec["open_raises"]
+        self.serial_number = self.name.split(" ")[-1]
+        return True
+
+    def enable_default_sensors(self):
+        self._sensors[1].enabled = True
+
+    def enable_sensors(self, numbers):
+        for n in numbers:
+            if n in self._sensors:
+                self._sensors[n].enabled = True
+
+    def get_enabled_sensors(self):
+        return [s for s in self._sensors.values() if s.enabled]
+
+    def start(self, period=None):
+        self._run_loop(0.005)
+        if self.spec.get("start_fails"):
+            return False
+        self._period_s = (period or 1000) / 1000.0
+        self._next_due = time.monotonic() + self._period_s
+        self._state["started"].add(self.name)
+        return True
+
+    def read(self, timeout=5000):
+        """godirect's _read: try the notification queue, else run the loop for 10 ms, up to timeout."""
+        for _ in range(max(int(timeout / 10), 0)):
+            if self.spec.get("read_raises") and self.reads >= self.spec.get("fail_after", 0):
+                raise self.spec["read_raises"]
+            if self._next_due is not None and time.monotonic() >= self._next_due:
+                self._next_due += self._period_s
+                self.reads += 1
+                for s in self.get_enabled_sensors():
+                    s.values.append(self.spec["values"][min(self.reads - 1, len(self.spec["values"]) - 1)])
+                self._run_loop(0)
+                return True
+            self._run_loop(0.01)
+        return False
+
+    def stop(self):
+        self._run_loop(0.002)
+        self._state["stopped"].add(self.name)
+        return True
+
+    def close(self):
+        self._run_loop(0.002)
+        self._state["closed"].append(self.name)
+
+
+def stand_in_godirect(specs, scan_raises=None, init_raises=None):
+    module = types.ModuleType("godirect")
+    state = {"quit": 0, "devices": [], "threads": set(), "started": set(), "stopped": set(), "closed": [],
+             "scans": 0}
+
+    class GoDirect:
+        BLE_AUTO_CONNECT_RSSI_THRESHOLD = -50
+
+        def __init__(self, use_ble=True, use_usb=True):
+            if init_raises is not None:
+                raise init_raises
+            self._loop = None
+
+        def list_devices(self):
+            state["scans"] += 1
+            if scan_raises is not None:
+                raise scan_raises
+            loop = asyncio.get_event_loop()  # the bleak backend's scan runs the caller's loop
+            state["threads"].add(threading.get_ident())
+            loop.run_until_complete(asyncio.sleep(0.01))
+            return [StandInDevice(spec, state) for spec in specs]
+
+        def get_device(self, threshold=None):
+            threshold = self.BLE_AUTO_CONNECT_RSSI_THRESHOLD if threshold is None else threshold
+            devices = self.list_devices()
+            best = max(devices, key=lambda d: d.rssi, default=None)
+            return best if best is not None and best.rssi > threshold else None
+
+        def quit(self):
+            state["quit"] += 1
+
+    module.GoDirect = GoDirect
+    module.state = state
+    return module
+
+
+PH = {"name": "GDX-PH 0F1002Q7", "values": [4.01, 4.02, 4.03, 7.5], "rssi": -72}
+TMP = {"name": "GDX-TMP 1A2B3C", "values": [25.0, 25.5, 26.0], "units": "°C", "description": "Temperature",
+       "rssi": -80}
+
+
+@pytest.fixture
+def godirect(monkeypatch):
+    def install(specs, **kwargs):
+        module = stand_in_godirect(specs, **kwargs)
+        monkeypatch.setitem(sys.modules, "godirect", module)
+        return module
+
+    yield install
+    assert not any(t.name.startswith("godirect") for t in threading.enumerate() if t.is_alive()), \
+        "a Go Direct thread outlived its probes"
+
+
+def reading_of(probe, timeout_s=3.0):
+    probe.request()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        reading = probe.poll()
+        if reading is not None:
+            return reading
+        time.sleep(0.002)
+    raise AssertionError(f"no reading from {probe.name}")
+
+
+def test_two_probes_read_together_through_one_event_loop_thread(godirect):
+    module = godirect([PH, TMP])
+    ph = GoDirectPhProbe(device="GDX-PH 0F1002Q7", period_s=0.05, name="ph")
+    thermometer = GoDirectTemperatureProbe(device="1A2B3C", period_s=0.05, name="thermometer")
+    ph.open()
+    thermometer.open()
+    try:
+        assert ph.device_name == "GDX-PH 0F1002Q7" and thermometer.device_name == "GDX-TMP 1A2B3C"
+        values = {"ph": [], "thermometer": []}
+        deadline = time.monotonic() + 0.6
+        while time.monotonic() < deadline:  # both probes, interleaved, as the runner reads them
+            for probe in (ph, thermometer):
+                probe.request()
+            for probe in (ph, thermometer):
+                reading = probe.poll()
+                while reading is None:
+                    time.sleep(0.002)
+                    reading = probe.poll()
+                values[probe.name].append(reading.value)
+        assert len(values["ph"]) >= 3 and len(values["thermometer"]) >= 3
+        assert set(values["ph"]) <= {4.01, 4.02, 4.03, 7.5} and values["ph"][-1] == 7.5
+        assert set(values["thermometer"]) <= {25.0, 25.5, 26.0}
+        assert len(module.state["threads"]) == 1  # every vendor call ran on the link's thread
+        assert module.state["scans"] == 1  # the second probe reused the first one's scan
+    finally:
+        ph.close()
+        assert thermometer.read(timeout_s=2.0) == 26.0  # the other probe keeps reading
+        thermometer.close()
+    assert module.state["quit"] == 1
+    assert sorted(module.state["closed"]) == ["GDX-PH 0F1002Q7", "GDX-TMP 1A2B3C"]
+    assert module.state["stopped"] == {"GDX-PH 0F1002Q7", "GDX-TMP 1A2B3C"}
+
+
+def test_without_a_name_the_one_device_of_the_kind_is_taken_at_any_signal(godirect):
+    godirect([TMP, PH])  # -72 and -80 dBm: below godirect's -50 dBm auto-connect threshold
+    with GoDirectPhProbe(period_s=0.05) as ph, GoDirectTemperatureProbe(period_s=0.05) as thermometer:
+        ph.open()
+        thermometer.open()
+        assert ph.device_name == "GDX-PH 0F1002Q7" and thermometer.device_name == "GDX-TMP 1A2B3C"
+        assert reading_of(ph).unit == "pH"
+
+
+def test_a_name_that_matches_nothing_or_several_lists_what_was_found(godirect):
+    second = dict(PH, name="GDX-PH 0F2003X1")
+    module = godirect([PH, second, TMP])
+    with pytest.raises(ProbeError) as info:
+        GoDirectPhProbe(name="ph").open()
+    message = str(info.value)
+    assert "probe 'ph'" in message and "several ph Go Direct devices" in message
+    assert "GDX-PH 0F1002Q7" in message and "GDX-PH 0F2003X1" in message and "GDX-TMP 1A2B3C" in message
+    with pytest.raises(ProbeError, match=r"no Go Direct device matches '0F' by name or serial \(found: GDX-PH"):
+        GoDirectPhProbe(device="0F", name="ph").open()  # a part of a serial is not a serial
+    with pytest.raises(ProbeError, match="-72 dBm"):
+        GoDirectPhProbe(device="nope").open()
+    with GoDirectPhProbe(device="gdx-ph 0f2003x1", period_s=0.05) as probe:  # case does not matter
+        probe.open()
+        assert probe.device_name == "GDX-PH 0F2003X1"
+    assert module.state["quit"] >= 1
+
+
+@pytest.mark.parametrize("fault, expected", [
+    ({"scan_raises": FileNotFoundError(2, "No such file or directory: 'bluetoothctl'")},
+     r"probe 'ph': scanning for Go Direct devices failed: FileNotFoundError"),
+    ({"init_raises": BleakError("No Bluetooth adapters found.")},
+     r"probe 'ph': Go Direct could not start .*BleakError: No Bluetooth adapters found"),
+    ({"spec": dict(PH, open_raises=BleakError("Device with address AA:BB was not found."))},
+     r"probe 'ph' \(Go Direct GDX-PH 0F1002Q7 \(BLE, -72 dBm\)\): could not connect: BleakError"),
+    ({"spec": dict(PH, start_fails=True)},
+     r"probe 'ph' \(Go Direct GDX-PH 0F1002Q7.*refused to start measurements"),
+])
+def test_every_vendor_error_is_a_probe_error_naming_the_device_and_quit_runs(godirect, fault, expected):
+    spec = fault.pop("spec", PH)
+    module = godirect([spec], **fault)
+    probe = GoDirectPhProbe(name="ph")
+    with pytest.raises(ProbeError, match=expected):
+        probe.open()
+    assert not probe.is_open
+    assert module.state["quit"] == (0 if "init_raises" in fault else 1)  # quit() on every GoDirect made
+    if spec.get("start_fails"):
+        assert module.state["closed"] == ["GDX-PH 0F1002Q7"]  # an opened device is closed again
+    with pytest.raises(ProbeError, match="not open"):
+        probe.request()
+
+
+def test_a_lost_link_fails_the_pending_reading_with_the_device_name(godirect):
+    module = godirect([dict(PH, read_raises=BleakError("Not connected"), fail_after=2)])
+    with GoDirectPhProbe(period_s=0.03, name="ph") as probe:
+        probe.open()
+        reading_of(probe)
+        with pytest.raises(ProbeError, match=r"probe 'ph' \(Go Direct GDX-PH 0F1002Q7.*read failed: BleakError: Not"):
+            for _ in range(20):
+                reading_of(probe)
+    assert module.state["quit"] == 1
+
+
+def test_time_s_is_the_clock_time_the_host_received_the_sample(godirect):
+    godirect([PH])
+
+    class Clock:
+        t = 100.0
+
+        def now(self):
+            return self.t
+
+    clock = Clock()
+    with GoDirectPhProbe(period_s=0.05, clock=clock) as probe:
+        probe.open()
+        clock.t = 200.0
+        reading = reading_of(probe)
+        assert reading.time_s == 200.0  # received after the request, never stamped before it
+        clock.t = 300.0
+        assert reading_of(probe).time_s == 300.0  # the 200.0 sample does not answer a later request
+
+
+def test_the_shared_link_stops_when_its_last_probe_closes(godirect):
+    godirect([PH])
+    probe = GoDirectPhProbe(period_s=0.05)
+    probe.open()
+    link = GoDirectLink._shared
+    assert link is not None and link.running
+    probe.close()
+    assert GoDirectLink._shared is None and not link.running
