@@ -254,3 +254,54 @@ def test_driver_is_thread_safe(arduino):
         t.join()
     assert errors == []
     assert arduino.status()["relays"] == [False, False]
+
+
+# --------------------------------------------------------------------------- a classic Uno resets on open
+
+
+@pytest.fixture
+def classic_uno():
+    """A board that opening the port resets (DTR), whose bootloader then swallows bytes for 1.2 s."""
+    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=2.0, reset_on_open_s=1.2)
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+def test_the_emulated_classic_uno_resets_each_time_the_port_opens(classic_uno):
+    for expected in (1, 2):
+        with serial.Serial(classic_uno.path, timeout=0.05) as port:
+            deadline = time.monotonic() + 1.0
+            while classic_uno.resets < expected and time.monotonic() < deadline:
+                time.sleep(0.005)
+            assert classic_uno.resets == expected
+            port.write(frame_request(1, "PING"))
+            assert port.read(64) == b""  # the bootloader is running
+        time.sleep(0.05)
+
+
+def test_the_driver_waits_out_the_bootloader_and_opens_the_port_once(classic_uno):
+    started = time.monotonic()
+    with Arduino(classic_uno.path, timeout_s=0.5, heartbeat=False, boot_wait_s=1.5) as board:
+        assert time.monotonic() - started >= 1.5
+        assert board.ping() and board.protocol_version == "1"
+        board.set_relay(0, True)
+        assert classic_uno.relays[0]
+        assert board.opens == 1 and classic_uno.resets == 1 and board.reconnects == 0
+
+
+def test_a_silent_board_is_retried_on_the_open_port_not_reopened(classic_uno):
+    # No boot wait, and the 0.5 s handshake is shorter than the 1.2 s bootloader: the first attempt
+    # times out. The next attempts must handshake again on the same port; re-opening it would reset
+    # the board again and never reach the sketch.
+    with Arduino(classic_uno.path, timeout_s=0.5, retries=3, heartbeat=False) as board:
+        assert board.ping()
+        assert board.opens == 1 and classic_uno.resets == 1
+    silent = ArduinoEmulator(clock=SimClock(), reset_on_open_s=30.0)
+    silent.start()
+    try:
+        with pytest.raises(ArduinoTimeout):
+            Arduino(silent.path, timeout_s=0.2, retries=2, heartbeat=False)
+        assert silent.resets == 1  # three handshakes, one opening
+    finally:
+        silent.stop()

@@ -18,7 +18,9 @@ Conventions:
 Every call makes at most ``1 + retries`` attempts and returns within about
 ``(1 + retries) * timeout_s``.  A retry re-sends the same seq; the firmware replays its
 previous answer to a repeated seq instead of acting twice, so a retry never doubles an
-opening.  A vanished port is reopened on the next attempt (reconnect).
+opening.  A vanished port is reopened on the next attempt (reconnect); a silent board is
+not: opening the port of a classic Uno resets it (DTR), so the driver waits ``boot_wait_s``
+after every opening and then retries its handshake on the port it has open.
 """
 
 from __future__ import annotations
@@ -183,6 +185,9 @@ class Arduino:
             quiet for ``heartbeat_s`` (default: a quarter of the watchdog), so that the
             firmware's watchdog fires only when this process is gone or stuck.
         connect: open the port now (default); otherwise on first use.
+        boot_wait_s: wall seconds to wait after opening the port, before the handshake,
+            while a board that opening resets (a classic Uno: DTR auto-reset) runs its
+            bootloader (1-2 s); bytes it sent meanwhile are dropped.  0 for an UNO R4.
 
     All methods are thread-safe; each holds the port for one round trip (~1 ms on a pty).
     """
@@ -198,17 +203,23 @@ class Arduino:
         heartbeat: bool = True,
         heartbeat_s: float | None = None,
         connect: bool = True,
+        boot_wait_s: float = 0.0,
     ):
         if timeout_s <= 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
+        if boot_wait_s < 0:
+            raise ValueError(f"boot_wait_s must be >= 0, got {boot_wait_s}")
         self.port = port
         self.baud = baud
         self.timeout_s = float(timeout_s)
         self.retries = int(retries)
         self.watchdog_s = watchdog_s
+        self.boot_wait_s = float(boot_wait_s)
         self.reconnects = 0  # how often the port was reopened after being lost
+        self.opens = 0  # how often the port was opened (each one resets a classic Uno)
+        self.protocol_version: str | None = None  # from PONG, learned at connect
         self.n_valves = 0
         self.n_relays = 0
         self.valve_cap_ms = 0
@@ -219,12 +230,13 @@ class Arduino:
         self._seq = random.randrange(65536)  # unlike the last session's, so no false replay
         self._last_exchange = time.monotonic()
         self._closed = False
+        self._ready = False  # the handshake on the open port succeeded
         self._opened_once = False
         self._stop = threading.Event()
         self._heartbeat_thread: threading.Thread | None = None
         if connect:
             with self._lock:
-                self._ensure_open()
+                self._connect()
         if heartbeat:
             self._heartbeat_thread = threading.Thread(
                 target=self._heartbeat_loop, name=f"arduino-heartbeat {port}", daemon=True
@@ -340,21 +352,50 @@ class Arduino:
             assert error is not None
             raise error
 
+    def _connect(self) -> None:
+        """The first connect, with the same ``1 + retries`` attempts as a request."""
+        error: ArduinoError | None = None
+        for attempt in range(1 + self.retries):
+            try:
+                self._ensure_open()
+                return
+            except (ArduinoTimeout, ArduinoDisconnected) as exc:
+                error = exc
+                if isinstance(exc, ArduinoDisconnected) and attempt < self.retries:
+                    time.sleep(min(0.05, self.timeout_s))
+        self._drop_port()
+        assert error is not None
+        raise error
+
     def _ensure_open(self) -> None:
-        if self._serial is not None:
+        if self._serial is None:
+            try:
+                port = serial.Serial(self.port, self.baud, timeout=0.02, write_timeout=self.timeout_s,
+                                     exclusive=True)
+            except (serial.SerialException, OSError, ValueError) as exc:
+                raise ArduinoDisconnected(f"cannot open {self.port}: {exc}") from exc
+            self._serial = port
+            self._ready = False
+            self._buffer.clear()
+            self.opens += 1
+            if self.boot_wait_s > 0:
+                log.debug("waiting %.1f s for the board on %s to boot", self.boot_wait_s, self.port)
+                time.sleep(self.boot_wait_s)
+                try:
+                    port.reset_input_buffer()  # whatever the bootloader or a reset left on the line
+                except (serial.SerialException, OSError) as exc:
+                    self._drop_port()
+                    raise ArduinoDisconnected(f"lost {self.port}: {exc}") from exc
+        if self._ready:
             return
         try:
-            port = serial.Serial(self.port, self.baud, timeout=0.02, write_timeout=self.timeout_s,
-                                 exclusive=True)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise ArduinoDisconnected(f"cannot open {self.port}: {exc}") from exc
-        self._serial = port
-        self._buffer.clear()
-        try:
             self._handshake()
+        except ArduinoTimeout:
+            raise  # a silent board keeps its port: re-opening would reset a classic Uno again
         except ArduinoError:
             self._drop_port()
             raise
+        self._ready = True
         if self._opened_once:
             self.reconnects += 1
             log.warning("reconnected to the Arduino on %s", self.port)
@@ -374,6 +415,7 @@ class Arduino:
             break
         if not reply.ok or reply.words[:1] != ("PONG",):
             raise ArduinoProtocolError(f"{self.port} does not speak the bt_lab_io protocol")
+        self.protocol_version = reply.words[1] if len(reply.words) > 1 else None
         if self.watchdog_s is not None:
             seq = self._next_seq()
             reply = self._exchange(frame_request(seq, "WDOG", int(round(self.watchdog_s * 1000))), seq)
@@ -436,6 +478,7 @@ class Arduino:
             except (serial.SerialException, OSError):
                 pass
         self._serial = None
+        self._ready = False
         self._buffer.clear()
 
     def _heartbeat_loop(self) -> None:

@@ -424,6 +424,10 @@ class ArduinoEmulator:
         link: optional path of a symlink to the pty, re-pointed at every start, so a
             host can reopen the same path after the emulator restarts (as a real
             board keeps its /dev/serial/by-id name).
+        reset_on_open_s: emulate a classic Uno's auto-reset: every time a host opens the
+            port (DTR), the board restarts (everything off, the seq memory gone) and its
+            bootloader swallows every byte for this many wall seconds. ``resets`` counts
+            these. None (default): an UNO R4, which opening does not reset.
 
     Listeners registered with ``on_change`` are called from the emulator's thread as
     ``callback(kind, channel, on, at)`` with kind "valve" or "relay" and ``at`` in clock
@@ -434,7 +438,8 @@ class ArduinoEmulator:
 
     def __init__(self, clock: Clock | None = None, watchdog_s: float = 2.0, n_valves: int = 6,
                  n_relays: int = 2, valve_cap_ms: int = 10000, core: str = "auto",
-                 link: str | os.PathLike | None = None, poll_s: float = 0.002):
+                 link: str | os.PathLike | None = None, poll_s: float = 0.002,
+                 reset_on_open_s: float | None = None):
         self.clock = clock if clock is not None else WallClock()
         self.watchdog_s = float(watchdog_s)
         self.n_valves = int(n_valves)
@@ -456,6 +461,11 @@ class ArduinoEmulator:
         self._wall0 = 0.0
         self.bytes_in = 0
         self.lines_out = 0
+        self.reset_on_open_s = reset_on_open_s
+        #: how often a host's opening of the port reset the board (with ``reset_on_open_s``)
+        self.resets = 0
+        self._host_present = False
+        self._booting_until = 0.0
         #: fault injection: a hung board reads and ignores every byte (outputs stay timed)
         self.hung = False
         #: fault injection: this many next replies are lost on the way to the host
@@ -527,6 +537,11 @@ class ArduinoEmulator:
                 tmp.unlink()
             os.symlink(self.pty_path, tmp)
             os.replace(tmp, self.link)
+        if self.reset_on_open_s is not None:
+            # Only a host's fd keeps the slave open now, so the master sees each open and close (POLLHUP).
+            os.close(slave)
+            self._slave = None
+            self._host_present = False
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name=f"arduino-emulator {self.pty_path}", daemon=True)
         self._thread.start()
@@ -640,9 +655,29 @@ class ArduinoEmulator:
             except OSError:
                 return
 
+    def _watch_host(self, poller) -> None:
+        """With ``reset_on_open_s``: a host opening the port resets the board (DTR auto-reset)."""
+        present = not any(ev & select.POLLHUP for _, ev in poller.poll(0))
+        if present and not self._host_present:
+            with self._lock:
+                self._core = make_core(self.core_kind, n_valves=self.n_valves, n_relays=self.n_relays,
+                                       valve_cap_ms=self.valve_cap_ms,
+                                       watchdog_ms=int(round(self.watchdog_s * 1000)))
+                events = self._diff((0, 0), self._t0 + self._valve_ms() / 1000.0)
+                self.resets += 1
+                self._booting_until = time.monotonic() + float(self.reset_on_open_s)
+            self._dispatch(events)
+        self._host_present = present
+
     def _serve(self) -> None:
         master = self._master
+        poller = None
+        if self.reset_on_open_s is not None:
+            poller = select.poll()
+            poller.register(master, select.POLLIN | select.POLLHUP)
         while not self._stop.is_set():
+            if poller is not None:
+                self._watch_host(poller)
             readable, _, _ = select.select([master], [], [], self._poll_s)
             if readable:
                 try:
@@ -652,6 +687,8 @@ class ArduinoEmulator:
                 except OSError:  # no host on the other side at the moment
                     data = b""
                     time.sleep(self._poll_s)
+                if data and time.monotonic() < self._booting_until:
+                    data = b""  # the bootloader swallows it
                 if data:
                     self.bytes_in += len(data)
                     self._handle(data)
