@@ -83,6 +83,11 @@ def _parser() -> argparse.ArgumentParser:
     learn.add_argument("folder", metavar="FOLDER")
     lst = ssub.add_parser("list", help="each skill's objects, segments and guiding poses")
     lst.add_argument("--library", metavar="DIR", help="skill library folder (default: skills/)")
+
+    devices = sub.add_parser("devices", help="the lab's devices")
+    dsub = devices.add_subparsers(dest="devices_command", metavar="SUBCOMMAND")
+    check = dsub.add_parser("check", help="open each device of the lab, read it once, print a table")
+    check.add_argument("--lab", metavar="LAB", help="lab file (default: devices/sim_lab.yaml)")
     return ap
 
 
@@ -219,6 +224,11 @@ def _dispatch(args, ap, out, err) -> int:
             return skills_list(args.library or default_skills_path())
         print("bt-lab skills: say 'learn FOLDER' or 'list'", file=err)
         return 2
+
+    if args.command == "devices":
+        from bt_lab.run.devices_check import main_devices
+
+        return main_devices(args, out, err)
     ap.print_help(err)
     return 2
 

@@ -67,11 +67,60 @@ def test_opencv_camera_errors_name_the_camera(tmp_path):
     assert OpenCVCamera(pattern, width=None, height=None).capture().shape == (48, 64, 3)
 
 
-def fake_pyrealsense2(frame=None, fail_start=False):
+def fake_pyrealsense2(frame=None, fail_start=False, options=("exposure", "white_balance", "gain"),
+                      refuse_set=False, serial="819112070701"):
+    """A stand-in of pyrealsense2: pipeline -> pipeline_profile -> device -> first_color_sensor, whose
+    automatic exposure and white balance move on with every frame while they are enabled."""
     rs = types.ModuleType("pyrealsense2")
     rs.stream = types.SimpleNamespace(color="color")
     rs.format = types.SimpleNamespace(bgr8="bgr8")
-    calls = {}
+    rs.option = types.SimpleNamespace(enable_auto_exposure="enable_auto_exposure", exposure="exposure",
+                                      enable_auto_white_balance="enable_auto_white_balance",
+                                      white_balance="white_balance", gain="gain")
+    rs.camera_info = types.SimpleNamespace(serial_number="serial_number")
+    calls = {"frames": 0, "set": []}
+
+    class Sensor:
+        def __init__(self):
+            self.values = {"enable_auto_exposure": 1.0, "exposure": 100.0, "enable_auto_white_balance": 1.0,
+                           "white_balance": 3000.0, "gain": 64.0}
+
+        def supports(self, option):
+            return option in options or option.startswith("enable_")
+
+        def get_option(self, option):
+            if not self.supports(option):
+                raise RuntimeError(f"option {option} not supported")
+            return self.values[option]
+
+        def set_option(self, option, value):
+            if refuse_set and not option.startswith("enable_"):
+                raise RuntimeError("set_xu(id=...) failed! Last Error: Input/output error")
+            if not self.supports(option):
+                raise RuntimeError(f"option {option} not supported")
+            calls["set"].append((option, value))
+            self.values[option] = float(value)
+
+        def next_frame(self):  # the automatic controls converge on 166 and 4600 K
+            if self.values["enable_auto_exposure"]:
+                self.values["exposure"] += 0.3 * (166.0 - self.values["exposure"])
+                self.values["gain"] += 0.3 * (16.0 - self.values["gain"])
+            if self.values["enable_auto_white_balance"]:
+                self.values["white_balance"] += 0.3 * (4600.0 - self.values["white_balance"])
+
+    sensor = Sensor()
+    rs.sensor = sensor
+
+    class Device:
+        def first_color_sensor(self):
+            return sensor
+
+        def get_info(self, info):
+            return serial if calls.get("serial") in (None, serial) else calls["serial"]
+
+    class Profile:
+        def get_device(self):
+            return Device()
 
     class Config:
         def enable_device(self, serial):
@@ -96,9 +145,12 @@ def fake_pyrealsense2(frame=None, fail_start=False):
             if fail_start:
                 raise RuntimeError("No device connected")
             calls["started"] = True
+            return Profile()
 
         def wait_for_frames(self, timeout_ms):
             calls["timeout_ms"] = timeout_ms
+            calls["frames"] += 1
+            sensor.next_frame()
             return Frames()
 
         def stop(self):
@@ -174,3 +226,114 @@ def test_simulated_camera_show_moves_and_recolours_the_vial():
 def test_render_rejects_a_background_of_the_wrong_size():
     with pytest.raises(ValueError, match="background"):
         render_vial_scene((50.0, 0.0, 0.0), background=np.zeros((10, 10, 3)))
+
+
+# --------------------------------------------------------------------------- held still for colour
+
+
+def test_realsense_warms_up_then_locks_exposure_and_white_balance_where_auto_reached(monkeypatch):
+    frame = np.full((480, 640, 3), 120, np.uint8)
+    rs = fake_pyrealsense2(frame)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    camera = RealSenseCamera(serial="819112070701", warmup_frames=12)
+    values = rs.sensor.values
+    assert values["enable_auto_exposure"] == 0 and values["enable_auto_white_balance"] == 0
+    # the automatic controls ran for the 12 warm-up frames (100 -> ~166, 3000 K -> ~4600 K), then stopped
+    expected_exposure = 166.0 - 66.0 * 0.7 ** 12
+    assert values["exposure"] == pytest.approx(expected_exposure)
+    assert values["white_balance"] == pytest.approx(4600.0 - 1600.0 * 0.7 ** 12)
+    frames_before = rs.calls["frames"]
+    assert frames_before == 12 + RealSenseCamera.SETTLE_FRAMES
+    for _ in range(20):
+        camera.capture()
+    assert values["exposure"] == pytest.approx(expected_exposure)  # locked: no more drift
+    settings = camera.settings
+    assert settings["serial"] == "819112070701" and settings["warmup_frames"] == 12
+    assert settings["exposure"]["mode"] == "locked at warm-up"
+    assert settings["exposure"]["value"] == pytest.approx(expected_exposure)
+    assert settings["exposure"]["gain"] == pytest.approx(16.0 + 48.0 * 0.7 ** 12)
+    assert settings["white_balance"] == {"mode": "locked at warm-up", "value": pytest.approx(values["white_balance"])}
+    # auto exposure is switched off before the value is written (the SDK drops a value set while auto runs)
+    names = [option for option, _ in rs.calls["set"]]
+    assert names.index("enable_auto_exposure") < names.index("exposure")
+    camera.close()
+
+
+def test_realsense_takes_the_lab_files_values_or_stays_auto(monkeypatch):
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    camera = RealSenseCamera(warmup_frames=0, exposure=200, white_balance="auto")
+    assert rs.sensor.values["exposure"] == 200.0 and rs.sensor.values["enable_auto_exposure"] == 0
+    assert rs.sensor.values["enable_auto_white_balance"] == 1
+    assert camera.settings["exposure"]["mode"] == "lab file" and camera.settings["white_balance"]["mode"] == "auto"
+    assert camera.settings["serial"] == "819112070701"  # read back from the device when none was asked
+    with pytest.raises(ValueError, match="exposure must be"):
+        RealSenseCamera(exposure="fixed")
+
+
+def test_realsense_control_errors_name_the_camera_and_stop_the_stream(monkeypatch):
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8), refuse_set=True)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    with pytest.raises(CameraError, match="RealSense 819112070701: cannot set exposure to 150.*Input/output"):
+        RealSenseCamera(serial="819112070701", warmup_frames=2, exposure=150)
+    assert rs.calls["stopped"]
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8), options=("exposure", "gain"))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    with pytest.raises(CameraError, match="no white_balance control"):
+        RealSenseCamera(warmup_frames=0, white_balance=4500)
+    assert RealSenseCamera(warmup_frames=0).settings["white_balance"]["mode"] == "not adjustable"
+
+
+def test_the_real_bench_passes_the_lab_files_serial_and_settings(monkeypatch, tmp_path):
+    from bt_lab.config.lab import load_lab
+    from bt_lab.run.bench import _camera
+
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    lab = load_lab("devices/real_lab.example.yaml")
+    camera = _camera(lab.camera)
+    assert rs.calls["serial"] == "819112070701"
+    assert rs.calls["frames"] == 30 + RealSenseCamera.SETTLE_FRAMES  # the default warm-up
+    text = open("devices/real_lab.example.yaml").read()
+    text = text.replace('device: "819112070701"      # the camera\'s serial number',
+                        'serial: "819112070702"\n  warmup_frames: 5\n  exposure: 180\n  white_balance: 4500')
+    assert "warmup_frames: 5" in text
+    path = tmp_path / "lab.yaml"
+    path.write_text(text)
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    camera = _camera(load_lab(str(path)).camera)
+    assert rs.calls["serial"] == "819112070702" and rs.calls["frames"] == 5 + RealSenseCamera.SETTLE_FRAMES
+    assert camera.settings["exposure"] == {"mode": "lab file", "value": 180.0, "gain": pytest.approx(16 + 48 * 0.7 ** 5)}
+    assert camera.settings["white_balance"] == {"mode": "lab file", "value": 4500.0}
+
+
+def test_opencv_camera_drops_warmup_frames_and_records_what_it_could_not_lock(tmp_path):
+    pattern = write_frames(tmp_path, 5)
+    camera = OpenCVCamera(pattern, width=64, height=48, warmup_frames=3)
+    assert int(camera.capture()[0, 0, 2]) == 120  # frame 3: frames 0-2 were the warm-up
+    settings = camera.settings
+    assert settings["warmup_frames"] == 3 and settings["driver"] == "opencv"
+    assert settings["exposure"]["mode"] == "not adjustable"  # an image sequence has no exposure
+    assert settings["white_balance"]["mode"] == "not adjustable"
+    camera.close()
+    with pytest.raises(CameraError, match="cannot set exposure to 50"):
+        OpenCVCamera(pattern, width=64, height=48, exposure=50)
+
+
+def test_brightness_drift_warns_but_a_vial_changing_colour_does_not(tmp_path):
+    pattern = str(tmp_path / "f_%03d.png")
+    for i, level in enumerate([120, 123, 140]):  # a lamp switched on before the third frame
+        cv2.imwrite(pattern % i, np.full((48, 64, 3), level, np.uint8))
+    camera = OpenCVCamera(pattern, width=64, height=48, brightness_drift=8)
+    assert camera.check_brightness(camera.capture()) == (pytest.approx(120.0), None)
+    assert camera.check_brightness(camera.capture()) == (pytest.approx(123.0), None)
+    brightness, warning = camera.check_brightness(camera.capture())
+    assert brightness == pytest.approx(140.0)
+    assert "drifted by +20.0 grey levels" in warning and "limit 8" in warning
+    clock = FakeClock()
+    vial = GoldReduction(clock, stirred=True)
+    sim = SimulatedCamera(vial, clock, seed=0)
+    assert sim.check_brightness(sim.capture())[1] is None
+    clock.t = 5 * 3600.0  # pale yellow to ruby red
+    assert sim.check_brightness(sim.capture())[1] is None

@@ -137,6 +137,15 @@ class Camera:
     height: int
     intrinsics: Intrinsics
     mark: Mark
+    #: the RealSense serial to open (the ``serial`` key, else a text ``device``); None: any camera
+    serial: str | None = None
+    #: frames dropped on opening while the automatic controls settle
+    warmup_frames: int = 30
+    #: a number (the driver's units; white balance in kelvin), "lock" (fixed at the warm-up's end) or "auto"
+    exposure: float | str = "lock"
+    white_balance: float | str = "lock"
+    #: grey levels (of 255) a frame's brightness may move from the first frame's before a warning
+    brightness_drift: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -158,6 +167,8 @@ class Arduino:
     port: str
     baud: int
     watchdog_s: float
+    #: seconds to wait after opening the port before the handshake (a classic Uno resets on open)
+    boot_wait_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -439,7 +450,7 @@ class _LabReader:
                 self.problems.add(top.key_node("backend") or top.mark,
                                   "a real lab needs an 'arduino' section with its port")
             return Arduino("sim", 115200, 2.0)
-        m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog"))
+        m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog", "boot_wait"))
         if m is INVALID:
             return None
         if "port" in m:
@@ -453,7 +464,11 @@ class _LabReader:
             else 115200
         watchdog = self.r.quantity(m.get("watchdog"), "arduino watchdog", "duration",
                                    positive=True) if "watchdog" in m else 2.0
-        return Arduino(port, baud, watchdog)
+        boot_wait = self.r.quantity(m.get("boot_wait"), "arduino boot_wait", "duration", minimum=0.0,
+                                    maximum=30.0) if "boot_wait" in m else (0.0 if port == "sim" else 2.0)
+        if INVALID in (port, baud, watchdog, boot_wait):
+            return Arduino(port, baud, watchdog)
+        return Arduino(port, baud, watchdog, boot_wait)
 
     def dispensers(self, node, objects):
         out: dict[str, Dispenser] = {}
@@ -569,13 +584,18 @@ class _LabReader:
                     vessel = INVALID
             device = None
             if "godirect" in m:
-                g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device",))
+                g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device", "serial"))
                 if g is not INVALID:
                     if driver != "godirect":
                         self.problems.add(m.key_node("godirect"),
                                           f"{what}: 'godirect' settings need driver: godirect")
+                    if "device" in g and "serial" in g:
+                        self.problems.add(g.key_node("serial"), f"{what} godirect: give the device's "
+                                                                "name or its serial, not both")
                     if "device" in g:
                         device = self.r.string(g.get("device"), f"{what} godirect device")
+                    elif "serial" in g:
+                        device = self.r.string(g.get("serial"), f"{what} godirect serial")
             if INVALID in (kind, driver, vessel, device) or "kind" not in m:
                 continue
             out[name] = Probe(name, kind, driver, vessel, device, key.mark)
@@ -583,8 +603,9 @@ class _LabReader:
 
     def camera(self, node, real):
         what = "camera"
-        m = self.r.mapping(node, what, ("name", "driver", "device", "width", "height",
-                                        "intrinsics"), required=("intrinsics",))
+        m = self.r.mapping(node, what, ("name", "driver", "device", "width", "height", "intrinsics",
+                                        "serial", "warmup_frames", "exposure", "white_balance",
+                                        "brightness_drift"), required=("intrinsics",))
         if m is INVALID:
             return INVALID
         name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
@@ -617,9 +638,35 @@ class _LabReader:
                     for k in ("fx", "fy", "cx", "cy") if k in im}
             if len(vals) == 4 and INVALID not in vals.values():
                 intr = Intrinsics(**vals)
-        if INVALID in (name, driver, device, width, height, intr):
+        serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
+            else (device if isinstance(device, str) else None)
+        if "serial" in m and driver not in (INVALID, "realsense"):
+            self.problems.add(m.key_node("serial"), f"camera serial is for driver: realsense (this one is {driver})")
+        warmup = self.r.integer(m.get("warmup_frames"), "camera warmup_frames", minimum=0, maximum=10_000) \
+            if "warmup_frames" in m else 30
+        exposure = self.camera_control(m, "exposure")
+        white_balance = self.camera_control(m, "white_balance")
+        drift = self.r.number(m.get("brightness_drift"), "camera brightness_drift (grey levels of 255)",
+                              positive=True, maximum=255.0) if "brightness_drift" in m else 8.0
+        if INVALID in (name, driver, device, width, height, intr, serial, warmup, exposure, white_balance, drift):
             return INVALID
-        return Camera(name, driver, device, width, height, intr, m.mark)
+        return Camera(name, driver, device, width, height, intr, m.mark, serial=serial, warmup_frames=warmup,
+                      exposure=exposure, white_balance=white_balance, brightness_drift=drift)
+
+    def camera_control(self, m, key):
+        """A camera control: a number >= 0 (exposure in the driver's units, white balance in kelvin),
+        'lock' (fixed at the end of the warm-up, the default) or 'auto'."""
+        if key not in m:
+            return "lock"
+        node = m.get(key)
+        if isinstance(node, YScalar) and isinstance(node.value, str):
+            word = node.value.strip().lower()
+            if word in ("lock", "auto"):
+                return word
+            self.problems.add(node, f"camera {key} must be a number, 'lock' or 'auto'; got "
+                                    f"'{node.value}'{suggest(word, ('lock', 'auto'))}")
+            return INVALID
+        return self.r.number(node, f"camera {key} (a number, 'lock' or 'auto')", minimum=0.0)
 
     def vials(self, node, camera):
         out: dict[str, Vial] = {}

@@ -323,7 +323,7 @@ class GoDirectLink:
                     module = importlib.import_module("godirect")
                 except ImportError as exc:
                     raise _error(
-                        "the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
+                        f"{what}: the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
                         "pip install 'bt-lab[godirect]' (or use driver: sim in the lab file)") from exc
                 self._module = module
             try:

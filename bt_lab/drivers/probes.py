@@ -45,6 +45,10 @@ class ProbeError(RuntimeError):
     """A probe gave no reading: not connected, a lost link, a dropout, or a timeout."""
 
 
+class ProbeNotInLiquid(ProbeError):
+    """The probe answered, but its value means nothing: it is not in liquid (its vessel is empty)."""
+
+
 @dataclass(frozen=True)
 class Reading:
     """One measurement: ``value`` in ``unit`` ("pH" or "degC"), taken at clock time ``time_s``."""

@@ -23,7 +23,8 @@ def real_bench(lab, clock) -> Bench:
     try:
         bench.robot = make_robot(lab.robot.backend, Panda(tcp=lab.robot.tcp), clock, host=lab.robot.host)
         bench.on_close(bench.robot.close)
-        arduino = Arduino(lab.arduino.port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s)
+        arduino = Arduino(lab.arduino.port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s,
+                          boot_wait_s=lab.arduino.boot_wait_s)
         bench.arduino = arduino
         bench.on_close(arduino.close)
         for reagent, d in lab.dispensers.items():
@@ -60,8 +61,10 @@ def _probe(p, clock):
 def _camera(c):
     from bt_lab.drivers.camera import OpenCVCamera, RealSenseCamera
 
+    held = dict(warmup_frames=c.warmup_frames, exposure=c.exposure, white_balance=c.white_balance,
+                brightness_drift=c.brightness_drift)
     if c.driver == "realsense":
-        return RealSenseCamera(width=c.width, height=c.height)
+        return RealSenseCamera(width=c.width, height=c.height, serial=c.serial, **held)
     if c.driver == "opencv":
-        return OpenCVCamera(device=c.device, width=c.width, height=c.height)
+        return OpenCVCamera(device=c.device, width=c.width, height=c.height, **held)
     raise ValueError(f"camera {c.name}: driver {c.driver!r} is not a real driver (opencv or realsense)")

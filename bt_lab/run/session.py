@@ -254,6 +254,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
     with _Signals() as signals:
         try:
             bench = open_bench(lab, clock, seed=options.seed)
+            from .devices_check import record_device_settings  # camera's locked settings, probes' devices
+            record_device_settings(bench, recorder)
             world = getattr(bench, "world", None)
             if world is not None and hasattr(world, "persist_to"):  # the simulated world outlives a kill
                 saved_world = folder / "sim_state.json"

@@ -185,6 +185,14 @@ class SimulatedCamera(Camera):
         self.last_liquid_mask: Optional[np.ndarray] = None
         self._closed = False
 
+    @property
+    def settings(self) -> dict:
+        """As a real camera's: a rendered image has no warm-up and a fixed exposure and white balance."""
+        return {"driver": "sim", "width": self.width, "height": self.height, "warmup_frames": 0,
+                "brightness_drift": self.brightness_drift, "noise_sd": self.noise_sd,
+                "exposure": {"mode": "fixed (simulated)", "value": None},
+                "white_balance": {"mode": "fixed (simulated, D65)", "value": None}}
+
     def show(self, liquid_colour: LiquidColour, view: Optional[VialView] = None) -> None:
         """Put another vial (colour source, and optionally its place) before the camera."""
         self._liquid = liquid_colour

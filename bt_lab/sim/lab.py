@@ -176,6 +176,10 @@ class WorldCamera(Camera):
         self._view = renderer.view
         self._closed = False
 
+    @property
+    def settings(self) -> dict:
+        return {"name": self.name, **self.renderer.settings, "brightness_drift": self.brightness_drift}
+
     def fail(self) -> None:
         self.failing = True
 
@@ -288,6 +292,7 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
             renderer = SimulatedCamera(clock=clock, view=VialView(), width=lab.camera.width,
                                        height=lab.camera.height, seed=seed, clutter_seed=seed)
             camera = WorldCamera(world, renderer, lab.camera.name)
+            camera.brightness_drift = renderer.brightness_drift = lab.camera.brightness_drift
         robot = WorldArm(Panda(tcp or lab.robot.tcp), clock, world)
     except BaseException:
         for close in reversed(closers):

@@ -303,6 +303,9 @@ class CaptureLeaf(BenchLeaf):
             try:
                 image = camera.capture()
                 self._result["image"] = image
+                check = getattr(camera, "check_brightness", None)  # a user's own camera may not have it
+                if check is not None:
+                    self._result["brightness"] = check(image)
                 if self.vial is not None:
                     from bt_lab.drivers.colour import vial_colour
 
@@ -321,6 +324,11 @@ class CaptureLeaf(BenchLeaf):
         from bt_lab.drivers.colour import delta_e
 
         fields: dict[str, Any] = {"vial": self.vial, "time_s": self.taken_at}
+        if "brightness" in self._result:
+            fields["brightness"], warning = self._result["brightness"]
+            if warning is not None:  # the colours of this image are not comparable with the first one's
+                self.ctx.recorder.event("camera_drift", action_id=self.action_id, image=self.name,
+                                        brightness=fields["brightness"], warning=warning)
         if self.vial is not None:
             lab = self._result["lab"]
             series = self.ctx.colours.setdefault(self.vial, [])
