@@ -1,6 +1,7 @@
 // bt_lab_io: bt-lab's valve and relay controller.
-// Board: Arduino UNO R4 WiFi (or Minima) with an L293D motor shield
-// (the Adafruit Motor Shield v1 layout and its clones).
+// Board: Arduino UNO R4 WiFi (or Minima), or a classic Arduino Uno (ATmega328P,
+// fqbn arduino:avr:uno; build with devices/arduino/build.sh), with an L293D
+// motor shield (the Adafruit Motor Shield v1 layout and its clones).
 //
 // The protocol, the parser and the valve/relay/watchdog logic live in
 // btio_protocol.* and btio_device.*, plain C++ that the host tests and the
@@ -33,6 +34,17 @@
 #if defined(ARDUINO_UNOR4_WIFI) || defined(ARDUINO_UNOR4_MINIMA)
 #include <WDT.h>
 #define BTIO_HAVE_HW_WDT 1
+#elif defined(ARDUINO_ARCH_AVR)
+#include <avr/wdt.h>
+#define BTIO_HAVE_AVR_WDT 1
+// After a watchdog reset the watchdog stays enabled (at its shortest period) until
+// it is turned off, so it is turned off before anything else runs (avr-libc's
+// recipe: a function in .init3, ahead of the C++ constructors).
+void btio_wdt_off(void) __attribute__((naked, used, section(".init3")));
+void btio_wdt_off(void) {
+  MCUSR = 0;  // WDRF set keeps the watchdog on
+  wdt_disable();
+}
 #endif
 
 static const uint8_t PIN_DIR_SER = 8;
@@ -95,6 +107,9 @@ void setup() {
   // If loop() ever hangs, the MCU resets and setup() turns everything off.
   WDT.begin(1000);
 #endif
+#ifdef BTIO_HAVE_AVR_WDT
+  wdt_enable(WDTO_1S);  // the same on AVR: a reset after 1 s without wdt_reset()
+#endif
 }
 
 void loop() {
@@ -110,5 +125,8 @@ void loop() {
   show_outputs();
 #ifdef BTIO_HAVE_HW_WDT
   WDT.refresh();
+#endif
+#ifdef BTIO_HAVE_AVR_WDT
+  wdt_reset();
 #endif
 }
