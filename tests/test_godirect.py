@@ -58,8 +58,11 @@ class StandInDevice:
 
     def open(self, auto_start=False):
         self._run_loop(0.005)
+        self._state["opens"] = self._state.get("opens", 0) + 1
         if self.spec.get("open_raises"):
             raise self.spec["open_raises"]
+        if self.spec.get("reopen_raises") and self._state["opens"] > 1:
+            raise self.spec["reopen_raises"]
         self.serial_number = self.name.split(" ")[-1]
         return True
 
@@ -88,6 +91,9 @@ class StandInDevice:
         for _ in range(max(int(timeout / 10), 0)):
             if self.spec.get("read_raises") and self.reads >= self.spec.get("fail_after", 0):
                 raise self.spec["read_raises"]
+            if self.reads == self.spec.get("drop_once_at") and not self.spec.get("dropped"):
+                self.spec["dropped"] = True
+                raise BleakError("Characteristic notification stopped: device disconnected")
             if self._next_due is not None and time.monotonic() >= self._next_due:
                 self._next_due += self._period_s
                 self.reads += 1
@@ -264,6 +270,39 @@ def test_a_lost_link_fails_the_pending_reading_with_the_device_name(godirect):
         with pytest.raises(ProbeError, match=r"probe 'ph' \(Go Direct GDX-PH 0F1002Q7.*read failed: BleakError: Not"):
             for _ in range(20):
                 reading_of(probe)
+    assert module.state["quit"] == 1
+
+
+def wait_lost(probe, timeout_s=3.0):
+    entry = probe._link._devices[probe._handle]
+    deadline = time.monotonic() + timeout_s
+    while entry.failure is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert entry.failure is not None, "the stand-in never dropped the link"
+    return entry.failure
+
+
+def test_a_dropout_is_reconnected_by_the_next_request(godirect):
+    module = godirect([dict(PH, drop_once_at=1)])
+    with GoDirectPhProbe(period_s=0.03, name="ph") as probe:
+        probe.open()
+        assert "read failed: BleakError: Characteristic notification stopped" in wait_lost(probe)
+        assert module.state["opens"] == 1
+        assert reading_of(probe).value in (4.02, 4.03, 7.5)  # the request reconnects first, then reads
+        assert module.state["opens"] == 2 and probe._link.reconnects(probe._handle) == 1
+    assert len(module.state["threads"]) == 1 and module.state["quit"] == 1
+
+
+def test_a_failed_reconnect_fails_the_request_and_the_next_one_tries_again(godirect):
+    module = godirect([dict(PH, drop_once_at=1, reopen_raises=BleakError("Device was not found"))])
+    with GoDirectPhProbe(period_s=0.03, name="ph") as probe:
+        probe.open()
+        wait_lost(probe)
+        for opens in (2, 3):
+            with pytest.raises(ProbeError, match=r"probe 'ph' \(Go Direct GDX-PH 0F1002Q7.*read failed: .*"
+                                                 r"reconnecting failed: BleakError: Device was not found"):
+                reading_of(probe)
+            assert module.state["opens"] == opens  # one reconnect per request
     assert module.state["quit"] == 1
 
 

@@ -171,3 +171,59 @@ vials:
 def test_missing_lab_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="file not found"):
         load_lab(str(tmp_path / "none.yaml"))
+
+
+CAMERA = """\
+camera:
+  driver: {driver}
+  intrinsics: {{fx: 600, fy: 600, cx: 320, cy: 240}}
+"""
+
+
+def test_real_devices_keys_and_their_defaults():
+    sim = load_lab(SIM_LAB)
+    assert sim.arduino.boot_wait_s == 0.0  # the emulator does not reset on open
+    assert (sim.camera.warmup_frames, sim.camera.exposure, sim.camera.white_balance) == (30, "lock", "lock")
+    assert sim.camera.brightness_drift == 8.0 and sim.camera.serial is None
+    real = load_lab(REAL_LAB)
+    assert real.arduino.boot_wait_s == 2.0  # a classic Uno's bootloader
+    assert real.camera.serial == "819112070701"  # the RealSense serial, from its text device
+    text = MINIMAL + CAMERA.format(driver="realsense") + """\
+  serial: "819112070702"
+  warmup_frames: 5
+  exposure: 180
+  white_balance: AUTO
+  brightness_drift: 12.5
+arduino: {port: /dev/ttyUSB0, boot_wait: 1500 ms}
+"""
+    text = text.replace("probes:\n  ph: {kind: pH, vessel: flask}",
+                        "probes:\n  ph: {kind: pH, vessel: flask, driver: godirect, godirect: {serial: 0F1002Q7}}")
+    lab = loads_lab(text, "lab.yaml")
+    c = lab.camera
+    assert (c.serial, c.warmup_frames, c.exposure, c.white_balance, c.brightness_drift) == \
+        ("819112070702", 5, 180.0, "auto", 12.5)
+    assert lab.arduino.boot_wait_s == 1.5
+    assert lab.probes["ph"].device == "0F1002Q7"
+
+
+def test_real_devices_keys_are_checked_and_located():
+    text = MINIMAL.replace("probes:\n  ph: {kind: pH, vessel: flask}",
+                           "probes:\n  ph: {kind: pH, vessel: flask, driver: godirect,"
+                           " godirect: {device: GDX-PH 0F1002Q7, serial: 0F1002Q7}}")
+    text += CAMERA.format(driver="opencv") + """\
+  serial: "123"
+  warmup_frames: -1
+  exposure: fixed
+  white_balance: -5
+  brightness_drift: 0
+arduino: {port: sim, boot_wait: 1 h}
+"""
+    problems = problems_of(text)
+    messages = " | ".join(m for _, _, m in problems)
+    assert "give the device's name or its serial, not both" in messages
+    assert "camera serial is for driver: realsense (this one is opencv)" in messages
+    assert "camera warmup_frames" in messages
+    assert "camera exposure must be a number, 'lock' or 'auto'; got 'fixed'" in messages
+    assert "camera white_balance" in messages and "camera brightness_drift" in messages
+    assert "arduino boot_wait" in messages
+    assert len(problems) == 7 and all(line > 0 and col > 0 for line, col, _ in problems)

@@ -109,6 +109,10 @@ class _Device:
     count: int = 0
     latest: Optional[Sample] = None
     failure: Optional[str] = None
+    reconnecting: bool = False
+    reconnects: int = 0
+    sensor_number: Optional[int] = None
+    period_s: float = 1.0
     waiting: list = field(default_factory=list)  # [(after, Future)]
 
     @property
@@ -219,18 +223,23 @@ class GoDirectLink:
         return self.submit(self._open, entry, selector, sensor, period_s, use_ble, use_usb, convert)
 
     def sample(self, handle: int, after: float) -> Future:
-        """A future of the first sample received at or after clock time ``after``."""
+        """A future of the first sample received at or after clock time ``after``. On a device whose
+        link was lost, the request first reconnects it (once per request; the future fails when that
+        fails), so a retried measurement can ride out a Bluetooth dropout."""
         future: Future = Future()
+        reconnect = False
         with self._lock:
             entry = self._devices.get(handle)
             if entry is None:
                 future.set_exception(_error("Go Direct device is not open"))
-            elif entry.failure is not None:
-                future.set_exception(_error(entry.failure))
-            elif entry.latest is not None and entry.latest.time_s >= after:
+            elif entry.latest is not None and entry.latest.time_s >= after and entry.failure is None:
                 future.set_result(entry.latest)
             else:
                 entry.waiting.append((after, future))
+                reconnect = entry.failure is not None and not entry.reconnecting
+                entry.reconnecting = entry.reconnecting or reconnect
+        if reconnect:
+            self.submit(self._reconnect, handle)
         return future
 
     def close_device(self, handle: int) -> Future:
@@ -408,11 +417,53 @@ class GoDirectLink:
             entry.device = entry.gd = None
             raise
         entry.sensor = sensors[0]
+        entry.sensor_number, entry.period_s = sensor, period_s
         if convert is not None:
             entry.convert = convert(entry.sensor)
         with self._lock:
             self._devices[entry.handle] = entry
         return entry.handle
+
+    def _reconnect(self, handle: int) -> None:
+        """Stops, closes and re-opens a device whose link was lost; fails its waiting futures if that fails."""
+        with self._lock:
+            entry = self._devices.get(handle)
+        if entry is None:
+            return
+        label = entry.label
+        self._quietly(entry.device.stop, f"{label}: stop")
+        self._quietly(entry.device.close, f"{label}: close")
+        try:
+            if not entry.device.open(auto_start=False):
+                raise RuntimeError("the device refused or is out of range")
+            if entry.sensor_number is None:
+                entry.device.enable_default_sensors()
+            else:
+                entry.device.enable_sensors([int(entry.sensor_number)])
+            sensors = list(entry.device.get_enabled_sensors() or [])
+            if not sensors or not entry.device.start(period=int(round(entry.period_s * 1000))):
+                raise RuntimeError("it refused to start measurements")
+        except Exception as exc:
+            message = f"{entry.failure}; reconnecting failed: {type(exc).__name__}: {exc}"
+            with self._lock:
+                entry.reconnecting = False
+                waiting, entry.waiting = entry.waiting, []
+            for _, future in waiting:
+                if not future.done():
+                    future.set_exception(_error(message))
+            return
+        log.warning("%s: reconnected after: %s", label, entry.failure)
+        with self._lock:
+            entry.sensor = sensors[0]
+            entry.failure = None
+            entry.reconnecting = False
+            entry.reconnects += 1
+
+    def reconnects(self, handle: int) -> int:
+        """How often the link re-opened this device after losing it."""
+        with self._lock:
+            entry = self._devices.get(handle)
+            return 0 if entry is None else entry.reconnects
 
     def _close(self, handle: int) -> None:
         with self._lock:

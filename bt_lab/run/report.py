@@ -1146,7 +1146,7 @@ def _log_html(run: RunFolder) -> str:
         name = str(e.get("event"))
         kind = e.get("kind")
         tags = [name] + ([f"kind:{kind}"] if kind is not None and name.startswith("action_") else [])
-        bad = name in ("leaf_failed", "error", "cancel_failed") or e.get("ok") is False
+        bad = name in ("leaf_failed", "error", "cancel_failed", "camera_drift") or e.get("ok") is False
         t = _float(e.get("time"))
         rows.append(f'<tr data-filter="{_esc(" ".join(tags))}"{" class=bad" if bad else ""}>'
                     f'<td>{_hms(run.rel(t)) if t is not None else ""}</td><td>{_esc(name)}</td>'
