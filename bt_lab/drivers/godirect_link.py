@@ -352,7 +352,8 @@ class GoDirectLink:
                              " (is Bluetooth on and the adapter present?)") from exc
         return self._scans[key]
 
-    def _select(self, found: list, kind: str, selector: Optional[str], what: str):
+    def _select(self, found: list, kind: str, selector: Optional[str], what: str) -> tuple[Any, str]:
+        """``(device, "")`` for the one device that matches, else ``(None, why)`` listing what was found."""
         with self._lock:
             claimed = {id(e.device) for e in self._devices.values() if e.device is not None}
         free = [d for d in found if id(d) not in claimed]
@@ -362,7 +363,7 @@ class GoDirectLink:
         else:
             matches = [d for d in free if _is_kind(d, kind)]
         if len(matches) == 1:
-            return matches[0]
+            return matches[0], ""
         seen = "; ".join(describe_device(d) + (" (in use)" if id(d) in claimed else "") for d in found) \
             or "no device"
         if selector is not None and not matches:
@@ -380,11 +381,11 @@ class GoDirectLink:
     def _open(self, entry: _Device, selector, sensor, period_s, use_ble, use_usb, convert) -> int:
         key = (bool(use_ble), bool(use_usb))
         gd = self._gd(use_ble, use_usb, entry.what)
-        chosen = self._select(self._scan(gd, key, entry.what, fresh=False), entry.kind, selector, entry.what)
-        if isinstance(chosen, tuple):  # not found in the cached scan: look again once
-            chosen = self._select(self._scan(gd, key, entry.what, fresh=True), entry.kind, selector, entry.what)
-            if isinstance(chosen, tuple):
-                raise _error(chosen[1])
+        chosen, why = self._select(self._scan(gd, key, entry.what, fresh=False), entry.kind, selector, entry.what)
+        if chosen is None:  # not in the scan another probe made: look again once
+            chosen, why = self._select(self._scan(gd, key, entry.what, fresh=True), entry.kind, selector, entry.what)
+            if chosen is None:
+                raise _error(why)
         entry.device, entry.gd = chosen, gd
         label = entry.label
         opened = False

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable
 
 __all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "main_devices"]
 
