@@ -143,3 +143,32 @@ def test_a_brightness_drift_is_journalled_with_the_image(tmp_path):
     assert len(drift) == 1 and drift[0]["image"] == "img2"
     assert drift[0]["brightness"] == pytest.approx(150.0)
     assert "drifted by +30.0 grey levels" in drift[0]["warning"]
+
+
+def test_the_real_cameras_locked_settings_and_the_probes_devices_are_journalled(monkeypatch):
+    from bt_lab.drivers.bench import Bench
+    from bt_lab.drivers.camera import RealSenseCamera
+    from bt_lab.drivers.probes import GoDirectPhProbe
+    from bt_lab.run.devices_check import record_device_settings
+    from bt_lab.tree.context import Recorder
+
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8)))
+    monkeypatch.setitem(sys.modules, "godirect", stand_in_godirect([PH]))
+    clock = SimulatedClock()
+    bench = Bench(lab=load_lab(str(ROOT / "devices/real_lab.example.yaml")), clock=clock, robot=None)
+    bench.camera = RealSenseCamera(serial="819112070701", warmup_frames=10, white_balance=4500)
+    bench.probes["ph"] = GoDirectPhProbe(device="0F1002Q7", period_s=0.05, clock=clock, name="ph")
+    bench.probes["ph"].open()
+    try:
+        recorder = Recorder()
+        record_device_settings(bench, recorder)
+    finally:
+        bench.probes["ph"].close()
+        bench.camera.close()
+    (settings,) = [e for e in recorder.events if e["event"] == "camera_settings"]
+    assert settings["driver"] == "realsense" and settings["serial"] == "819112070701"
+    assert settings["warmup_frames"] == 10
+    assert settings["exposure"]["mode"] == "locked at warm-up" and settings["exposure"]["value"] > 100
+    assert settings["white_balance"] == {"mode": "lab file", "value": 4500.0}
+    assert [e for e in recorder.events if e["event"] == "probe_device"] == \
+        [{"event": "probe_device", "probe": "ph", "device": "GDX-PH 0F1002Q7"}]
