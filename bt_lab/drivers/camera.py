@@ -310,9 +310,11 @@ class RealSenseCamera(Camera):
             ("exposure", self.exposure, rs.option.enable_auto_exposure, rs.option.exposure),
             ("white_balance", self.white_balance, rs.option.enable_auto_white_balance, rs.option.white_balance),
         ):
+            has_auto = sensor.supports(auto_option)
             if setting == "auto":
-                sensor.set_option(auto_option, 1)
-                self._controls[control] = {"mode": "auto", "value": None}
+                if has_auto:
+                    sensor.set_option(auto_option, 1)
+                self._controls[control] = {"mode": "auto" if has_auto else "not adjustable", "value": None}
                 continue
             if not sensor.supports(value_option):
                 if setting != "lock":
@@ -322,7 +324,8 @@ class RealSenseCamera(Camera):
             reached = float(sensor.get_option(value_option))
             gain = float(sensor.get_option(rs.option.gain)) if control == "exposure" and \
                 sensor.supports(rs.option.gain) else None
-            sensor.set_option(auto_option, 0)  # auto off first: a manual value is kept only then
+            if has_auto:
+                sensor.set_option(auto_option, 0)  # auto off first: a manual value is kept only then
             try:
                 sensor.set_option(value_option, reached if setting == "lock" else float(setting))
             except RuntimeError as exc:
