@@ -21,7 +21,7 @@ set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 fqbn="arduino:avr:uno"
 sketch="$here/bt_lab_io"
-out="${XDG_CACHE_HOME:-$HOME/.cache}/bt-lab/board-build"
+out="${XDG_CACHE_HOME:-${HOME:-/tmp}/.cache}/bt-lab/board-build"
 core="${BT_LAB_ARDUINO_HARDWARE:-/usr/share/arduino/hardware}"
 builder_share="${BT_LAB_ARDUINO_BUILDER_SHARE:-/usr/share/arduino-builder}"
 
