@@ -194,8 +194,8 @@ class GoDirectLink:
         thread.join(timeout=timeout_s)
 
     def submit(self, fn: Callable, *args) -> Future:
-        """Runs ``fn(*args)`` on the link's thread (between device reads); returns its future.
-        A vendor exception becomes the future's ``ProbeError``."""
+        """Runs ``fn(*args)`` on the link's thread (between device reads); returns its future, which
+        holds what ``fn`` returned or raised (the link's own jobs raise only ``ProbeError``)."""
         future: Future = Future()
         if self._stopping:
             future.set_exception(_error("the Go Direct link is closed"))
@@ -260,11 +260,13 @@ class GoDirectLink:
         try:
             while True:
                 with self._lock:
-                    streaming = [e for e in self._devices.values() if e.failure is None and e.sensor is not None]
+                    idle = not any(e.failure is None and e.sensor is not None for e in self._devices.values())
                     stopping = self._stopping
                 if stopping and self._jobs.empty():
                     break
-                self._run_jobs(block=not streaming)
+                self._run_jobs(block=idle)
+                with self._lock:  # after the jobs: a device they closed is not read again
+                    streaming = [e for e in self._devices.values() if e.failure is None and e.sensor is not None]
                 for entry in streaming:
                     self._read_once(entry)
         finally:
