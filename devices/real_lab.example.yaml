@@ -50,6 +50,7 @@ arduino:
   port: /dev/ttyACM0         # Arduino UNO R4 WiFi with the L293D shield
   baud: 115200
   watchdog: 2 s
+  # boot_wait: 2 s           # the wait after opening the port (default 2 s): a classic Uno resets then
 
 dispensers:
   KAuCl4:
@@ -96,10 +97,14 @@ probes:
 camera:
   name: wrist
   driver: realsense           # Intel RealSense D415 on the wrist
-  device: "819112070701"      # the camera's serial number
+  device: "819112070701"      # the camera's serial number: this camera and no other
   width: 640
   height: 480
   intrinsics: {fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0}
+  warmup_frames: 30           # dropped on opening, while auto exposure and white balance settle
+  exposure: lock              # fixed where auto exposure settled (or a number, or auto)
+  white_balance: lock         # fixed likewise (or kelvin, e.g. 4600, or auto)
+  brightness_drift: 8         # grey levels an image may move from the first before a warning
 
 vials:
   vial_a: {click: [320, 300]}

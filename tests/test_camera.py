@@ -1,6 +1,7 @@
 """Cameras: OpenCV's VideoCapture on real files, RealSense against a stand-in module, and the
 simulated camera's rendering."""
 
+import re
 import sys
 import types
 
@@ -295,9 +296,10 @@ def test_the_real_bench_passes_the_lab_files_serial_and_settings(monkeypatch, tm
     assert rs.calls["serial"] == "819112070701"
     assert rs.calls["frames"] == 30 + RealSenseCamera.SETTLE_FRAMES  # the default warm-up
     text = open("devices/real_lab.example.yaml").read()
-    text = text.replace('device: "819112070701"      # the camera\'s serial number',
-                        'serial: "819112070702"\n  warmup_frames: 5\n  exposure: 180\n  white_balance: 4500')
-    assert "warmup_frames: 5" in text
+    for key, value in (("device", '"819112070702"'), ("warmup_frames", "5"), ("exposure", "180"),
+                       ("white_balance", "4500")):
+        text = re.sub(rf"(\n  {key}: )\S+", rf"\g<1>{value}", text, count=1)
+    assert "warmup_frames: 5" in text and 'device: "819112070702"' in text
     path = tmp_path / "lab.yaml"
     path.write_text(text)
     rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8))
