@@ -160,7 +160,7 @@ def _dispatch(args, ap, out, err) -> int:
         except PreflightFailed as exc:
             for p in exc.problems:
                 print(str(p), file=err)
-            print(f"the run did not start: a motion cannot be planned (journal in {exc.folder})", file=err)
+            print(f"the run did not start: a motion cannot be planned or collides (journal in {exc.folder})", file=err)
             return 2
         except Interrupted as exc:
             print(str(exc), file=err)
@@ -186,9 +186,9 @@ def _dispatch(args, ap, out, err) -> int:
             print(c.line(), file=out)
         failed = [c for c in checks if not c.ok]
         for c in failed:
-            print(f"{c.where}: {c.name}: cannot plan {c.skill} at {c.object}: {c.plan.failure}: {c.plan.message}",
-                  file=err)
-        print(f"{len(checks) - len(failed)}/{len(checks)} motions planned from the ready pose", file=out)
+            print(f"{c.where}: {c.name}: {c.problem}", file=err)
+        print(f"{len(checks) - len(failed)}/{len(checks)} motions planned from the ready pose and "
+              "collision-free", file=out)
         return 1 if failed else 0
 
     if args.command == "show":

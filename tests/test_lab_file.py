@@ -59,7 +59,7 @@ def test_sim_lab_objects_are_where_a_panda_reaches():
     for obj in lab.objects.values():
         x, y, z = obj.position
         # z may lie a little below the bench: a lid's pose is the vial-taught pick skill's frame
-        assert 0.3 <= x <= 0.65 and abs(y) < 0.45 and -0.05 <= z <= 0.3, obj.name
+        assert 0.3 <= x <= 0.65 and abs(y) < 0.45 and -0.05 <= z <= 0.35, obj.name  # gold dispensers at 0.33
 
 
 def test_real_lab_example_uses_real_drivers():

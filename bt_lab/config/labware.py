@@ -151,15 +151,17 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          True, True),
     Kind("stir_plate", "a magnetic stir plate's control housing with its speed knob; frame at the top of "
          "the knob, z along its axis", ("x", "y", "z"), (0.06, 0.06, 0.03), None, False, True),
-    Kind("dispenser", "a dispenser's spout and valve block; frame at the spout's outlet",
-         ("x", "y", "z"), (0.04, 0.04, 0.06), None, False, False),
+    Kind("dispenser", "a dispenser's valve block, set back from its outlet; frame at the outlet, x away from "
+         "the robot", ("x", "y", "z"), (0.04, 0.04, 0.06), None, False, False),
     Kind("box", "a box; frame at the centre of its bottom face", ("x", "y", "z"), None, None, False, False),
     Kind("cylinder", "an upright cylinder; frame at the centre of its bottom face", None, None, None, False,
          False),
 )}
 
 KNOB_RADIUS_M, KNOB_HEIGHT_M, KNOB_GRASP_DEPTH_M = 0.015, 0.020, 0.012
-SPOUT_RADIUS_M, SPOUT_LENGTH_M = 0.004, 0.030
+#: A dispenser's valve block stands this far along its x (away from the robot) from the outlet, its bottom
+#: this far above it; the flexible feed tube down to the outlet is not modelled (docs/geometry.md).
+VALVE_SET_BACK_M, VALVE_ABOVE_M = 0.16, 0.03
 VESSEL_GRASP_HEIGHT_M = 0.040  # a vial or a beaker is held 40 mm above its base (devices/demo_scene.yaml)
 
 
@@ -268,7 +270,7 @@ def make_labware(name: str, kind: str, pose, *, size=None, grasp_width_m=None, c
         width, grasp_height, diameter = 2 * KNOB_RADIUS_M, -KNOB_GRASP_DEPTH_M, 2 * KNOB_RADIUS_M
     elif kind == "dispenser":
         x, y, z = size
-        parts = (_cylinder(SPOUT_RADIUS_M, SPOUT_LENGTH_M, 0.0, role="spout"), _box(x, y, z, SPOUT_LENGTH_M))
+        parts = (_box(x, y, z, VALVE_ABOVE_M, cx=VALVE_SET_BACK_M),)
         width = None
     elif kind == "box":
         parts = (_box(*size),)

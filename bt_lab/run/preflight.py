@@ -4,7 +4,8 @@ The skill leaves are taken in the order a successful run meets them (depth first
 selector's first child), each planned from where the previous one ended, starting at the arm's joints
 now. The plans are kept by leaf path; at run time a leaf uses its plan when the arm stands where the plan
 starts (otherwise it plans again from where the arm is). A run refuses to start when any motion cannot be
-planned, naming the leaf and where it is written.
+planned, naming the leaf and where it is written, or when a motion collides (``bt_lab.run.geometry``:
+the leaf, the two bodies, the time in the motion and the depth).
 """
 
 from __future__ import annotations
@@ -24,16 +25,35 @@ class MotionCheck:
     object: str
     where: str  # path:line:col of the leaf in the protocol
     plan: object
+    geometry: object = None  # a run.geometry.GeometryResult once the geometry pre-flight ran
+
+    @property
+    def planned(self) -> bool:
+        return bool(self.plan is not None and self.plan.success)
 
     @property
     def ok(self) -> bool:
-        return bool(self.plan is not None and self.plan.success)
+        return self.planned and (self.geometry is None or self.geometry.ok)
+
+    @property
+    def problem(self) -> str:
+        """Why the motion is refused ("" when it is not)."""
+        if not self.planned:
+            p = self.plan
+            return f"cannot plan {self.skill} at {self.object}: " + (f"{p.failure}: {p.message}" if p is not None
+                                                                      else "no plan")
+        if not self.ok:
+            return f"{self.skill} at {self.object} collides: {self.geometry.geometry.first.describe()}"
+        return ""
 
     def line(self) -> str:
         p = self.plan
+        clearance = f", {self.geometry.clearance_text()}" if self.geometry is not None else ""
         if self.ok:
             return (f"ok    {self.path:<28} {self.name:<36} {p.iterations:4d} RMRC steps, "
-                    f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}")
+                    f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}{clearance}")
+        if self.planned:
+            return f"FAIL  {self.path:<28} {self.name:<36} {self.geometry.clearance_text()}"
         reason = f"{p.failure}: {p.message}" if p is not None else "no plan"
         return f"FAIL  {self.path:<28} {self.name:<36} {reason}"
 
@@ -50,9 +70,10 @@ def skill_leaves_in_order(spec):
         yield from skill_leaves_in_order(child)
 
 
-def preflight(protocol, lab, skills, panda, q_start) -> list[MotionCheck]:
+def preflight(protocol, lab, skills, panda, q_start, geometry: bool = True) -> list[MotionCheck]:
     """Plan every skill leaf in order from ``q_start``; a failed motion is reported and the next one is
-    planned from where the failed one started."""
+    planned from where the failed one started. With ``geometry``, the motions are then run forward through
+    the lab's labware and checked for collisions (``bt_lab.run.geometry``)."""
     checks = []
     q = np.asarray(q_start, dtype=float)
     for spec in skill_leaves_in_order(protocol.root):
@@ -71,4 +92,8 @@ def preflight(protocol, lab, skills, panda, q_start) -> list[MotionCheck]:
         checks.append(MotionCheck(spec.path, spec.name, skill_name, obj, where, plan))
         if plan.success:
             q = plan.q_end
+    if geometry:
+        from .geometry import check_geometry
+
+        check_geometry(checks, lab, panda)
     return checks

@@ -38,6 +38,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from .journal import JournalRecorder, read_journal, write_clean_journal
+from .geometry import GeometryGuard, geometry_fields
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
 
@@ -206,14 +207,15 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     for c in checks:
         recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
                        rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
-                       failure=c.plan.failure, message="" if c.ok else c.plan.message)
+                       failure=c.plan.failure if not c.planned else ("collision" if not c.ok else None),
+                       message="" if c.ok else (c.plan.message if not c.planned else c.problem),
+                       **geometry_fields(c))
         if c.ok:
             ctx.plans[c.path] = c.plan
         else:
             path, line, col = c.where.rsplit(":", 2)
-            problems.append(Problem(path, int(line), int(col),
-                                    f"{c.name}: cannot plan {c.skill} at {c.object}: {c.plan.failure}: "
-                                    f"{c.plan.message}"))
+            problems.append(Problem(path, int(line), int(col), f"{c.name}: {c.problem}"))
+    ctx.geometry_guard = GeometryGuard(lab, panda, checks)
     return problems
 
 

@@ -666,7 +666,7 @@ class SimWorld:
         base = thing.pose[:3, 3]
         if "stir_plate_top" in self.lab.objects:
             top = self.lab.objects["stir_plate_top"].pose[:3, 3]
-            return _horizontal(base, top) <= STIR_PLATE_TOP_M and abs(base[2] - top[2]) <= 0.03
+            return bool(_horizontal(base, top) <= STIR_PLATE_TOP_M and abs(base[2] - top[2]) <= 0.03)
         knob = self._knob_pose()
         return knob is not None and _horizontal(base, knob[:3, 3]) <= STIR_PLATE_REACH_M
 

@@ -193,11 +193,17 @@ class SkillLeaf(BenchLeaf):
         robot = self.bench.robot
         q = robot.q()
         plan = self.ctx.plans.get(self.spec.path)
-        if plan is None or not plan.success or np.abs(plan.joint_path[0] - q).max() > 1e-6:
+        replanned = plan is None or not plan.success or np.abs(plan.joint_path[0] - q).max() > 1e-6
+        if replanned:
             plan = self.make_plan(q)
         self.plan = plan
         if not plan.success:
             raise RuntimeError(f"cannot plan {self.skill_name} at {self.object}: {plan.failure}: {plan.message}")
+        if replanned and self.ctx.geometry_guard is not None:  # the pre-flight's check, from where the arm is
+            collision = self.ctx.geometry_guard(self.spec.path, plan, self.object)
+            if collision:
+                raise RuntimeError(f"{self.skill_name} at {self.object} re-planned from where the arm is "
+                                   f"collides: {collision}")
         self.start_action(skill=self.skill_name, object=self.object, rows=len(plan.joint_path),
                           rmrc_steps=plan.iterations, deviation_m=plan.max_deviation_m,
                           deviation_chord=plan.max_deviation_chord)

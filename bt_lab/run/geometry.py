@@ -1,0 +1,293 @@
+"""The geometry pre-flight: the protocol's motions run forward through the bench, item by item.
+
+Walking the skill leaves in the order pre-flight plans them (``preflight.skill_leaves_in_order``), it keeps
+a ``Scene``: where each labware item stands, what the hand holds and how far the gripper is open. Each
+motion is checked by ``bt_lab.robot.collision.CollisionChecker`` (samples dense enough that no point of the
+arm or what it holds moves more than 5 mm between two checks), phase by phase between its gripper events:
+
+- **close**: the item whose grasp point is nearest the tool point (within ``GRASP_REACH_M``) is grasped;
+  a movable one is attached to the tool, with whatever stands on it (a lid goes with its vial); the
+  gripper's opening becomes the item's grasp width (0 when it closes on nothing).
+- **open**: what the hand holds is let go; the grasped item stands at the leaf's object pose when it is
+  within ``PLACE_SNAP_M`` of it (a place leaves it at the place pose), else where it was released.
+
+Allowed contacts: the fingers with the items the motion closes on or lets go, those items with the
+surfaces they stand on (the bench, a stand, the vial a lid is put on), an item with what stands on it,
+and by up to 2 mm a held vessel's lip with the spout or the mouth of the leaf's object (the dispenser
+it is filled from, the flask it pours into). Everything else is a collision.
+
+Times in a motion are the simulated arm's time law (``bt_lab.robot.timing.path_timing`` with the
+``SimulatedRobot``'s defaults, gripper actions 0.8 s each).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bt_lab.config.labware import lowest_z
+from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
+from bt_lab.robot.timing import PANDA_A_MAX, path_timing
+
+__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "geometry_fields", "GRASP_REACH_M",
+           "PLACE_SNAP_M"]
+
+GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its grasp point this close
+PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
+OPEN_WIDTH_M = 0.08
+SUPPORT_GAP_M = 0.003  # an item stands on a surface this close under its lowest point
+SPEED_SCALE, GRIPPER_TIME_S = 0.3, 0.8  # the simulated arm's defaults (bt_lab.robot.backend.SimulatedRobot)
+
+
+@dataclass
+class GeometryResult:
+    """One motion's geometry: the check (None when it could not be checked, with ``note``) and the scene
+    before it (what the run-time check of a re-planned motion starts from)."""
+
+    geometry: MotionGeometry | None
+    scene_before: Scene
+    note: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.geometry is None or self.geometry.ok
+
+    def clearance_text(self) -> str:
+        g = self.geometry
+        if g is None:
+            return f"geometry not checked ({self.note})" if self.note else ""
+        if g.collisions:
+            return "COLLISION " + g.first.describe()
+        if g.clearance is None:
+            return "clearance: nothing near"
+        c = g.clearance
+        return f"clearance {c.distance_m * 1e3:6.1f} mm ({c.body_a} - {c.body_b})"
+
+
+def _highest_z(part, pose) -> float:
+    flip = np.diag([1.0, 1.0, -1.0, 1.0])
+    return -lowest_z(part, flip @ pose)
+
+
+def _bottom(item, pose) -> float:
+    return min(lowest_z(p, pose) for p in item.shape.parts)
+
+
+def _supports(scene: Scene, name: str) -> set[str]:
+    """What item ``name`` stands on at its pose in ``scene``: the bench and the items whose top lies within
+    ``SUPPORT_GAP_M`` of its lowest point, under its footprint."""
+    item, pose = scene.labware[name], scene.poses[name]
+    low = _bottom(item, pose)
+    out = set()
+    if abs(low - scene.bench_height_m) <= SUPPORT_GAP_M:
+        out.add(BENCH)
+    centre, radius = item.shape.bounding_sphere()
+    c = pose[:3, :3] @ centre + pose[:3, 3]
+    for other, w in scene.labware.items():
+        if other == name or other in scene.attached:
+            continue
+        P = scene.poses[other]
+        oc, orad = w.shape.bounding_sphere()
+        o = P[:3, :3] @ oc + P[:3, 3]
+        if math.hypot(*(c[:2] - o[:2])) > radius + orad:
+            continue
+        top = max(_highest_z(p, P) for p in w.shape.parts)
+        if abs(top - low) <= SUPPORT_GAP_M:
+            out.add(other)
+    return out
+
+
+def _grasp_point(item, pose) -> np.ndarray:
+    return pose[:3, 3] + (item.grasp_height_m or 0.0) * pose[:3, 2]
+
+
+def _stack(scene: Scene, name: str) -> list[str]:
+    """``name`` and what stands on it, recursively (a vial and its lid)."""
+    out = [name]
+    for top, under in scene.on.items():
+        if under == name and top not in out:
+            out += _stack(scene, top)
+    return out
+
+
+def _target_item(lab, obj: str | None) -> str | None:
+    if obj is None:
+        return None
+    if obj in lab.labware:
+        return obj
+    for name, w in lab.labware.items():
+        if w.at == obj:
+            return name
+    return None
+
+
+def motion_times(panda, joint_path, events) -> np.ndarray:
+    """When each row is reached (s from the motion's start) on the simulated arm's time law."""
+    path = np.atleast_2d(np.asarray(joint_path, dtype=float))
+    stop_rows = sorted({int(r) for r, _ in events})
+    timed = path_timing(path, panda.v_max, PANDA_A_MAX * SPEED_SCALE, SPEED_SCALE, stop_rows=stop_rows,
+                        robot=panda)
+    times = timed.times.copy()
+    for r, _ in sorted(events):
+        times[int(r) + 1:] += GRIPPER_TIME_S
+    return times
+
+
+def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, obj: str | None,
+                    ) -> tuple[MotionGeometry, Scene]:
+    """Check one planned motion (``plan.joint_path`` with ``plan.events``) for the leaf's object ``obj``
+    from ``scene``; returns the check and the scene after the motion."""
+    path = np.atleast_2d(np.asarray(plan.joint_path, dtype=float))
+    events = sorted((int(r), a) for r, a in getattr(plan, "events", []))
+    times = motion_times(panda, path, events)
+    scene = scene.copy()
+    target = _target_item(lab, obj)
+    place_pose = lab.objects[obj].pose if obj in lab.objects else None
+
+    # which items this motion closes on or lets go, found by running its events on a copy first
+    involved: set[str] = set()
+    preview = scene.copy()
+    for row, action in events:
+        _event(preview, panda, path[row], action, place_pose, involved)
+    allowed = set()
+    for name in involved:
+        for finger in FINGERS + (HAND,):  # the hand too: see bt_lab.robot.collision
+            allowed.add((finger, name))
+        for s in (scene, preview):
+            if name in s.poses and name not in s.attached:
+                allowed |= {(name, sup) for sup in _supports(s, name)}
+    allowed |= {(top, under) for top, under in list(scene.on.items()) + list(preview.on.items())}
+
+    lips = set()
+    if target is not None:
+        for name in set(scene.attached) | set(preview.attached) | involved:
+            if scene.labware[name].is_vessel:
+                lips.add((name, target))
+
+    bounds = [0] + [r for r, _ in events] + [len(path) - 1]
+    total = MotionGeometry(None, [], 0, 0)
+    start = 0
+    for k, (row, action) in enumerate(events + [(len(path) - 1, None)]):
+        part = path[start:row + 1]
+        g = checker.check(part, scene, allowed=allowed, lip_pairs=lips, times=times[start:row + 1])
+        offset = total.samples
+        total = _merge(total, g, offset)
+        if action is not None:
+            _event(scene, panda, path[row], action, place_pose, set())
+        start = row
+    del bounds
+    return total, scene
+
+
+def _merge(a: MotionGeometry, b: MotionGeometry, offset: int) -> MotionGeometry:
+    from dataclasses import replace
+
+    clearance = a.clearance
+    if b.clearance is not None and (clearance is None or b.clearance.distance_m < clearance.distance_m):
+        clearance = replace(b.clearance, sample=b.clearance.sample + offset)
+    seen = {frozenset((c.body_a, c.body_b)) for c in a.collisions}
+    collisions = list(a.collisions) + [replace(c, sample=c.sample + offset) for c in b.collisions
+                                       if frozenset((c.body_a, c.body_b)) not in seen]
+    return MotionGeometry(clearance, collisions, a.samples + b.samples, a.exact_pairs + b.exact_pairs)
+
+
+def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> None:
+    tool = panda.fk(q)
+    if action == "close":
+        best, best_d = None, GRASP_REACH_M
+        for name, item in scene.labware.items():
+            if item.grasp_width_m is None or name in scene.attached:
+                continue
+            d = float(np.linalg.norm(_grasp_point(item, scene.poses[name]) - tool[:3, 3]))
+            if d <= best_d:
+                best, best_d = name, d
+        if best is None:
+            scene.width_m = 0.0
+            return
+        involved.add(best)
+        item = scene.labware[best]
+        scene.width_m = float(item.grasp_width_m)
+        if item.movable:
+            inv = np.linalg.inv(tool)
+            for name in _stack(scene, best):
+                scene.attached[name] = inv @ scene.poses[name]
+            scene.on.pop(best, None)
+    elif action == "open":
+        scene.width_m = OPEN_WIDTH_M
+        if not scene.attached:
+            return
+        held = list(scene.attached)
+        main = held[0]
+        involved.add(main)
+        poses = {n: tool @ scene.attached[n] for n in held}
+        if place_pose is not None and np.linalg.norm(poses[main][:3, 3] - place_pose[:3, 3]) <= PLACE_SNAP_M:
+            fix = np.asarray(place_pose) @ np.linalg.inv(poses[main])
+            poses = {n: fix @ p for n, p in poses.items()}
+        scene.attached.clear()
+        scene.poses.update(poses)
+        # a lid put on a vial goes with it from now on
+        for under in _supports(scene, main) - {BENCH}:
+            if scene.labware[under].is_vessel or scene.labware[under].movable:
+                scene.on[main] = under
+                break
+
+
+def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) -> list[GeometryResult]:
+    """Run the motions of ``checks`` (``preflight.MotionCheck``, in order) forward through the lab's
+    labware; sets each check's ``geometry`` and returns the results."""
+    if checker is None:
+        checker = CollisionChecker(panda, camera=lab.camera is not None)
+    scene = Scene.of_lab(lab, OPEN_WIDTH_M)
+    out = []
+    for c in checks:
+        before = scene.copy()
+        if c.plan is None or not c.plan.success:
+            result = GeometryResult(None, before, "the motion was not planned")
+        else:
+            g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object)
+            result = GeometryResult(g, before)
+        c.geometry = result
+        out.append(result)
+    return out
+
+
+def geometry_fields(check) -> dict:
+    """The journal fields of a check's geometry: smallest clearance (m) and its bodies, the collision."""
+    result = getattr(check, "geometry", None)
+    g = result.geometry if result is not None else None
+    if g is None:
+        return {}
+    out = {}
+    if g.clearance is not None:
+        out.update(clearance_m=round(g.clearance.distance_m, 6),
+                   clearance_bodies=[g.clearance.body_a, g.clearance.body_b])
+    if g.collisions:
+        c = g.first
+        out.update(collision={"bodies": [c.body_a, c.body_b], "time_s": round(c.time_s, 3),
+                              "depth_m": round(c.depth_m, 6)})
+    return out
+
+
+class GeometryGuard:
+    """The run-time check of a motion a leaf re-plans from where the arm is: the same check, from the scene
+    pre-flight expected before that leaf. ``guard(path, plan, obj)`` is None when the motion is clear, else
+    the reason."""
+
+    def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None):
+        self.lab, self.panda = lab, panda
+        self.checker = checker
+        #: the scene pre-flight expects before each leaf, by leaf path
+        self.scenes = dict(scenes or {})
+        self.scenes.update({c.path: c.geometry.scene_before for c in checks
+                            if getattr(c, "geometry", None) is not None})
+
+    def __call__(self, path: str, plan, obj: str | None) -> str | None:
+        scene = self.scenes.get(path)
+        if scene is None:
+            return None
+        if self.checker is None:
+            self.checker = CollisionChecker(self.panda, camera=self.lab.camera is not None)
+        g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj)
+        return None if g.ok else g.first.describe()
