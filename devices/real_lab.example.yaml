@@ -21,7 +21,7 @@ objects:
   lid_a_on_vial:    {position: [0.55, -0.22, 0.069], yaw: 0 deg}
   lid_b_on_vial:    {position: [0.64, -0.15, 0.129], yaw: 0 deg}
   stir_plate:       {position: [0.50, -0.05, 0.05], yaw: 45 deg}
-  stir_plate_top:   {position: [0.66, -0.15, 0.10], yaw: 0 deg}
+  stir_plate_top:   {position: [0.64, -0.17, 0.10], yaw: 0 deg}
   camera_view:      {position: [0.45, -0.12, 0.30], rpy: [180 deg, 0 deg, 0 deg]}
   kaucl4_dispenser: {position: [0.45, 0.30, 0.33], yaw: 0 deg}
   t80_dispenser:    {position: [0.55, 0.30, 0.33], yaw: 0 deg}

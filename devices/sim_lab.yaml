@@ -25,7 +25,7 @@ objects:
   lid_a_on_vial:    {position: [0.55, -0.22, 0.069], yaw: 0 deg, note: cplace of lid A}
   lid_b_on_vial:    {position: [0.64, -0.15, 0.129], yaw: 0 deg, note: cplace of lid B}
   stir_plate:       {position: [0.50, -0.05, 0.05], yaw: 45 deg, note: the stir plate's knob}
-  stir_plate_top:   {position: [0.66, -0.15, 0.10], yaw: 0 deg, note: "the middle of the stir plate's top (vial B stands on it)"}
+  stir_plate_top:   {position: [0.64, -0.17, 0.10], yaw: 0 deg, note: "the middle of the stir plate's top (vial B stands on it)"}
   camera_view:      {position: [0.45, -0.12, 0.30], rpy: [180 deg, 0 deg, 0 deg], note: a neutral pose looking down at the stands}
   # dispenser spouts (the predispense skill goes under them)
   kaucl4_dispenser: {position: [0.45, 0.30, 0.33], yaw: 0 deg}

@@ -165,3 +165,13 @@ def test_validate_refuses_an_overlap_with_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr
     assert f"{lab}:9:3: labware 'vial_c' (vial) overlaps 'vial_a'" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_validate_with_lab_refuses_an_overlapping_lab(tmp_path):
+    lab = tmp_path / "lab.yaml"
+    lab.write_text(open(SIM_LAB).read().replace("\nlabware:\n", "\nlabware:\n  vial_c: {kind: vial, at: vial_a_pick}\n", 1))
+    r = subprocess.run([sys.executable, "-m", "bt_lab.cli", "validate", "trees/pick_pour_place.yaml", "--lab",
+                        str(lab)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    assert "labware 'vial_c' (vial) overlaps 'vial_a'" in r.stderr or "labware 'vial_a' (vial) overlaps 'vial_c'" in r.stderr
+    assert f"{lab}:" in r.stderr and "Traceback" not in r.stderr

@@ -111,7 +111,7 @@ def _arm_geometry(urdf: str):
         else:  # pragma: no cover - the Panda's URDF has meshes and boxes only
             raise TypeError(f"unexpected collision geometry {type(G).__name__} on {link}")
         centre, radius = _sphere_of_vertices(V)
-        bodies.append((g.name, link, shape, np.array(g.placement.homogeneous), centre, radius))
+        bodies.append((g.name, link, shape, np.array(g.placement.homogeneous), centre, radius, int(g.parentJoint)))
     return model, geom, bodies
 
 
@@ -137,7 +137,23 @@ class ArmModel:
         self.geom_data = pin.GeometryData(self.geom)
         self.tcp_id = self.model.getFrameId(tcp)
         self.bodies: list[_Body] = [_Body(name, link, shape, local, centre, radius)
-                                    for name, link, shape, local, centre, radius in raw]
+                                    for name, link, shape, local, centre, radius, _ in raw]
+        #: the joint each body moves with (0: the base; the fingers' prismatic joints are 8 and 9)
+        self.parent = np.array([r[6] for r in raw] + ([7] if camera else []))
+        self._local = np.array([b.local for b in self.bodies[: len(raw)]])
+        # joint 7 to the tool, and joint 7 to each finger joint at zero opening (their axes: y and -y)
+        M = self.model
+        self._j7_tcp = M.frames[self.tcp_id].placement.homogeneous.copy()
+        self._j7_finger = [M.jointPlacements[i].homogeneous.copy() for i in (8, 9)]
+        self._finger_axis = []
+        for i in (8, 9):
+            axis = np.zeros(3)
+            q = np.zeros(M.nq)
+            q[M.idx_qs[i]] = 1.0
+            pin.forwardKinematics(M, self.data, q)
+            rel = (self.data.oMi[7].inverse() * self.data.oMi[i]).translation - self._j7_finger[i - 8][:3, 3]
+            axis[:] = rel
+            self._finger_axis.append(axis)
         self.camera = camera
         if camera:
             dims, centre = CAMERA_BOX
@@ -195,24 +211,69 @@ class ArmModel:
         return far
 
     def place(self, Q: np.ndarray, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every body's pose (S, B, 4, 4) and the tool's (S, 4, 4); see the class docstring."""
+        J, tcps = self.joint_poses(Q)
         S = len(Q)
-        B = len(self.bodies)
-        out = np.empty((S, B, 4, 4))
-        tcps = np.empty((S, 4, 4))
+        fingers = np.empty((S, 2, 4, 4))
+        for f in range(2):
+            local = np.broadcast_to(self._j7_finger[f], (S, 4, 4)).copy()
+            local[:, :3, 3] += 0.5 * np.asarray(widths)[:, None] * self._finger_axis[f][None]
+            fingers[:, f] = J[:, 6] @ local
+        frames = np.concatenate([np.broadcast_to(np.eye(4), (S, 1, 4, 4)), J, fingers], axis=1)  # joints 0..9
+        n = self.n_geom
+        out = np.empty((S, len(self.bodies), 4, 4))
+        out[:, :n] = frames[:, self.parent[:n]] @ self._local[None]
+        for k in range(n, len(self.bodies)):
+            out[:, k] = tcps @ self.bodies[k].local
+        return out, tcps
+
+    def joint_poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The arm joints' frames (S, 7, 4, 4) and the tool's (S, 4, 4) for rows ``Q`` (S, 7)."""
+        S = len(Q)
+        J = np.empty((S, 7, 4, 4))
         q = np.zeros(self.model.nq)
-        model, data, geom, gd = self.model, self.data, self.geom, self.geom_data
-        cam = [k for k in range(self.n_geom, B)]
+        model, data = self.model, self.data
+        oMi = data.oMi
         for s in range(S):
             q[:7] = Q[s]
-            q[7] = q[8] = 0.5 * widths[s]
             pin.forwardKinematics(model, data, q)
-            pin.updateGeometryPlacements(model, data, geom, gd)
-            for k in range(self.n_geom):
-                out[s, k] = gd.oMg[k].homogeneous
-            tcps[s] = pin.updateFramePlacement(model, data, self.tcp_id).homogeneous
-            for k in cam:
-                out[s, k] = tcps[s] @ self.bodies[k].local
-        return out, tcps
+            for i in range(7):
+                J[s, i] = oMi[i + 1].homogeneous
+        return J, J[:, 6] @ self._j7_tcp
+
+    def row_radii(self, Q: np.ndarray, held: Iterable[_Body] = ()) -> np.ndarray:
+        """For each interval between rows ``Q`` (N, 7): ``r`` (N-1, 7) m such that no point moving with joint
+        ``j`` or beyond is farther than ``r_j`` from joint ``j``'s origin anywhere on the interval: its
+        measured distance at the interval's start plus how far the later joints can carry it there."""
+        held = list(held)
+        J, tcps = self.joint_poses(Q)
+        n = self.n_geom
+        # body centres (N, B, 3): fingers taken at the hand (their reach is inside the open hand's)
+        frames = np.concatenate([np.broadcast_to(np.eye(4), (len(Q), 1, 4, 4)), J], axis=1)
+        parents = np.minimum(self.parent[:n], 7)
+        local_c = np.einsum("kij,kj->ki", self._local[:, :3, :3], np.array([b.centre for b in self.bodies[:n]])) \
+            + self._local[:, :3, 3]
+        F = frames[:, parents]
+        centres = np.einsum("nkij,kj->nki", F[..., :3, :3], local_c) + F[..., :3, 3]
+        radii = np.array([b.radius for b in self.bodies[:n]]) + np.where(self.parent[:n] >= 8, 0.04, 0.0)
+        tail = [(b.local[:3, :3] @ b.centre + b.local[:3, 3], b.radius) for b in self.bodies[n:]] + \
+            [(b.local[:3, :3] @ b.centre + b.local[:3, 3], b.radius) for b in held]
+        if tail:
+            tc = np.einsum("nij,kj->nki", tcps[:, :3, :3], np.array([c for c, _ in tail])) + tcps[:, None, :3, 3]
+            centres = np.concatenate([centres, tc], axis=1)
+            radii = np.concatenate([radii, [r for _, r in tail]])
+            parents = np.concatenate([parents, np.full(len(tail), 7)])
+        origins = J[:, :, :3, 3]  # (N, 7, 3)
+        d = np.empty((len(Q), 7))
+        for j in range(7):
+            mask = parents >= j + 1
+            d[:, j] = (np.linalg.norm(centres[:, mask] - origins[:, j, None], axis=2) + radii[mask]).max(axis=1)
+        static = self.joint_radii(self.end_effector_extent(held))
+        dq = np.abs(np.diff(Q, axis=0))  # (N-1, 7)
+        # what joints i > j can add to a point's distance from joint j within the interval
+        carried = np.cumsum((dq * static[None])[:, ::-1], axis=1)[:, ::-1]
+        carried = np.concatenate([carried[:, 1:], np.zeros((len(dq), 1))], axis=1)
+        return np.minimum(d[:-1] + carried, static[None])
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,11 +358,13 @@ class MotionGeometry:
 
 def densify(Q: np.ndarray, radii: np.ndarray, spacing_m: float = SAMPLE_SPACING_M) -> tuple[np.ndarray, np.ndarray]:
     """Samples (M, 7) of the joint-linear path through rows ``Q`` (N, 7) so that no point moves more than
-    ``spacing_m`` between two (``sum_j radii_j |dq_j|``), and for each sample its fractional row."""
+    ``spacing_m`` between two (``sum_j radii_j |dq_j|``; ``radii`` (7,) or per interval (N-1, 7)), and for
+    each sample its fractional row."""
     Q = np.atleast_2d(np.asarray(Q, dtype=float))
     if len(Q) == 1:
         return Q.copy(), np.zeros(1)
-    dq = np.abs(np.diff(Q, axis=0)) @ radii
+    radii = np.asarray(radii, dtype=float)
+    dq = (np.abs(np.diff(Q, axis=0)) * (radii if radii.ndim == 2 else radii[None])).sum(axis=1)
     n = np.maximum(1, np.ceil(dq / spacing_m).astype(int))
     rows = np.concatenate([k + np.arange(n[k]) / n[k] for k in range(len(n))] + [[len(Q) - 1.0]])
     k = np.minimum(rows.astype(int), len(Q) - 2)
@@ -350,18 +413,9 @@ class CollisionChecker:
             tool_T = scene.attached[name]
             for b in self.item_bodies(scene.labware[name]):
                 held_bodies.append(_Body(b.name, b.owner, b.geometry, tool_T @ b.local, b.centre, b.radius, b.role))
-        radii = self.arm.joint_radii(self.arm.end_effector_extent(held_bodies))
+        radii = self.arm.row_radii(Q, held_bodies) if N > 1 else self.arm.joint_radii(0.0)
         samples, rows = densify(Q, radii, spacing_m)
-        # a width change happens at a row: check that row with both openings
-        k = np.minimum(np.floor(rows + 1e-9).astype(int), N - 1)
-        w = widths[k]
-        extra = [(i, widths[min(int(round(rows[i])) - 1, N - 1)]) for i in range(len(rows))
-                 if abs(rows[i] - round(rows[i])) < 1e-9 and 0 < round(rows[i]) < N
-                 and widths[int(round(rows[i])) - 1] != widths[int(round(rows[i]))]]
-        if extra:
-            samples = np.vstack([samples, samples[[i for i, _ in extra]]])
-            rows = np.concatenate([rows, rows[[i for i, _ in extra]]])
-            w = np.concatenate([w, [x for _, x in extra]])
+        w = widths[np.minimum(np.floor(rows + 1e-9).astype(int), N - 1)]
         T_arm, tcps = self.arm.place(samples, w)
         S = len(samples)
         time_of = (lambda s: float(np.interp(rows[s], np.arange(N), times))) if times is not None else \
@@ -412,7 +466,7 @@ class CollisionChecker:
         c_mov = np.einsum("smij,mj->smi", T_mov[:, :, :3, :3], np.array([b.centre for b in moving])) \
             + T_mov[:, :, :3, 3]
         r_mov = np.array([b.radius for b in moving])
-        bounds, pair_of = [], []
+        bounds, pair_of, rsum = [], [], []
         if ms_pairs:
             I = np.array([p[0] for p in ms_pairs])
             J = np.array([p[1] for p in ms_pairs])
@@ -425,30 +479,47 @@ class CollisionChecker:
                 lb[:, bench] = c_mov[:, I[bench], 2] - r_mov[I[bench]][None] - scene.bench_height_m
             bounds.append(lb)
             pair_of += [("s", i, j) for i, j in ms_pairs]
+            rsum.append(np.where(bench, r_mov[I], r_mov[I] + r_st[J]))
         if mm_pairs:
             I = np.array([p[0] for p in mm_pairs])
             J = np.array([p[1] for p in mm_pairs])
             bounds.append(np.linalg.norm(c_mov[:, I] - c_mov[:, J], axis=2) - r_mov[I][None] - r_mov[J][None])
             pair_of += [("m", i, j) for i, j in mm_pairs]
+            rsum.append(r_mov[I] + r_mov[J])
         if not bounds:
             return MotionGeometry(None, [], S)
         LB = np.concatenate(bounds, axis=1)  # (S, P)
+        R_sum = np.concatenate(rsum)
+        # a held item and the bodies carried by joint 7 (link 7, the hand, the camera) do not move relative
+        # to each other within a phase: their distance is checked once
+        # (the fingers too: they move only at the gripper's events, which end the phases)
+        on_tool = lambda k: k >= nA or self.arm.parent[k] >= 7  # noqa: E731
+        rigid = [p for p, (kind, i, j) in enumerate(pair_of) if kind == "m" and on_tool(i) and on_tool(j)]
+        if rigid and S > 1:
+            LB[1:, rigid] = math.inf
 
         req, res = self._req, self._res
-        bench_T = coal.Transform3s(np.eye(3), np.array([0.0, 0.0, scene.bench_height_m]))
+        static_T = [coal.Transform3s(np.eye(3), np.array([0.0, 0.0, scene.bench_height_m]))] + \
+            [_transform(T) for T in T_static[1:]]
+        moving_T: dict = {}
         exact = 0
+
+        def placed(s: int, i: int):
+            t = moving_T.get((s, i))
+            if t is None:
+                t = moving_T[(s, i)] = _transform(T_mov[s, i])
+            return t
 
         def distance(s: int, p: int) -> float:
             nonlocal exact
             exact += 1
             kind, i, j = pair_of[p]
-            a = moving[i]
             if kind == "s":
-                b, Tb = statics[j], (bench_T if j == 0 else _transform(T_static[j]))
+                b, Tb = statics[j], static_T[j]
             else:
-                b, Tb = moving[j], _transform(T_mov[s, j])
+                b, Tb = moving[j], placed(s, j)
             res.clear()
-            return float(coal.distance(a.geometry, _transform(T_mov[s, i]), b.geometry, Tb, req, res))
+            return float(coal.distance(moving[i].geometry, placed(s, i), b.geometry, Tb, req, res))
 
         def names(p: int) -> tuple[str, str, str, str]:
             kind, i, j = pair_of[p]
@@ -456,28 +527,36 @@ class CollisionChecker:
             b = statics[j] if kind == "s" else moving[j]
             return a.owner, b.owner, a.role, b.role
 
-        lip = [False] * len(pair_of)
-        for p in range(len(pair_of)):
-            oa, ob, ra, rb = names(p)
-            if frozenset((oa, ob)) in lip_set and ("mouth" in (ra, rb)) and ({ra, rb} & {"spout", "mouth"}) and \
-                    (ra != rb or ra == "mouth"):
-                lip[p] = True
-        lip = np.array(lip)
+        lip = np.zeros(len(pair_of), dtype=bool)
+        if lip_set:
+            for p in range(len(pair_of)):
+                oa, ob, ra, rb = names(p)
+                if frozenset((oa, ob)) in lip_set and "mouth" in (ra, rb) and {ra, rb} <= {"spout", "mouth", "body"} \
+                        and ({ra, rb} & {"spout"} or ra == rb == "mouth"):
+                    lip[p] = True
+        # a pair's distance changes by at most the bodies' motion between two samples (spacing_m each)
+        step = np.array([spacing_m if kind == "s" else 2.0 * spacing_m for kind, _, _ in pair_of])
 
         best = math.inf
         best_at = None
         collisions: dict[frozenset, Collision] = {}
-        flat = LB.ravel()
         P = LB.shape[1]
-        # seed the best clearance with the few nearest bounds, then visit every bound below it
-        seed = np.argpartition(flat, min(8, flat.size - 1))[: min(8, flat.size)]
-        visited = set()
+        flat = LB.ravel()  # a view: raised below as exact distances bound their neighbours
+        order_lb = flat.copy()
 
         def visit(idx: int) -> None:
             nonlocal best, best_at
             s, p = divmod(int(idx), P)
-            visited.add(int(idx))
             d = distance(s, p)
+            flat[idx] = math.inf  # done
+            # the neighbouring samples of the pair are at least d - k * step away
+            k = int(min(S, max(0.0, d + 0.05) / step[p] + 1))
+            if k > 0:
+                ramp = d - step[p] * np.arange(1, k + 1)
+                hi = LB[s + 1:s + 1 + k, p]
+                np.maximum(hi, ramp[:len(hi)], out=hi)
+                lo = LB[max(0, s - k):s, p][::-1]
+                np.maximum(lo, ramp[:len(lo)], out=lo)
             if lip[p]:
                 if d < -LIP_ALLOWANCE_M:
                     self._collide(collisions, names(p), -d, s, time_of)
@@ -487,17 +566,20 @@ class CollisionChecker:
             if d < best:
                 best, best_at = d, (s, p)
 
-        for idx in seed:
-            visit(idx)
-        limit = max(best, CONTACT_TOLERANCE_M if not lip.any() else max(CONTACT_TOLERANCE_M, 0.0))
-        cand = np.flatnonzero(flat < max(limit, 0.0) + 1e-12)
-        cand = cand[np.argsort(flat[cand])]
+        # seed the best clearance with the likely nearest pairs (a sphere bound is loosest for big bodies:
+        # rank by centre distance less half the radii), then visit every bound below it, nearest first
+        guess = (order_lb.reshape(S, P) + 0.5 * R_sum[None]).ravel()
+        for idx in np.argpartition(guess, min(24, guess.size - 1))[: min(24, guess.size)]:
+            if flat[idx] != math.inf:
+                visit(int(idx))
+        cand = np.flatnonzero(order_lb < max(best, CONTACT_TOLERANCE_M))
+        cand = cand[np.argsort(order_lb[cand])]
         for idx in cand:
-            if int(idx) in visited:
-                continue
-            if flat[idx] >= max(best, 0.0):
+            if order_lb[idx] >= max(best, 0.0):
                 break
-            visit(idx)
+            if flat[idx] >= max(best, 0.0):
+                continue  # done, or bounded away by a neighbour's exact distance
+            visit(int(idx))
         clearance = None
         if best_at is not None:
             s, p = best_at
