@@ -18,7 +18,10 @@ It returns the smallest clearance and its two bodies, and every collision's samp
 
 Speed: a broad phase of bounding spheres (vectorised over all samples) bounds every pair's distance from
 below; exact distances (coal's GJK/EPA) are computed only for pairs whose bound is under the smallest
-clearance found so far, so the reported minimum is exact.
+clearance found so far (less ``CLEARANCE_TOLERANCE_M``), and each one bounds the same pair's neighbouring
+samples by what the bodies can move in between. The reported minimum is a true distance within 0.5 mm of
+the smallest over all samples; every sample whose bound is below zero is computed, so no collision is
+missed.
 
 Allowed contacts are the caller's (``bt_lab.run.geometry`` walks a protocol): pairs of owners that may
 touch (``allowed``), and pairs allowed to touch by up to ``LIP_ALLOWANCE_M`` where one body is a vessel's
@@ -43,7 +46,7 @@ from bt_lab.config.labware import Labware, Part, coal_geometry
 from .panda import Panda, panda_urdf_path
 
 __all__ = ["CollisionChecker", "ArmModel", "Scene", "Clearance", "Collision", "MotionGeometry",
-           "SAMPLE_SPACING_M", "CONTACT_TOLERANCE_M", "LIP_ALLOWANCE_M", "BENCH", "FINGERS", "HAND", "CAMERA",
+           "SAMPLE_SPACING_M", "CLEARANCE_TOLERANCE_M", "CONTACT_TOLERANCE_M", "LIP_ALLOWANCE_M", "BENCH", "FINGERS", "HAND", "CAMERA",
            "CAMERA_BOX", "densify"]
 
 #: No point of the arm moves more than this between two checked samples (m).
@@ -52,6 +55,11 @@ SAMPLE_SPACING_M = 0.005
 CONTACT_TOLERANCE_M = 2e-4
 #: A held vessel's lip may touch a spout or a mouth it pours into or is filled from this deep (m).
 LIP_ALLOWANCE_M = 0.002
+#: The reported smallest clearance is within this of the smallest over all samples (m); a collision is
+#: never missed: every sample whose bound is below zero is computed.
+CLEARANCE_TOLERANCE_M = 5e-4
+#: How many samples either side an exact distance bounds.
+NEIGHBOURS = 400
 BENCH = "bench"
 FINGERS = ("panda_leftfinger", "panda_rightfinger")
 HAND = "panda_hand"
@@ -60,7 +68,8 @@ CAMERA = "camera"
 #: at the height of its optical frame (devices/demo_scene.yaml: 60 mm along x, 85 mm back along z).
 CAMERA_BOX = ((0.099, 0.023, 0.020), (0.0815, 0.0, -0.085))
 #: The SRDF's disabled pairs are kept; the camera is bolted to the hand, which is bolted to link 7.
-_CAMERA_DISABLED = (HAND, "panda_link7")
+#: Its box lies beyond the fingers' travel (x > 32 mm, the fingers within 11 mm), so they never meet.
+_CAMERA_DISABLED = (HAND, "panda_link7") + FINGERS
 
 
 @dataclass(frozen=True, eq=False)
@@ -488,7 +497,7 @@ class CollisionChecker:
             rsum.append(r_mov[I] + r_mov[J])
         if not bounds:
             return MotionGeometry(None, [], S)
-        LB = np.concatenate(bounds, axis=1)  # (S, P)
+        LB = np.ascontiguousarray(np.concatenate(bounds, axis=1))  # (S, P); flat below is a view of it
         R_sum = np.concatenate(rsum)
         # a held item and the bodies carried by joint 7 (link 7, the hand, the camera) do not move relative
         # to each other within a phase: their distance is checked once
@@ -534,8 +543,22 @@ class CollisionChecker:
                 if frozenset((oa, ob)) in lip_set and "mouth" in (ra, rb) and {ra, rb} <= {"spout", "mouth", "body"} \
                         and ({ra, rb} & {"spout"} or ra == rb == "mouth"):
                     lip[p] = True
-        # a pair's distance changes by at most the bodies' motion between two samples (spacing_m each)
-        step = np.array([spacing_m if kind == "s" else 2.0 * spacing_m for kind, _, _ in pair_of])
+        # between two samples a pair's distance changes by at most the bodies' motion (spacing_m each); two arm
+        # bodies move relative to each other only by the joints between them
+        def joint_of(i: int) -> int:
+            return 7 if i >= nA else int(min(self.arm.parent[i], 7))
+
+        if S > 1:
+            static = self.arm.joint_radii(self.arm.end_effector_extent(held_bodies))
+            reach = np.concatenate([np.zeros((S - 1, 1)),
+                                    np.cumsum(np.abs(np.diff(samples, axis=0)) * static[None], axis=1)], axis=1)
+            ja = np.array([joint_of(i) for _, i, _ in pair_of])
+            jb = np.array([joint_of(j) if kind == "m" else 0 for kind, _, j in pair_of])
+            rel = np.abs(reach[:, np.maximum(ja, jb)] - reach[:, np.minimum(ja, jb)])
+            cap = np.array([spacing_m if kind == "s" else 2.0 * spacing_m for kind, _, _ in pair_of])
+            steps = np.minimum(np.where(np.array([k == "s" for k, _, _ in pair_of])[None], cap[None], rel), cap[None])
+        else:
+            steps = np.zeros((0, len(pair_of)))
 
         best = math.inf
         best_at = None
@@ -549,14 +572,14 @@ class CollisionChecker:
             s, p = divmod(int(idx), P)
             d = distance(s, p)
             flat[idx] = math.inf  # done
-            # the neighbouring samples of the pair are at least d - k * step away
-            k = int(min(S, max(0.0, d + 0.05) / step[p] + 1))
-            if k > 0:
-                ramp = d - step[p] * np.arange(1, k + 1)
+            # the pair's neighbouring samples are at least d less what the bodies moved since away
+            k = NEIGHBOURS
+            if s + 1 < S:
                 hi = LB[s + 1:s + 1 + k, p]
-                np.maximum(hi, ramp[:len(hi)], out=hi)
+                np.maximum(hi, d - np.cumsum(steps[s:s + len(hi), p]), out=hi)
+            if s > 0:
                 lo = LB[max(0, s - k):s, p][::-1]
-                np.maximum(lo, ramp[:len(lo)], out=lo)
+                np.maximum(lo, d - np.cumsum(steps[s - len(lo):s, p][::-1]), out=lo)
             if lip[p]:
                 if d < -LIP_ALLOWANCE_M:
                     self._collide(collisions, names(p), -d, s, time_of)
@@ -575,9 +598,9 @@ class CollisionChecker:
         cand = np.flatnonzero(order_lb < max(best, CONTACT_TOLERANCE_M))
         cand = cand[np.argsort(order_lb[cand])]
         for idx in cand:
-            if order_lb[idx] >= max(best, 0.0):
+            if order_lb[idx] >= max(best - CLEARANCE_TOLERANCE_M, 0.0):
                 break
-            if flat[idx] >= max(best, 0.0):
+            if flat[idx] >= max(best - CLEARANCE_TOLERANCE_M, 0.0):
                 continue  # done, or bounded away by a neighbour's exact distance
             visit(int(idx))
         clearance = None
