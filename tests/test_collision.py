@@ -168,48 +168,78 @@ def test_a_held_beaker_swung_through_a_dispenser_is_refused(tmp_path, panda):
     del lab
 
 
+#: tool_T_vial for a vial held as the pick skill holds it: tool z down, the tool point 40 mm above its base
+HELD_VIAL = np.array([[1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, -1.0, 0.04], [0, 0, 0, 1.0]])
+
+
 def test_a_held_object_does_not_collide_with_the_fingers_holding_it_but_with_the_arm(checker, panda):
     lab = load_lab(str(SIM_LAB))
     scene = Scene.of_lab(lab)
-    tool = panda.fk(panda.q_ready)
-    vial = lab.labware["vial_a"]
-    # the vial held as the pick skill holds it: the tool point 40 mm above its base, fingers on it
-    held = np.linalg.inv(tool) @ tool @ np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.04], [0, 0, 0, 1.0]])
-    scene.attached["vial_a"] = np.linalg.inv(held) if False else np.array(
-        [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.04], [0, 0, 0, 1.0]])
-    scene.width_m = vial.grasp_width_m
+    scene.attached["vial_a"] = HELD_VIAL.copy()
+    scene.width_m = lab.labware["vial_a"].grasp_width_m
     g = checker.check(np.array([panda.q_ready]), scene)
     assert g.ok, g.collisions
-    # a vial held 15 cm up the tool axis is inside the hand's link 7: a collision with the arm
-    scene.attached["vial_a"] = np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, -0.13], [0, 0, 0, 1.0]])
+    # the same vial 17 cm farther up the tool axis is inside link 7: a collision with the arm
+    scene.attached["vial_a"] = HELD_VIAL @ np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.17], [0, 0, 0, 1]])
     g = checker.check(np.array([panda.q_ready]), scene)
-    assert not g.ok and any("vial_a" in (c.body_a, c.body_b) and "panda_link7" in (c.body_a, c.body_b)
-                            for c in g.collisions)
+    assert any({c.body_a, c.body_b} == {"vial_a", "panda_link7"} for c in g.collisions), g.collisions
 
 
-def test_a_lid_goes_with_its_vial_and_the_walk_tracks_picks_and_places(panda):
+def test_allowed_contacts_hold_only_in_the_motion_that_grasps(checker, panda):
+    lab, checks = plan_tree("pick_pour_place.yaml", SIM_LAB, panda)
+    pick = checks[0]
+    assert pick.ok  # the walk allows the hand and the fingers on the beaker they close on
+    (row, _), = pick.plan.events
+    # the same rows without the pick's allowances: the beaker's rim in the hand is a collision
+    g = checker.check(pick.plan.joint_path[: row + 1], Scene.of_lab(lab), times=None)
+    assert any({c.body_a, c.body_b} == {"panda_hand", "beaker"} for c in g.collisions)
+
+
+def test_a_held_vessels_lip_may_touch_the_mouth_it_pours_into_by_2_mm(checker, panda):
+    from bt_lab.config.labware import make_labware
+
+    lab = load_lab(str(SIM_LAB))
+    tool = panda.fk(panda.q_ready)  # pointing down
+    held = np.eye(4)  # the vial upside down in the hand (as when pouring), its base at the tool point
+    mouth = (tool @ held @ np.array([0, 0, 0.061, 1.0]))[:3]
+
+    def scene_with_flask_rim_at(depth):
+        flask = np.eye(4)  # upright under the vial's mouth, its rim `depth` into the vial's
+        flask[:3, 3] = mouth + [0, 0, depth]
+        labware = {"vial_a": lab.labware["vial_a"], "flask": make_labware("flask", "flask", flask)}
+        return Scene(labware, -1.0, {"flask": flask, "vial_a": np.eye(4)}, {"vial_a": held}, 0.028)
+
+    one = checker.check(np.array([panda.q_ready]), scene_with_flask_rim_at(0.001), lip_pairs=[("vial_a", "flask")])
+    assert one.ok, one.collisions
+    three = checker.check(np.array([panda.q_ready]), scene_with_flask_rim_at(0.003), lip_pairs=[("vial_a", "flask")])
+    assert [{c.body_a, c.body_b} for c in three.collisions] == [{"vial_a", "flask"}]
+    assert three.first.depth_m == pytest.approx(0.003, abs=5e-4)
+    unpaired = checker.check(np.array([panda.q_ready]), scene_with_flask_rim_at(0.001))
+    assert not unpaired.ok  # only the leaf's pour target is allowed
+
+
+def test_the_walk_places_items_and_a_lid_goes_with_its_vial(panda):
     lab, checks = plan_tree("gold_nanoparticles.yaml", SIM_LAB, panda)
-    by_name = {c.path: c for c in checks}
     assert all(c.ok for c in checks)
-    place_vial_a = next(c for c in checks if c.name == "place vial_a_stand")
-    after = next(c for c in checks if checks.index(c) == checks.index(place_vial_a) + 1).geometry.scene_before
-    np.testing.assert_allclose(after.poses["vial_a"], lab.objects["vial_a_stand"].pose, atol=1e-9)
+    i = next(k for k, c in enumerate(checks) if c.name == "place vial_a_stand")
+    assert checks[i].geometry.scene_before.held == ["vial_a"]  # the pick attached the vial nearest the fingers
+    after = checks[i + 1].geometry.scene_before
     assert after.held == []
-    put_lid = next(c for c in checks if c.name == "place lid_a_on_vial")
-    later = checks[checks.index(put_lid) + 1].geometry.scene_before
+    np.testing.assert_allclose(after.poses["vial_a"], lab.objects["vial_a_stand"].pose, atol=1e-9)
+    j = next(k for k, c in enumerate(checks) if c.name == "place lid_a_on_vial")
+    later = checks[j + 1].geometry.scene_before
     assert later.on.get("lid_a") == "vial_a"
-    # picking the vial now would carry its lid
+    # picking the vial now carries its lid
     from bt_lab.run.geometry import _event
 
     scene = later.copy()
-    grasp = scene.poses["vial_a"].copy()
-    q = panda.q_ready
-    tool = panda.fk(q)
-    scene.poses["vial_a"] = tool @ np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.04], [0, 0, 0, 1.0]])
-    scene.poses["lid_a"] = scene.poses["vial_a"] @ np.linalg.inv(grasp) @ later.poses["lid_a"]
-    _event(scene, panda, q, "close", None, set())
-    assert scene.held == ["vial_a", "lid_a"]
-    assert by_name
+    tool = panda.fk(panda.q_ready)
+    lid_on_vial = np.linalg.inv(scene.poses["vial_a"]) @ scene.poses["lid_a"]
+    scene.poses["vial_a"] = tool @ HELD_VIAL
+    scene.poses["lid_a"] = scene.poses["vial_a"] @ lid_on_vial
+    _event(scene, panda, panda.q_ready, "close", None, set())
+    assert scene.held == ["vial_a", "lid_a"] and scene.width_m == pytest.approx(0.028)
+    np.testing.assert_allclose(scene.attached["lid_a"], HELD_VIAL @ lid_on_vial, atol=1e-9)
 
 
 # -- the shipped trees on the shipped labs ------------------------------------------------------------

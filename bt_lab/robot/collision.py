@@ -406,7 +406,7 @@ class CollisionChecker:
             self._cache[key] = (item, [_part_body(item.name, p) for p in item.shape.parts])
         return self._cache[key][1]
 
-    def check(self, joint_path, scene: Scene, *, widths=None, rows_of_events: Iterable[tuple[int, float]] = (),
+    def check(self, joint_path, scene: Scene, *, widths=None,
               allowed: Iterable[tuple[str, str]] = (), lip_pairs: Iterable[tuple[str, str]] = (),
               times=None, spacing_m: float = SAMPLE_SPACING_M) -> MotionGeometry:
         """Check ``joint_path`` (N, 7) with the world and the held items of ``scene``.

@@ -166,7 +166,6 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
             if scene.labware[name].is_vessel:
                 lips.add((name, target))
 
-    bounds = [0] + [r for r, _ in events] + [len(path) - 1]
     total = MotionGeometry(None, [], 0, 0)
     start = 0
     for k, (row, action) in enumerate(events + [(len(path) - 1, None)]):
@@ -177,7 +176,6 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
         if action is not None:
             _event(scene, panda, path[row], action, place_pose, set())
         start = row
-    del bounds
     return total, scene
 
 
