@@ -141,6 +141,14 @@ def test_a_lab_without_a_labware_section_implies_it_from_the_names():
     assert lab.labware["vial_a"].note.startswith("implied")
 
 
+def test_labware_at_finds_an_item_by_its_name_or_by_the_object_it_stands_at():
+    lab = load_lab(SIM_LAB)
+    assert lab.labware_at("vial_a_pick").name == "vial_a"
+    assert lab.labware_at("vial_a").name == "vial_a"
+    assert lab.labware_at("beaker_pick").grasp_width_m == pytest.approx(0.070)
+    assert lab.labware_at("camera_view") is None
+
+
 def test_moving_an_object_moves_the_labware_standing_at_it():
     lab = loads_lab(BASE)
     T = np.eye(4)

@@ -194,6 +194,16 @@ class Lab:
         """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
         return self.objects[name].pose.copy()
 
+    def labware_at(self, name: str) -> Labware | None:
+        """The labware item named ``name``, else the one standing at object ``name`` (its ``at``), else
+        None: e.g. ``lab.labware_at("vial_a_pick").grasp_width_m``."""
+        if name in self.labware:
+            return self.labware[name]
+        for item in self.labware.values():
+            if item.at == name:
+                return item
+        return None
+
     def names(self, kind: str) -> set[str]:
         """The names of one kind: object, reagent, relay, probe, camera or vial."""
         if kind == "object":

@@ -113,14 +113,8 @@ def _stack(scene: Scene, name: str) -> list[str]:
 
 
 def _target_item(lab, obj: str | None) -> str | None:
-    if obj is None:
-        return None
-    if obj in lab.labware:
-        return obj
-    for name, w in lab.labware.items():
-        if w.at == obj:
-            return name
-    return None
+    item = lab.labware_at(obj) if obj is not None else None
+    return item.name if item is not None else None
 
 
 def motion_times(panda, joint_path, events) -> np.ndarray:
