@@ -101,6 +101,22 @@ def test_the_bench_is_a_plane_at_the_lab_bench_height(checker, panda):
     assert g.first.depth_m == pytest.approx(0.005, abs=1e-3)  # the hand is not exactly vertical
 
 
+def test_the_bodies_stand_where_pinocchio_puts_them(checker, panda):
+    import pinocchio as pin
+
+    arm = checker.arm
+    rng = np.random.default_rng(3)
+    Q = rng.uniform(panda.q_min, panda.q_max, size=(5, 7))
+    widths = rng.uniform(0.0, 0.08, size=5)
+    T, tcps = arm.place(Q, widths)
+    for s in range(5):
+        pin.forwardKinematics(arm.model, arm.data, np.r_[Q[s], widths[s] / 2, widths[s] / 2])
+        pin.updateGeometryPlacements(arm.model, arm.data, arm.geom, arm.geom_data)
+        for k in range(arm.n_geom):
+            np.testing.assert_allclose(T[s, k], arm.geom_data.oMg[k].homogeneous, atol=1e-12)
+        np.testing.assert_allclose(tcps[s], panda.fk(Q[s]), atol=1e-12)
+
+
 def test_samples_are_dense_enough_that_no_point_moves_more_than_5_mm(checker, panda):
     path = np.array([panda.q_ready, panda.q_ready + [0.4, -0.3, 0.2, 0.5, -0.6, 0.4, 1.0]])
     radii = checker.arm.joint_radii(checker.arm.end_effector_extent())

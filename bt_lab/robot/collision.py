@@ -154,6 +154,10 @@ class ArmModel:
         M = self.model
         self._j7_tcp = M.frames[self.tcp_id].placement.homogeneous.copy()
         self._j7_finger = [M.jointPlacements[i].homogeneous.copy() for i in (8, 9)]
+        parents = [M.parents[i] for i in range(1, 8)]
+        rz = all(M.joints[i].shortname() == "JointModelRZ" for i in range(1, 8)) and parents == list(range(7))
+        #: the joint placements of a chain of seven z-revolute joints (None: use pinocchio row by row)
+        self._rz_chain = [M.jointPlacements[i].homogeneous.copy() for i in range(1, 8)] if rz else None
         self._finger_axis = []
         for i in (8, 9):
             axis = np.zeros(3)
@@ -237,9 +241,27 @@ class ArmModel:
         return out, tcps
 
     def joint_poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The arm joints' frames (S, 7, 4, 4) and the tool's (S, 4, 4) for rows ``Q`` (S, 7)."""
+        """The arm joints' frames (S, 7, 4, 4) and the tool's (S, 4, 4) for rows ``Q`` (S, 7).
+
+        The Panda's seven joints turn about their own z axes: the chain is composed for all rows at once
+        (``jointPlacements`` times Rz(q)), the same as pinocchio's forward kinematics (a test compares them);
+        another model falls back to pinocchio row by row."""
+        Q = np.atleast_2d(np.asarray(Q, dtype=float))
         S = len(Q)
         J = np.empty((S, 7, 4, 4))
+        if self._rz_chain is not None:
+            T = np.broadcast_to(np.eye(4), (S, 4, 4))
+            c, s_ = np.cos(Q), np.sin(Q)
+            for i in range(7):
+                R = np.zeros((S, 4, 4))
+                R[:, 0, 0] = c[:, i]
+                R[:, 0, 1] = -s_[:, i]
+                R[:, 1, 0] = s_[:, i]
+                R[:, 1, 1] = c[:, i]
+                R[:, 2, 2] = R[:, 3, 3] = 1.0
+                T = (T @ self._rz_chain[i]) @ R
+                J[:, i] = T
+            return J, J[:, 6] @ self._j7_tcp
         q = np.zeros(self.model.nq)
         model, data = self.model, self.data
         oMi = data.oMi
