@@ -141,6 +141,14 @@ def test_a_lab_without_a_labware_section_implies_it_from_the_names():
     assert lab.labware["vial_a"].note.startswith("implied")
 
 
+def test_labware_at_finds_an_item_by_its_name_or_by_the_object_it_stands_at():
+    lab = load_lab(SIM_LAB)
+    assert lab.labware_at("vial_a_pick").name == "vial_a"
+    assert lab.labware_at("vial_a").name == "vial_a"
+    assert lab.labware_at("beaker_pick").grasp_width_m == pytest.approx(0.070)
+    assert lab.labware_at("camera_view") is None
+
+
 def test_moving_an_object_moves_the_labware_standing_at_it():
     lab = loads_lab(BASE)
     T = np.eye(4)
@@ -165,3 +173,13 @@ def test_validate_refuses_an_overlap_with_exit_2(tmp_path):
     assert r.returncode == 2, r.stderr
     assert f"{lab}:9:3: labware 'vial_c' (vial) overlaps 'vial_a'" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_validate_with_lab_refuses_an_overlapping_lab(tmp_path):
+    lab = tmp_path / "lab.yaml"
+    lab.write_text(open(SIM_LAB).read().replace("\nlabware:\n", "\nlabware:\n  vial_c: {kind: vial, at: vial_a_pick}\n", 1))
+    r = subprocess.run([sys.executable, "-m", "bt_lab.cli", "validate", "trees/pick_pour_place.yaml", "--lab",
+                        str(lab)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    assert "labware 'vial_c' (vial) overlaps 'vial_a'" in r.stderr or "labware 'vial_a' (vial) overlaps 'vial_c'" in r.stderr
+    assert f"{lab}:" in r.stderr and "Traceback" not in r.stderr
