@@ -227,3 +227,15 @@ arduino: {port: sim, boot_wait: 1 h}
     assert "camera white_balance" in messages and "camera brightness_drift" in messages
     assert "arduino boot_wait" in messages
     assert len(problems) == 7 and all(line > 0 and col > 0 for line, col, _ in problems)
+
+
+@pytest.mark.parametrize("key", ["device", "serial"])
+def test_a_realsense_serial_written_as_a_bare_number_is_a_located_problem(key):
+    # YAML reads 819112070701 unquoted as an integer (and 012345 loses its leading zero): taken as
+    # no serial, the run would open whichever RealSense is plugged in.
+    text = MINIMAL + CAMERA.format(driver="realsense") + f"  {key}: 819112070701\n"
+    problems = problems_of(text)
+    assert len(problems) == 1, problems
+    line, col, message = problems[0]
+    assert line == text.splitlines().index(f"  {key}: 819112070701") + 1 and col == len(key) + 5
+    assert "RealSense" in message and "quote" in message and '"819112070701"' in message

@@ -638,8 +638,18 @@ class _LabReader:
                     for k in ("fx", "fy", "cx", "cy") if k in im}
             if len(vals) == 4 and INVALID not in vals.values():
                 intr = Intrinsics(**vals)
-        serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
-            else (device if isinstance(device, str) else None)
+        bare = None  # a RealSense serial written as a bare number would mean "any RealSense"
+        if driver == "realsense":
+            key = "serial" if "serial" in m else "device"  # the serial, else the device stands for it
+            bare = key if isinstance(m.get(key), YScalar) and type(m.get(key).value) is int else None
+        if bare is not None:
+            node = m.get(bare)
+            self.problems.add(node, f"camera {bare}: a RealSense is chosen by its serial number as text: "
+                                    f'quote it ("{node.text}")')
+            serial = INVALID
+        else:
+            serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
+                else (device if isinstance(device, str) else None)
         if "serial" in m and driver not in (INVALID, "realsense"):
             self.problems.add(m.key_node("serial"), f"camera serial is for driver: realsense (this one is {driver})")
         warmup = self.r.integer(m.get("warmup_frames"), "camera warmup_frames", minimum=0, maximum=10_000) \
