@@ -94,7 +94,7 @@ class StandInDevice:
             if self.reads == self.spec.get("drop_once_at") and not self.spec.get("dropped"):
                 self.spec["dropped"] = True
                 raise BleakError("Characteristic notification stopped: device disconnected")
-            if self._next_due is not None and time.monotonic() >= self._next_due:
+            if self._next_due is not None and time.monotonic() >= self._next_due and not self.spec.get("silent"):
                 self._next_due += self._period_s
                 self.reads += 1
                 for s in self.get_enabled_sensors():
@@ -333,3 +333,29 @@ def test_the_shared_link_stops_when_its_last_probe_closes(godirect):
     assert link is not None and link.running
     probe.close()
     assert GoDirectLink._shared is None and not link.running
+
+
+def test_a_probe_that_never_answers_times_out_without_blocking_or_spinning_the_runner(godirect):
+    godirect([dict(PH, silent=True)])  # connected, streaming, but no sample ever arrives
+
+    class Clock:
+        t = 0.0
+
+        def now(self):
+            return self.t
+
+    clock = Clock()
+    with GoDirectPhProbe(period_s=1.0, timeout_s=10.0, clock=clock, name="ph") as probe:
+        probe.open()
+        probe.request()
+        assert probe.poll() is None  # pending: poll answers at once
+        assert probe.next_deadline() == 1.0  # the sample is due one period after the request
+        for now in (1.0, 1.5, 4.0, 9.99):  # late: the runner must not be told to tick at once, forever
+            clock.t = now
+            assert probe.poll() is None
+            due = probe.next_deadline()
+            assert now < due <= 10.0, (now, due)  # a later look, and never past the timeout
+        clock.t = 10.01
+        with pytest.raises(ProbeError, match="'ph' sent no sample within 10 s"):
+            probe.poll()
+        assert probe.next_deadline() is None

@@ -279,9 +279,20 @@ class GoDirectProbe(Probe):
             self._future.cancel()
         self._future = self._requested_at = None
 
+    #: how often (clock seconds) a late sample is looked for once its period has passed
+    LATE_POLL_S = 0.05
+
     def next_deadline(self) -> Optional[float]:
-        """When the next sample after a pending request is due (clock time), or None."""
-        return None if self._requested_at is None else self._requested_at + self.period_s
+        """When the next sample after a pending request is due (clock time), or None. Once that has
+        passed with no sample (BLE latency, a dropout), every ``LATE_POLL_S`` until the timeout, so
+        a runner on a wall clock naps between looks instead of ticking as fast as it can."""
+        if self._requested_at is None:
+            return None
+        due = self._requested_at + self.period_s
+        now = self._clock.now()
+        if due > now:
+            return due
+        return min(now + self.LATE_POLL_S, self._requested_at + self.timeout_s)
 
 
 class GoDirectPhProbe(GoDirectProbe, PhProbe):
