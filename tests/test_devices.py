@@ -172,3 +172,26 @@ def test_the_real_cameras_locked_settings_and_the_probes_devices_are_journalled(
     assert settings["white_balance"] == {"mode": "lab file", "value": 4500.0}
     assert [e for e in recorder.events if e["event"] == "probe_device"] == \
         [{"event": "probe_device", "probe": "ph", "device": "GDX-PH 0F1002Q7"}]
+
+
+def test_ctrl_c_during_a_real_devices_check_closes_the_probes_already_open(tmp_path, monkeypatch, classic_uno):
+    import bt_lab.run.bench as real_bench
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8)))
+    opened = []
+
+    def probe_then_ctrl_c(p, clock):
+        if opened:  # Ctrl-C while the second probe connects
+            raise KeyboardInterrupt
+        opened.append(real_bench._probe_before(p, clock))
+        return opened[-1]
+
+    monkeypatch.setattr(real_bench, "_probe_before", real_bench._probe, raising=False)
+    monkeypatch.setattr(real_bench, "_probe", probe_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        check_devices(real_lab(tmp_path, classic_uno.path), probe_timeout_s=5.0)
+    assert len(opened) == 1 and not opened[0].is_open
+    assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
+    assert not any(classic_uno.relays) and not any(classic_uno.valves)

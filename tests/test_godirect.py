@@ -8,10 +8,15 @@ test is the real one (``GoDirectProbe`` and ``GoDirectLink``).
 """
 
 import asyncio
+import os
+import signal
+import subprocess
 import sys
+import textwrap
 import threading
 import time
 import types
+from pathlib import Path
 
 import pytest
 
@@ -57,7 +62,7 @@ class StandInDevice:
         self._loop.run_until_complete(asyncio.sleep(seconds))
 
     def open(self, auto_start=False):
-        self._run_loop(0.005)
+        self._run_loop(0.005 + self.spec.get("open_delay_s", 0.0))
         self._state["opens"] = self._state.get("opens", 0) + 1
         if self.spec.get("open_raises"):
             raise self.spec["open_raises"]
@@ -359,3 +364,71 @@ def test_a_probe_that_never_answers_times_out_without_blocking_or_spinning_the_r
         with pytest.raises(ProbeError, match="'ph' sent no sample within 10 s"):
             probe.poll()
         assert probe.next_deadline() is None
+
+
+def test_a_process_that_exits_without_closing_its_probes_still_disconnects_them(tmp_path):
+    # On Linux BlueZ keeps a BLE connection that the process never closed: the probe stops
+    # advertising and the next run's scan cannot find it. The link's own thread is a daemon, so
+    # only an exit hook can stop it in time.
+    script = tmp_path / "leave_open.py"
+    script.write_text(textwrap.dedent(f"""
+        import atexit, sys
+        seen = {{}}  # registered first, so it runs last, after bt-lab's own exit hooks
+        atexit.register(lambda: print("at exit:", sorted(seen["state"]["closed"]), seen["state"]["quit"]))
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_godirect import PH, TMP, stand_in_godirect
+        module = stand_in_godirect([PH, TMP])
+        seen["state"] = module.state
+        sys.modules["godirect"] = module
+        from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe
+        ph = GoDirectPhProbe(period_s=0.05, name="ph")
+        ph.open()
+        GoDirectTemperatureProbe(period_s=0.05, name="thermometer").open()
+        print("read", ph.read(timeout_s=5.0))
+        # no close(): a script that forgot, or one that ended with an exception
+    """))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "read 4.0" in r.stdout
+    assert "at exit: ['GDX-PH 0F1002Q7', 'GDX-TMP 1A2B3C'] 1" in r.stdout, r.stdout + r.stderr
+
+
+def test_ctrl_c_while_a_probe_opens_leaves_no_device_connected(godirect):
+    module = godirect([dict(PH, open_delay_s=0.5)])
+    probe = GoDirectPhProbe(period_s=0.05, name="ph")
+    timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))  # Ctrl-C during the connect
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            probe.open()
+    finally:
+        timer.cancel()
+    assert not probe.is_open
+    deadline = time.monotonic() + 5.0
+    while module.state["quit"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert module.state["opens"] == 1 and module.state["closed"] == ["GDX-PH 0F1002Q7"]  # opened, then closed
+    assert module.state["quit"] == 1 and GoDirectLink._shared is None
+
+
+def test_ctrl_c_while_a_second_probe_opens_closes_that_device_and_the_first_reads_on(godirect):
+    module = godirect([TMP, dict(PH, open_delay_s=0.5)])
+    thermometer = GoDirectTemperatureProbe(period_s=0.05, name="thermometer")
+    thermometer.open()
+    try:
+        probe = GoDirectPhProbe(period_s=0.05, name="ph")
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                probe.open()
+        finally:
+            timer.cancel()
+        deadline = time.monotonic() + 5.0
+        while "GDX-PH 0F1002Q7" not in module.state["closed"] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert module.state["closed"] == ["GDX-PH 0F1002Q7"]  # the link finished connecting, then closed it
+        assert thermometer.read(timeout_s=2.0) in (25.0, 25.5, 26.0)
+    finally:
+        thermometer.close()
+    assert module.state["quit"] == 1

@@ -35,10 +35,12 @@ received it; the sensor measured it up to one sample period plus the BLE latency
 from __future__ import annotations
 
 import asyncio
+import atexit
 import importlib
 import logging
 import queue
 import threading
+import weakref
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
@@ -46,6 +48,23 @@ from typing import Any, Callable, Optional
 log = logging.getLogger(__name__)
 
 __all__ = ["GoDirectLink", "Sample", "KIND_PREFIXES", "describe_device"]
+
+
+#: every link whose thread was started; stopped at interpreter exit (see ``_stop_all_at_exit``)
+_started_links: "weakref.WeakSet[GoDirectLink]" = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all_at_exit() -> None:
+    """A process that ends without closing its probes still stops, closes and ``quit()``s every
+    device: the link's thread is a daemon and would die mid-connection, and BlueZ keeps a BLE
+    connection its client never closed (the probe stops advertising; the next scan misses it).
+    atexit runs before daemon threads are stopped."""
+    for link in list(_started_links):
+        try:
+            link.stop(timeout_s=5.0)
+        except Exception as exc:  # noqa: BLE001 - exiting: log, and stop the others
+            log.warning("stopping the Go Direct link at exit failed: %s", exc)
 
 
 def _error(message: str) -> Exception:
@@ -182,6 +201,7 @@ class GoDirectLink:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="godirect-link", daemon=True)
                 self._thread.start()
+                _started_links.add(self)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Closes every device, calls ``quit()`` on every GoDirect object and ends the thread."""

@@ -217,9 +217,12 @@ class GoDirectProbe(Probe):
         except ProbeError:
             self._release(link)
             raise
-        except Exception as exc:  # a timeout, or a vendor error that slipped past the link
-            future.cancel()
+        except BaseException as exc:  # a timeout, Ctrl-C, or a vendor error that slipped past the link
+            if not future.cancel():  # the link is connecting now: close the device it will have opened
+                future.add_done_callback(lambda f: f.exception() is None and link.close_device(f.result()))
             self._release(link)
+            if not isinstance(exc, Exception):
+                raise
             raise ProbeError(f"{self._what()}: Go Direct open failed: {type(exc).__name__}: {exc}") from exc
         self._link, self._handle = link, handle
 

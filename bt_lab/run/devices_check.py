@@ -173,12 +173,12 @@ def _check_real(lab, clock, probe_timeout_s: float) -> list[DeviceCheck]:
         lambda: Arduino(a.port, a.baud, watchdog_s=a.watchdog_s, boot_wait_s=a.boot_wait_s, heartbeat=False),
         _read_arduino, lambda board: board.close()))]  # close() sends OFF: the board is left safe
     probes, failed = {}, {}
-    for name, p in lab.probes.items():  # all open at once: they share one Go Direct scan and link
-        try:
-            probes[name] = _probe(p, clock)
-        except Exception as exc:
-            failed[name] = f"{type(exc).__name__}: {exc}"
-    try:
+    try:  # the ones open are closed again, even when Ctrl-C comes while the next one connects
+        for name, p in lab.probes.items():  # all open at once: they share one Go Direct scan and link
+            try:
+                probes[name] = _probe(p, clock)
+            except Exception as exc:
+                failed[name] = f"{type(exc).__name__}: {exc}"
         for name, p in lab.probes.items():
             driver = f"{p.driver} {p.kind}"
             if name in failed:
