@@ -195,3 +195,25 @@ def test_ctrl_c_during_a_real_devices_check_closes_the_probes_already_open(tmp_p
     assert len(opened) == 1 and not opened[0].is_open
     assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
     assert not any(classic_uno.relays) and not any(classic_uno.valves)
+
+
+def test_a_sim_lab_that_names_real_drivers_is_not_reported_as_checking_them(tmp_path):
+    # A real lab file whose author forgot 'backend: real' (the default is sim): every device is
+    # simulated, so the table must not say the Go Direct probe, the RealSense or the port were OK.
+    text = (ROOT / "devices/real_lab.example.yaml").read_text().replace("backend: real\n", "")
+    lab_file = tmp_path / "forgot_backend.yaml"
+    lab_file.write_text(text)
+    lab = load_lab(str(lab_file))
+    assert lab.backend == "sim" and lab.probes["ph"].driver == "godirect" and lab.camera.driver == "realsense"
+    rows = {r.name: r for r in check_devices(lab)}
+    assert all(r.ok for r in rows.values()), format_table(list(rows.values()))
+    assert rows["arduino"].driver == "emulator (lab: port /dev/ttyACM0)"
+    assert rows["ph"].driver == "sim ph (lab: godirect)"
+    assert rows["thermometer"].driver == "sim temperature (lab: godirect)"
+    assert rows["wrist"].driver == "sim (lab: realsense)"
+    assert rows["robot"].driver == "sim (lab: panda-python)"
+    r = bt_lab("devices", "check", "--lab", str(lab_file))
+    assert r.returncode == 0, r.stderr
+    assert "backend sim: every device above is simulated" in r.stdout and "backend: real" in r.stdout
+    plain = bt_lab("devices", "check", "--lab", "devices/sim_lab.yaml")
+    assert "every device above is simulated" not in plain.stdout  # a lab that says sim needs no note

@@ -128,17 +128,22 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
     except Exception as exc:
         return [DeviceCheck("bench", lab.backend, "FAIL", f"cannot open the bench: {type(exc).__name__}: {exc}")]
     rows: list[DeviceCheck] = []
+    # A sim lab simulates every device whatever driver it names: the column says what was read.
+    named = dict(_real_drivers_named(lab))
     try:
         port = lab.arduino.port
-        rows.append(_row("arduino", f"serial {port if port != 'sim' else 'sim (emulator on a pty)'}",
-                         lambda: _read_arduino(bench.arduino)))
+        rows.append(_row("arduino", "serial sim (emulator on a pty)" if port == "sim" else
+                         f"emulator (lab: port {port})", lambda: _read_arduino(bench.arduino)))
         for name, p in lab.probes.items():
             probe = bench.probes.get(name)
-            rows.append(_row(name, f"{p.driver} {p.kind}",
+            rows.append(_row(name, f"sim {p.kind}" + (f" (lab: {named[name]})" if name in named else ""),
                              lambda probe=probe: _read_probe(probe, clock, probe_timeout_s)))
         if lab.camera is not None:
-            rows.append(_row(lab.camera.name, lab.camera.driver, lambda: _read_camera(bench.camera)))
-        rows.append(_row("robot", lab.robot.backend, lambda: _read_robot(bench.robot)))
+            camera = lab.camera.name
+            rows.append(_row(camera, "sim" + (f" (lab: {named[camera]})" if camera in named else ""),
+                             lambda: _read_camera(bench.camera)))
+        rows.append(_row("robot", "sim" + (f" (lab: {named['robot']})" if "robot" in named else ""),
+                         lambda: _read_robot(bench.robot)))
     finally:
         notes = bench.make_safe()
         bench.close(make_safe=False)
@@ -146,6 +151,20 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
         if failed:
             rows.append(DeviceCheck("bench", "safe state", "FAIL", "; ".join(failed)))
     return rows
+
+
+def _real_drivers_named(lab) -> list[tuple[str, str]]:
+    """``(device, what the lab file names)`` for each device of a sim lab that names a real driver
+    or port: simulated all the same (``bt_lab.sim.lab``)."""
+    if lab.backend != "sim":
+        return []
+    named = [] if lab.arduino.port == "sim" else [("arduino", f"port {lab.arduino.port}")]
+    named += [(name, p.driver) for name, p in lab.probes.items() if p.driver != "sim"]
+    if lab.camera is not None and lab.camera.driver != "sim":
+        named.append((lab.camera.name, lab.camera.driver))
+    if lab.robot.backend != "sim":
+        named.append(("robot", lab.robot.backend))
+    return named
 
 
 def _opened_then_read(open_device: Callable, read: Callable, close: Callable) -> str:
@@ -241,6 +260,11 @@ def main_devices(args, out, err) -> int:
     print(f"devices of {lab.name!r} ({lab.path}, backend {lab.backend}):", file=out)
     rows = check_devices(lab)
     print(format_table(rows), file=out)
+    named = _real_drivers_named(lab)
+    if named:
+        print("note: backend sim: every device above is simulated, whatever the lab file names ("
+              + ", ".join(f"{name}: {what}" for name, what in named)
+              + "); say 'backend: real' in the lab file to check the real devices", file=out)
     failed = [r.name for r in rows if not r.ok]
     if failed:
         print(f"{len(failed)} of {len(rows)} devices FAILED: {', '.join(failed)}", file=err)
