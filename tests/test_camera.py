@@ -69,16 +69,18 @@ def test_opencv_camera_errors_name_the_camera(tmp_path):
 
 
 def fake_pyrealsense2(frame=None, fail_start=False, options=("exposure", "white_balance", "gain"),
-                      refuse_set=False, serial="819112070701"):
+                      refuse_set=False, serial="819112070701", connected=None):
     """A stand-in of pyrealsense2: pipeline -> pipeline_profile -> device -> first_color_sensor, whose
-    automatic exposure and white balance move on with every frame while they are enabled."""
+    automatic exposure and white balance move on with every frame while they are enabled.
+    ``connected``: the (name, serial) of each camera plugged in, for ``context().query_devices()``;
+    a pipeline asked for another serial fails to start, as the SDK's does. None: any serial opens."""
     rs = types.ModuleType("pyrealsense2")
     rs.stream = types.SimpleNamespace(color="color")
     rs.format = types.SimpleNamespace(bgr8="bgr8")
     rs.option = types.SimpleNamespace(enable_auto_exposure="enable_auto_exposure", exposure="exposure",
                                       enable_auto_white_balance="enable_auto_white_balance",
                                       white_balance="white_balance", gain="gain")
-    rs.camera_info = types.SimpleNamespace(serial_number="serial_number")
+    rs.camera_info = types.SimpleNamespace(serial_number="serial_number", name="name")
     calls = {"frames": 0, "set": []}
 
     class Sensor:
@@ -143,7 +145,8 @@ def fake_pyrealsense2(frame=None, fail_start=False, options=("exposure", "white_
 
     class Pipeline:
         def start(self, config):
-            if fail_start:
+            if fail_start or (connected is not None and calls.get("serial") not in
+                              [number for _, number in connected]):
                 raise RuntimeError("No device connected")
             calls["started"] = True
             return Profile()
@@ -157,7 +160,18 @@ def fake_pyrealsense2(frame=None, fail_start=False, options=("exposure", "white_
         def stop(self):
             calls["stopped"] = True
 
-    rs.pipeline, rs.config, rs.calls = Pipeline, Config, calls
+    class Plugged:
+        def __init__(self, name, number):
+            self.info = {"name": name, "serial_number": number}
+
+        def get_info(self, info):
+            return self.info[info]
+
+    class Context:
+        def query_devices(self):
+            return [Plugged(*c) for c in (connected if connected is not None else [("Intel RealSense D415", serial)])]
+
+    rs.pipeline, rs.config, rs.context, rs.calls = Pipeline, Config, Context, calls
     return rs
 
 
@@ -339,3 +353,19 @@ def test_brightness_drift_warns_but_a_vial_changing_colour_does_not(tmp_path):
     assert sim.check_brightness(sim.capture())[1] is None
     clock.t = 5 * 3600.0  # pale yellow to ruby red
     assert sim.check_brightness(sim.capture())[1] is None
+
+
+def test_a_realsense_serial_that_is_not_plugged_in_lists_the_cameras_that_are(monkeypatch):
+    plugged = [("Intel RealSense D415", "819112070701"), ("Intel RealSense D435", "923322071234")]
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(connected=plugged))
+    with pytest.raises(CameraError) as info:
+        RealSenseCamera(serial="819112070710")  # two digits swapped in the lab file
+    message = str(info.value)
+    assert message.startswith("RealSense 819112070710: not connected")
+    assert "connected: Intel RealSense D415 819112070701, Intel RealSense D435 923322071234" in message
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(connected=[]))
+    with pytest.raises(CameraError, match=r"RealSense 819112070701: not connected \(no RealSense camera is"):
+        RealSenseCamera(serial="819112070701")
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(connected=plugged[:1]))
+    with RealSenseCamera(serial="819112070701", warmup_frames=0) as camera:  # the right one opens
+        assert camera.settings["serial"] == "819112070701"

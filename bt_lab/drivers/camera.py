@@ -281,6 +281,12 @@ class RealSenseCamera(Camera):
             profile = self._pipeline.start(config)
         except RuntimeError as exc:
             self._pipeline = None
+            plugged = self._connected()
+            if self.serial and plugged is not None and self.serial not in [number for _, number in plugged]:
+                found = ", ".join(f"{name} {number}" for name, number in plugged) or None
+                raise CameraError(f"{self._where}: not connected ("
+                                  + (f"connected: {found}" if found else "no RealSense camera is connected")
+                                  + "); check the serial in the lab file and the USB cable") from exc
             raise CameraError(f"{self._where}: cannot start the colour stream {width}x{height}@{fps}: {exc}") from exc
         try:
             for _ in range(self.warmup_frames):
@@ -291,6 +297,15 @@ class RealSenseCamera(Camera):
             if isinstance(exc, CameraError):
                 raise
             raise CameraError(f"{self._where}: cannot set up the colour sensor: {exc}") from exc
+
+    def _connected(self) -> Optional[list[tuple[str, str]]]:
+        """``(name, serial)`` of every RealSense plugged in, or None when the SDK cannot tell."""
+        rs = self._rs
+        try:
+            return [(str(d.get_info(rs.camera_info.name)), str(d.get_info(rs.camera_info.serial_number)))
+                    for d in rs.context().query_devices()]
+        except Exception:  # noqa: BLE001 - only for a better message
+            return None
 
     def _lock_controls(self, profile) -> None:
         rs = self._rs
