@@ -432,3 +432,33 @@ def test_ctrl_c_while_a_second_probe_opens_closes_that_device_and_the_first_read
     finally:
         thermometer.close()
     assert module.state["quit"] == 1
+
+
+@pytest.mark.filterwarnings("ignore:coroutine 'sleep' was never awaited")  # the refused run's coroutine
+def test_the_stand_in_keeps_godirects_single_loop_rule():
+    # What the old code did (each probe read from its own thread) fails on the stand-in, as on the
+    # bench: both devices hold the scanning thread's loop, and one thread is running it.
+    module = stand_in_godirect([PH, TMP])
+    loop = asyncio.new_event_loop()
+    asyncio.set_event_loop(loop)
+    try:
+        ph, thermometer = module.GoDirect().list_devices()
+        errors = []
+        busy = threading.Thread(target=ph._run_loop, args=(0.4,))  # a long read of one probe
+        busy.start()
+        time.sleep(0.1)
+
+        def second():
+            try:
+                thermometer.open()
+            except RuntimeError as exc:
+                errors.append(str(exc))
+
+        other = threading.Thread(target=second)
+        other.start()
+        other.join()
+        busy.join()
+        assert errors == ["This event loop is already running"]
+    finally:
+        asyncio.set_event_loop(None)
+        loop.close()
