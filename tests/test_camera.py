@@ -369,3 +369,46 @@ def test_a_realsense_serial_that_is_not_plugged_in_lists_the_cameras_that_are(mo
     monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(connected=plugged[:1]))
     with RealSenseCamera(serial="819112070701", warmup_frames=0) as camera:  # the right one opens
         assert camera.settings["serial"] == "819112070701"
+
+
+def test_ctrl_c_during_the_warm_up_stops_the_stream_and_releases_the_camera(monkeypatch, tmp_path):
+    # In a notebook, an interrupted open must not leave the RealSense streaming (and busy).
+    rs = fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8))
+    waited = rs.pipeline.wait_for_frames
+
+    def interrupted(self, timeout_ms):
+        if rs.calls["frames"] == 3:
+            raise KeyboardInterrupt
+        return waited(self, timeout_ms)
+
+    monkeypatch.setattr(rs.pipeline, "wait_for_frames", interrupted)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", rs)
+    with pytest.raises(KeyboardInterrupt):
+        RealSenseCamera(warmup_frames=30)
+    assert rs.calls["started"] and rs.calls.get("stopped")
+
+    released = []
+    real_capture = cv2.VideoCapture
+
+    class Capture:
+        def __init__(self, device):
+            self._capture = real_capture(device)
+            self.reads = 0
+
+        def read(self):
+            self.reads += 1
+            if self.reads == 2:
+                raise KeyboardInterrupt
+            return self._capture.read()
+
+        def release(self):
+            released.append(True)
+            self._capture.release()
+
+        def __getattr__(self, name):
+            return getattr(self._capture, name)
+
+    monkeypatch.setattr(cv2, "VideoCapture", Capture)
+    with pytest.raises(KeyboardInterrupt):
+        OpenCVCamera(write_frames(tmp_path, 5), width=64, height=48, warmup_frames=3)
+    assert released == [True]

@@ -171,7 +171,7 @@ class OpenCVCamera(Camera):
             self._lock_controls()
             # The first frame checks the size now rather than in the middle of a protocol.
             self._first = self._read()
-        except CameraError:
+        except BaseException:  # Ctrl-C included: an interrupted open leaves the device free
             self.close()
             raise
 
@@ -292,9 +292,9 @@ class RealSenseCamera(Camera):
             for _ in range(self.warmup_frames):
                 self._wait()
             self._lock_controls(profile)
-        except Exception as exc:
+        except BaseException as exc:  # Ctrl-C included: an interrupted open leaves no stream running
             self.close()
-            if isinstance(exc, CameraError):
+            if isinstance(exc, CameraError) or not isinstance(exc, Exception):
                 raise
             raise CameraError(f"{self._where}: cannot set up the colour sensor: {exc}") from exc
 
