@@ -217,3 +217,26 @@ def test_a_sim_lab_that_names_real_drivers_is_not_reported_as_checking_them(tmp_
     assert "backend sim: every device above is simulated" in r.stdout and "backend: real" in r.stdout
     plain = bt_lab("devices", "check", "--lab", "devices/sim_lab.yaml")
     assert "every device above is simulated" not in plain.stdout  # a lab that says sim needs no note
+
+
+def test_ctrl_c_while_the_real_bench_opens_closes_what_was_opened(tmp_path, monkeypatch, classic_uno):
+    import serial
+
+    import bt_lab.run.bench as real_bench
+    from bt_lab.clock import WallClock
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    probe = real_bench._probe
+
+    def probe_then_ctrl_c(p, clock):
+        if p.name == "thermometer":  # Ctrl-C during the second probe's BLE scan
+            raise KeyboardInterrupt
+        return probe(p, clock)
+
+    monkeypatch.setattr(real_bench, "_probe", probe_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        real_bench.real_bench(real_lab(tmp_path, classic_uno.path), WallClock())
+    assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
+    with serial.Serial(classic_uno.path, exclusive=True):  # the driver let go of the port
+        pass

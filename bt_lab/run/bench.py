@@ -41,7 +41,7 @@ def real_bench(lab, clock) -> Bench:
             if close is not None:
                 bench.on_close(close)
         bench.vials = {name: tuple(v.click) for name, v in lab.vials.items()}
-    except Exception:
+    except BaseException:  # Ctrl-C during a BLE scan included: what was opened is made safe and closed
         bench.close()
         raise
     return bench
