@@ -240,3 +240,34 @@ def test_ctrl_c_while_the_real_bench_opens_closes_what_was_opened(tmp_path, monk
     assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
     with serial.Serial(classic_uno.path, exclusive=True):  # the driver let go of the port
         pass
+
+
+def test_after_a_resume_the_drift_is_measured_from_the_runs_first_image(tmp_path):
+    # The 1 h image was taken before the run stopped, the 5 h one after `bt-lab resume` reopened the
+    # camera: the drift guard must compare the 5 h image with the run's first image, not with the
+    # first image the new process happened to take.
+    proto = tmp_path / "snap.yaml"
+    proto.write_text("protocol: snap\ntree:\n  sequence:\n    - capture: {name: first, vial: vial_a}\n"
+                     "    - wait: 4 h\n    - capture: {name: later, vial: vial_a}\n")
+    folder = tmp_path / "run"
+    r = bt_lab("run", str(proto), "--out", str(folder), "--quiet")
+    assert r.returncode == 0, r.stderr
+    journal = folder / "journal.jsonl"
+    lines = journal.read_text().splitlines()
+    events = [json.loads(line) for line in lines]
+    first = next(i for i, e in enumerate(events) if e["event"] == "action_finished" and e["kind"] == "image")
+    assert not [e for e in events if e["event"] == "camera_drift"]
+    # As if the run was killed after its first image, in a session whose light was 40 grey levels
+    # brighter than the resumed session's:
+    events[first]["brightness"] += 40.0
+    kept = [json.dumps(e) for e in events[:first + 1]]
+    kept += [line for line in lines[first + 1:first + 3] if json.loads(line)["event"] == "node_finished"]
+    journal.write_text("\n".join(kept) + "\n")
+    r = bt_lab("resume", str(folder), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    after = read_journal(folder)
+    images = [e for e in after if e["event"] == "action_finished" and e["kind"] == "image"]
+    assert [e["name"] for e in images] == ["first", "later"]
+    drift = [e for e in after if e["event"] == "camera_drift"]
+    assert len(drift) == 1 and drift[0]["image"] == "later", drift
+    assert "drifted by -40.0 grey levels" in drift[0]["warning"]

@@ -83,6 +83,16 @@ class Camera(ABC):
         ("lab file", "locked at warm-up", "auto" or "not adjustable") and the value read back."""
         return {"driver": type(self).__name__, "brightness_drift": self.brightness_drift}
 
+    @property
+    def reference_brightness(self) -> Optional[float]:
+        """The brightness drifts are measured from: the first checked frame's, or one set here (a
+        resumed run sets its first image's, from the journal). None until then."""
+        return self._reference_brightness
+
+    @reference_brightness.setter
+    def reference_brightness(self, value: Optional[float]) -> None:
+        self._reference_brightness = None if value is None else float(value)
+
     def check_brightness(self, frame: np.ndarray) -> tuple[float, Optional[str]]:
         """``(brightness, warning)``: the frame's brightness (``frame_brightness``) and, when it
         differs from the first checked frame's by more than ``brightness_drift``, a warning."""

@@ -24,7 +24,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-__all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "main_devices"]
+__all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "restore_camera_reference",
+           "main_devices"]
 
 
 @dataclass(frozen=True)
@@ -240,6 +241,19 @@ def record_device_settings(bench, recorder) -> None:
         device = getattr(probe, "device_name", None)
         if device:
             recorder.event("probe_device", probe=name, device=device)
+
+
+def restore_camera_reference(bench, events: list[dict]) -> None:
+    """On resume: drifts are measured from the run's first image (its journalled brightness), not
+    from the first frame the reopened camera happens to give, so a 5 h image taken after a resume
+    is still compared with the 1 h one taken before."""
+    camera = getattr(bench, "camera", None)
+    if camera is None or not hasattr(type(camera), "reference_brightness"):
+        return
+    first = next((e for e in events if e.get("event") == "action_finished" and e.get("kind") == "image"
+                  and isinstance(e.get("brightness"), (int, float))), None)
+    if first is not None:
+        camera.reference_brightness = first["brightness"]
 
 
 def main_devices(args, out, err) -> int:

@@ -419,6 +419,9 @@ class _PauseControl:
 
 def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) -> None:
     """Put the context and the devices back as the journal left them."""
+    from .devices_check import restore_camera_reference
+
+    restore_camera_reference(bench, replay.events)  # drift from the run's first image, not this session's
     marked_done = {e["action_id"] for e in replay.events
                    if e.get("event") == "interrupted_marked_done" or e.get("marked_done")}
     for e in replay.events:
