@@ -2,6 +2,7 @@
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,3 +240,23 @@ def test_a_realsense_serial_written_as_a_bare_number_is_a_located_problem(key):
     line, col, message = problems[0]
     assert line == text.splitlines().index(f"  {key}: 819112070701") + 1 and col == len(key) + 5
     assert "RealSense" in message and "quote" in message and '"819112070701"' in message
+
+
+def test_a_real_lab_cannot_simulate_a_probe_or_the_camera():
+    # The real bench has no simulated probes or camera (they would read a simulated flask): the
+    # lab file says so where it is written, not the bench when the run starts.
+    text = Path(REAL_LAB).read_text()
+    text = text.replace("    driver: godirect          # Vernier Go Direct pH sensor over Bluetooth LE\n"
+                        "    vessel: flask\n    godirect: {device: GDX-PH 0F1001A2}\n",
+                        "    driver: sim\n    vessel: flask\n")
+    text = text.replace("  driver: realsense           # Intel RealSense D415 on the wrist\n", "  driver: sim\n")
+    assert text.count("driver: sim") == 2
+    problems = problems_of(text)
+    lines = text.splitlines()
+    at = [i + 1 for i, line in enumerate(lines) if line.strip() == "driver: sim"]
+    assert [(line, col) for line, col, _ in problems] == [(at[0], 13), (at[1], 11)], problems
+    assert "probe 'ph' driver sim needs backend: sim" in problems[0][2]
+    assert "camera driver sim needs backend: sim" in problems[1][2]
+    robot_sim = Path(REAL_LAB).read_text().replace(
+        "backend: panda-python      # the original Panda (libfranka 0.9); franky for an FR3", "backend: sim")
+    assert loads_lab(robot_sim, "lab.yaml").robot.backend == "sim"  # a simulated arm with the real devices

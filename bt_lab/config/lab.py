@@ -573,6 +573,10 @@ class _LabReader:
             kind = self.r.choice(knode, f"{what} kind", PROBE_KINDS)
             driver = self.r.choice(m.get("driver"), f"{what} driver", PROBE_DRIVERS) \
                 if "driver" in m else ("godirect" if real else "sim")
+            if real and driver == "sim":  # it would read a simulated flask on the real bench
+                self.problems.add(m.get("driver"), f"{what} driver sim needs backend: sim; a real lab "
+                                                   "reads its probes with driver: godirect")
+                driver = INVALID
             vessel = INVALID
             vnode = m.get("vessel")
             if vnode is not None:
@@ -611,6 +615,10 @@ class _LabReader:
         name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
         driver = self.r.choice(m.get("driver"), "camera driver", CAMERA_DRIVERS) \
             if "driver" in m else ("realsense" if real else "sim")
+        if real and driver == "sim":  # it would film a simulated vial on the real bench
+            self.problems.add(m.get("driver"), "camera driver sim needs backend: sim; a real lab uses "
+                                               "driver: realsense or opencv")
+            driver = INVALID
         device = 0
         if "device" in m:
             dnode = m.get("device")

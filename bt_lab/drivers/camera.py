@@ -242,7 +242,7 @@ def _import_realsense():
     except ImportError as exc:
         raise CameraError(
             "the RealSense camera needs the 'pyrealsense2' package, which is not installed: "
-            "pip install 'bt-lab[realsense]' (or use camera driver: opencv or sim)"
+            "pip install 'bt-lab[realsense]' (or camera driver: opencv; backend: sim simulates every device)"
         ) from exc
 
 

@@ -355,7 +355,7 @@ class GoDirectLink:
                 except ImportError as exc:
                     raise _error(
                         f"{what}: the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
-                        "pip install 'bt-lab[godirect]' (or use driver: sim in the lab file)") from exc
+                        "pip install 'bt-lab[godirect]' (or backend: sim in the lab file, which simulates every device)") from exc
                 self._module = module
             try:
                 self._gds[key] = module.GoDirect(use_ble=key[0], use_usb=key[1])
