@@ -9,6 +9,7 @@ import textwrap
 from pathlib import Path
 
 import cv2
+import serial
 import numpy as np
 import pytest
 
@@ -271,3 +272,33 @@ def test_after_a_resume_the_drift_is_measured_from_the_runs_first_image(tmp_path
     drift = [e for e in after if e["event"] == "camera_drift"]
     assert len(drift) == 1 and drift[0]["image"] == "later", drift
     assert "drifted by -40.0 grey levels" in drift[0]["warning"]
+
+
+def test_a_lab_channel_the_board_does_not_have_fails_the_check_and_the_bench(tmp_path, monkeypatch, classic_uno):
+    # The board answers (6 valves, 2 relays), but the lab wires NaOH to valve 7 and the stirrer to
+    # relay 2: the run would fail at its first NaOH dose, hours in. The check and the bench say so first.
+    from bt_lab.clock import WallClock
+    from bt_lab.run.bench import real_bench
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8)))
+    path = tmp_path / "lab.yaml"
+    real_lab(tmp_path, classic_uno.path)
+    text = (tmp_path / "real_lab.yaml").read_text()
+    text = text.replace("    valve: 3\n", "    valve: 7\n").replace("stir_plate: {channel: 1}", "stir_plate: {channel: 2}")
+    path.write_text(text)
+    lab = load_lab(str(path))
+    rows = {r.name: r for r in check_devices(lab, probe_timeout_s=5.0)}
+    assert not rows["arduino"].ok and rows["ph"].ok and rows["wrist"].ok
+    reading = rows["arduino"].reading
+    assert "the board has 6 valves (0-5) and 2 relays (0-1)" in reading
+    assert "dispenser 'NaOH' valve 7" in reading and "relay 'stir_plate' channel 2" in reading
+    assert "firmware btio v1" in reading
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    with pytest.raises(ValueError, match=r"dispenser 'NaOH' valve 7.*the board has 6 valves"):
+        real_bench(lab, WallClock())
+    assert godirect.state["scans"] == 0  # refused before any probe was looked for
+    with serial.Serial(classic_uno.path, exclusive=True):  # and the port was let go
+        pass

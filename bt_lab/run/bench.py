@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from bt_lab.drivers.bench import Bench, RelaySwitch
 
-__all__ = ["real_bench"]
+__all__ = ["real_bench", "check_channels"]
 
 
 def real_bench(lab, clock) -> Bench:
@@ -27,6 +27,7 @@ def real_bench(lab, clock) -> Bench:
                           boot_wait_s=lab.arduino.boot_wait_s)
         bench.arduino = arduino
         bench.on_close(arduino.close)
+        check_channels(lab, arduino.n_valves, arduino.n_relays)  # now, not at the first dose hours in
         for reagent, d in lab.dispensers.items():
             bench.dispensers[reagent] = Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml,
                                                   clock=clock, name=reagent)
@@ -45,6 +46,19 @@ def real_bench(lab, clock) -> Bench:
         bench.close()
         raise
     return bench
+
+
+def check_channels(lab, n_valves: int, n_relays: int) -> None:
+    """Raises ``ValueError`` naming each dispenser valve and relay channel of ``lab`` that the board
+    (``n_valves`` valves, ``n_relays`` relays, from its STATUS) does not have."""
+    missing = [f"dispenser '{name}' valve {d.valve}" for name, d in lab.dispensers.items() if d.valve >= n_valves]
+    missing += [f"relay '{name}' channel {r.channel}" for name, r in lab.relays.items() if r.channel >= n_relays]
+    if missing:
+        def count(n, what):
+            return f"{n} {what}" + (f" (0-{n - 1})" if n else "")
+
+        raise ValueError(f"the lab uses {', '.join(missing)}, but the board has {count(n_valves, 'valves')} "
+                         f"and {count(n_relays, 'relays')}; fix the lab file ({lab.path}) or the board")
 
 
 def _probe(p, clock):

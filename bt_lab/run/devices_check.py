@@ -49,16 +49,24 @@ def _row(name: str, driver: str, read: Callable[[], str]) -> DeviceCheck:
         return DeviceCheck(name, driver, "FAIL", f"{type(exc).__name__}: {exc}")
 
 
-def _read_arduino(arduino) -> str:
+def _read_arduino(arduino, lab=None) -> str:
     if arduino is None:
         raise RuntimeError("no Arduino on this bench")
     if not arduino.ping():
         raise RuntimeError("the board does not answer PING")
     version = getattr(arduino, "protocol_version", None)
     status = arduino.status()
-    return (f"firmware btio v{version if version is not None else '?'}; {len(status['valves'])} valves, "
+    text = (f"firmware btio v{version if version is not None else '?'}; {len(status['valves'])} valves, "
             f"{len(status['relays'])} relays, watchdog {status['watchdog_s']:g} s, "
             f"trips {status['watchdog_trips']}")
+    if lab is not None:  # every valve and relay the lab wires must exist on this board
+        from bt_lab.run.bench import check_channels
+
+        try:
+            check_channels(lab, len(status["valves"]), len(status["relays"]))
+        except ValueError as exc:
+            raise ValueError(f"{text}; {exc}") from None
+    return text
 
 
 def _read_probe(probe, clock, timeout_s: float) -> str:
@@ -134,7 +142,7 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
     try:
         port = lab.arduino.port
         rows.append(_row("arduino", "serial sim (emulator on a pty)" if port == "sim" else
-                         f"emulator (lab: port {port})", lambda: _read_arduino(bench.arduino)))
+                         f"emulator (lab: port {port})", lambda: _read_arduino(bench.arduino, lab)))
         for name, p in lab.probes.items():
             probe = bench.probes.get(name)
             rows.append(_row(name, f"sim {p.kind}" + (f" (lab: {named[name]})" if name in named else ""),
@@ -191,7 +199,7 @@ def _check_real(lab, clock, probe_timeout_s: float) -> list[DeviceCheck]:
     a = lab.arduino
     rows = [_row("arduino", f"serial {a.port}", lambda: _opened_then_read(
         lambda: Arduino(a.port, a.baud, watchdog_s=a.watchdog_s, boot_wait_s=a.boot_wait_s, heartbeat=False),
-        _read_arduino, lambda board: board.close()))]  # close() sends OFF: the board is left safe
+        lambda board: _read_arduino(board, lab), lambda board: board.close()))]  # close() sends OFF: left safe
     probes, failed = {}, {}
     try:  # the ones open are closed again, even when Ctrl-C comes while the next one connects
         for name, p in lab.probes.items():  # all open at once: they share one Go Direct scan and link
