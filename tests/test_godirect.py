@@ -462,3 +462,28 @@ def test_the_stand_in_keeps_godirects_single_loop_rule():
     finally:
         asyncio.set_event_loop(None)
         loop.close()
+
+
+@pytest.mark.parametrize("probe_class, device, units", [
+    (GoDirectTemperatureProbe, "GDX-PH 0F1002Q7", "pH"),  # a copy-pasted device name in the lab file
+    (GoDirectPhProbe, "1A2B3C", "°C"),
+])
+def test_a_probe_on_a_device_that_measures_something_else_is_refused(godirect, probe_class, device, units):
+    # Read anyway, a pH of 4.01 would be logged as 4.01 degC (or a temperature as a pH).
+    module = godirect([PH, TMP])
+    probe = probe_class(device=device, period_s=0.05, name="probe")
+    with pytest.raises(ProbeError, match=rf"probe 'probe'.*measures {units}, not a"):
+        probe.open()
+    assert not probe.is_open and module.state["closed"] == [next(d.name for d in module.state["devices"]
+                                                                 if device in d.name)]
+    assert module.state["quit"] == 1
+    with GoDirectTemperatureProbe(device="1A2B3C", period_s=0.05) as thermometer:  # the right one reads
+        thermometer.open()
+        assert reading_of(thermometer).unit == "degC"
+
+
+def test_a_thermometer_in_fahrenheit_spelt_as_the_device_spells_it_reads_in_degc(godirect):
+    godirect([dict(TMP, units="ºF", values=[77.0])])  # U+00BA, as some firmware writes the degree sign
+    with GoDirectTemperatureProbe(period_s=0.05) as thermometer:
+        thermometer.open()
+        assert reading_of(thermometer).value == pytest.approx(25.0)

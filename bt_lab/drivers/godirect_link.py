@@ -234,7 +234,8 @@ class GoDirectLink:
         ``selector`` is a device name ("GDX-PH 0F1002Q7") or serial ("0F1002Q7"), compared
         exactly (case-insensitive); ``None`` takes the one device of this ``kind`` found, and
         fails listing every device found when there is none or more than one. ``convert`` gets
-        the enabled sensor and returns a value converter (units).
+        the enabled sensor and returns a value converter (units), or raises ``ValueError`` for a
+        sensor that does not measure this kind (the device is closed again).
         """
         with self._lock:
             handle = self._next_handle
@@ -428,6 +429,12 @@ class GoDirectLink:
                 raise _error(f"{label}: could not enable its sensor: {type(exc).__name__}: {exc}") from exc
             if not sensors:
                 raise _error(f"{label}: sensor {sensor if sensor is not None else '(default)'} is not available")
+            converter = None
+            if convert is not None:
+                try:  # refuses a sensor that measures something else (a thermometer on a GDX-PH)
+                    converter = convert(sensors[0])
+                except ValueError as exc:
+                    raise _error(f"{label}: {exc}") from exc
             try:
                 started = chosen.start(period=int(round(period_s * 1000)))
             except Exception as exc:
@@ -441,8 +448,8 @@ class GoDirectLink:
             raise
         entry.sensor = sensors[0]
         entry.sensor_number, entry.period_s = sensor, period_s
-        if convert is not None:
-            entry.convert = convert(entry.sensor)
+        if converter is not None:
+            entry.convert = converter
         with self._lock:
             self._devices[entry.handle] = entry
         return entry.handle

@@ -131,6 +131,13 @@ _TEMPERATURE_TO_C = {
     "°F": lambda v: (v - 32.0) * 5.0 / 9.0,
     "K": lambda v: v - 273.15,
 }
+_UNIT_SPELLINGS = {"c": "°C", "celsius": "°C", "f": "°F", "fahrenheit": "°F", "k": "K", "kelvin": "K"}
+
+
+def _temperature_unit(units: str) -> Optional[str]:
+    """A key of ``_TEMPERATURE_TO_C`` for a device's unit text ("°C", "ºC", "deg C", "K"...), else None."""
+    word = units.lower().replace("°", "").replace("º", "").replace("deg", "").replace(" ", "")
+    return _UNIT_SPELLINGS.get(word)
 
 
 class GoDirectProbe(Probe):
@@ -143,7 +150,8 @@ class GoDirectProbe(Probe):
     more than one. ``sensor`` is the channel number on the device; ``None`` uses the device's
     default sensor (the pH channel on a GDX-PH). ``period_s`` is the sample period; ``timeout_s``
     bounds how long a request may wait for a sample (clock seconds). Temperatures in degF or K
-    are converted to degC. ``name`` is the probe's name in the lab file, for messages.
+    are converted to degC; a sensor whose units do not fit ``kind`` (pH on a temperature probe)
+    is refused on opening. ``name`` is the probe's name in the lab file, for messages.
 
     Every call into ``godirect`` runs on one ``GoDirectLink`` thread (by default the process's
     shared one), which owns the vendor's asyncio loop and all devices; see
@@ -231,10 +239,22 @@ class GoDirectProbe(Probe):
             link.release()
 
     def _converter(self, sensor):
-        if self.kind != "temperature":
+        """The value converter for the enabled ``sensor``; ``ValueError`` when its units say it
+        measures something else (a temperature probe named after a GDX-PH would log pH as degC).
+        A sensor that states no units is taken as it is."""
+        units = str(getattr(sensor, "sensor_units", "") or "").strip()
+        what = f"sensor {getattr(sensor, 'sensor_number', '?')} ({getattr(sensor, 'sensor_description', '?')})"
+        if self.kind == "ph":
+            if units and units.replace(" ", "").lower() != "ph":
+                raise ValueError(f"{what} measures {units}, not a pH: is this the pH sensor's name or serial?")
             return lambda v: v
-        units = str(getattr(sensor, "sensor_units", "°C")).strip()
-        return _TEMPERATURE_TO_C.get(units, lambda v: v)
+        if not units:
+            return lambda v: v
+        unit = _temperature_unit(units)
+        if unit is None:
+            raise ValueError(f"{what} measures {units}, not a temperature (°C, °F or K): is this the "
+                             "thermometer's name or serial?")
+        return _TEMPERATURE_TO_C[unit]
 
     def close(self) -> None:
         if self._handle is None:
