@@ -260,3 +260,12 @@ def test_a_real_lab_cannot_simulate_a_probe_or_the_camera():
     robot_sim = Path(REAL_LAB).read_text().replace(
         "backend: panda-python      # the original Panda (libfranka 0.9); franky for an FR3", "backend: sim")
     assert loads_lab(robot_sim, "lab.yaml").robot.backend == "sim"  # a simulated arm with the real devices
+
+
+def test_two_probes_naming_one_go_direct_device_is_a_located_problem():
+    text = Path(REAL_LAB).read_text().replace("godirect: {device: GDX-TMP 0F2002B3}", "godirect: {serial: 0f1001a2}")
+    problems = problems_of(text)
+    assert len(problems) == 1, problems
+    line, col, message = problems[0]
+    assert text.splitlines()[line - 1].strip() == "godirect: {serial: 0f1001a2}"
+    assert "probe 'thermometer' godirect: 0f1001a2 is the device of probe 'ph' (GDX-PH 0F1001A2)" in message

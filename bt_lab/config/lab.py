@@ -561,6 +561,7 @@ class _LabReader:
         out: dict[str, Probe] = {}
         if node is None:
             return out
+        devices: dict[str, tuple[str, str]] = {}  # a Go Direct name or serial -> (probe, as written)
         for name, key, v in self.named_entries(node, "probes"):
             what = f"probe '{name}'"
             m = self.r.mapping(v, what, ("kind", "driver", "vessel", "godirect"),
@@ -600,6 +601,14 @@ class _LabReader:
                         device = self.r.string(g.get("device"), f"{what} godirect device")
                     elif "serial" in g:
                         device = self.r.string(g.get("serial"), f"{what} godirect serial")
+                    if isinstance(device, str):  # one device read as two probes' would be two wrong logs
+                        keys = {device.strip().upper(), device.strip().upper().rsplit(" ", 1)[-1]}
+                        other = next((devices[k] for k in keys if k in devices), None)
+                        if other is not None:
+                            self.problems.add(g.get("device") or g.get("serial"),
+                                              f"{what} godirect: {device} is the device of probe "
+                                              f"'{other[0]}' ({other[1]}); name each probe's own device")
+                        devices.update({k: (name, device) for k in keys})
             if INVALID in (kind, driver, vessel, device) or "kind" not in m:
                 continue
             out[name] = Probe(name, kind, driver, vessel, device, key.mark)
