@@ -9,6 +9,7 @@ import textwrap
 from pathlib import Path
 
 import cv2
+import serial
 import numpy as np
 import pytest
 
@@ -172,3 +173,132 @@ def test_the_real_cameras_locked_settings_and_the_probes_devices_are_journalled(
     assert settings["white_balance"] == {"mode": "lab file", "value": 4500.0}
     assert [e for e in recorder.events if e["event"] == "probe_device"] == \
         [{"event": "probe_device", "probe": "ph", "device": "GDX-PH 0F1002Q7"}]
+
+
+def test_ctrl_c_during_a_real_devices_check_closes_the_probes_already_open(tmp_path, monkeypatch, classic_uno):
+    import bt_lab.run.bench as real_bench
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8)))
+    opened = []
+
+    def probe_then_ctrl_c(p, clock):
+        if opened:  # Ctrl-C while the second probe connects
+            raise KeyboardInterrupt
+        opened.append(real_bench._probe_before(p, clock))
+        return opened[-1]
+
+    monkeypatch.setattr(real_bench, "_probe_before", real_bench._probe, raising=False)
+    monkeypatch.setattr(real_bench, "_probe", probe_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        check_devices(real_lab(tmp_path, classic_uno.path), probe_timeout_s=5.0)
+    assert len(opened) == 1 and not opened[0].is_open
+    assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
+    assert not any(classic_uno.relays) and not any(classic_uno.valves)
+
+
+def test_a_sim_lab_that_names_real_drivers_is_not_reported_as_checking_them(tmp_path):
+    # A real lab file whose author forgot 'backend: real' (the default is sim): every device is
+    # simulated, so the table must not say the Go Direct probe, the RealSense or the port were OK.
+    text = (ROOT / "devices/real_lab.example.yaml").read_text().replace("backend: real\n", "")
+    lab_file = tmp_path / "forgot_backend.yaml"
+    lab_file.write_text(text)
+    lab = load_lab(str(lab_file))
+    assert lab.backend == "sim" and lab.probes["ph"].driver == "godirect" and lab.camera.driver == "realsense"
+    rows = {r.name: r for r in check_devices(lab)}
+    assert all(r.ok for r in rows.values()), format_table(list(rows.values()))
+    assert rows["arduino"].driver == "emulator (lab: port /dev/ttyACM0)"
+    assert rows["ph"].driver == "sim ph (lab: godirect)"
+    assert rows["thermometer"].driver == "sim temperature (lab: godirect)"
+    assert rows["wrist"].driver == "sim (lab: realsense)"
+    assert rows["robot"].driver == "sim (lab: panda-python)"
+    r = bt_lab("devices", "check", "--lab", str(lab_file))
+    assert r.returncode == 0, r.stderr
+    assert "backend sim: every device above is simulated" in r.stdout and "backend: real" in r.stdout
+    plain = bt_lab("devices", "check", "--lab", "devices/sim_lab.yaml")
+    assert "every device above is simulated" not in plain.stdout  # a lab that says sim needs no note
+
+
+def test_ctrl_c_while_the_real_bench_opens_closes_what_was_opened(tmp_path, monkeypatch, classic_uno):
+    import serial
+
+    import bt_lab.run.bench as real_bench
+    from bt_lab.clock import WallClock
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    probe = real_bench._probe
+
+    def probe_then_ctrl_c(p, clock):
+        if p.name == "thermometer":  # Ctrl-C during the second probe's BLE scan
+            raise KeyboardInterrupt
+        return probe(p, clock)
+
+    monkeypatch.setattr(real_bench, "_probe", probe_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt):
+        real_bench.real_bench(real_lab(tmp_path, classic_uno.path), WallClock())
+    assert godirect.state["closed"] == ["GDX-PH 0F1002Q7"] and godirect.state["quit"] == 1
+    with serial.Serial(classic_uno.path, exclusive=True):  # the driver let go of the port
+        pass
+
+
+def test_after_a_resume_the_drift_is_measured_from_the_runs_first_image(tmp_path):
+    # The 1 h image was taken before the run stopped, the 5 h one after `bt-lab resume` reopened the
+    # camera: the drift guard must compare the 5 h image with the run's first image, not with the
+    # first image the new process happened to take.
+    proto = tmp_path / "snap.yaml"
+    proto.write_text("protocol: snap\ntree:\n  sequence:\n    - capture: {name: first, vial: vial_a}\n"
+                     "    - wait: 4 h\n    - capture: {name: later, vial: vial_a}\n")
+    folder = tmp_path / "run"
+    r = bt_lab("run", str(proto), "--out", str(folder), "--quiet")
+    assert r.returncode == 0, r.stderr
+    journal = folder / "journal.jsonl"
+    lines = journal.read_text().splitlines()
+    events = [json.loads(line) for line in lines]
+    first = next(i for i, e in enumerate(events) if e["event"] == "action_finished" and e["kind"] == "image")
+    assert not [e for e in events if e["event"] == "camera_drift"]
+    # As if the run was killed after its first image, in a session whose light was 40 grey levels
+    # brighter than the resumed session's:
+    events[first]["brightness"] += 40.0
+    kept = [json.dumps(e) for e in events[:first + 1]]
+    kept += [line for line in lines[first + 1:first + 3] if json.loads(line)["event"] == "node_finished"]
+    journal.write_text("\n".join(kept) + "\n")
+    r = bt_lab("resume", str(folder), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    after = read_journal(folder)
+    images = [e for e in after if e["event"] == "action_finished" and e["kind"] == "image"]
+    assert [e["name"] for e in images] == ["first", "later"]
+    drift = [e for e in after if e["event"] == "camera_drift"]
+    assert len(drift) == 1 and drift[0]["image"] == "later", drift
+    assert "drifted by -40.0 grey levels" in drift[0]["warning"]
+
+
+def test_a_lab_channel_the_board_does_not_have_fails_the_check_and_the_bench(tmp_path, monkeypatch, classic_uno):
+    # The board answers (6 valves, 2 relays), but the lab wires NaOH to valve 7 and the stirrer to
+    # relay 2: the run would fail at its first NaOH dose, hours in. The check and the bench say so first.
+    from bt_lab.clock import WallClock
+    from bt_lab.run.bench import real_bench
+
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_pyrealsense2(np.zeros((480, 640, 3), np.uint8)))
+    path = tmp_path / "lab.yaml"
+    real_lab(tmp_path, classic_uno.path)
+    text = (tmp_path / "real_lab.yaml").read_text()
+    text = text.replace("    valve: 3\n", "    valve: 7\n").replace("stir_plate: {channel: 1}", "stir_plate: {channel: 2}")
+    path.write_text(text)
+    lab = load_lab(str(path))
+    rows = {r.name: r for r in check_devices(lab, probe_timeout_s=5.0)}
+    assert not rows["arduino"].ok and rows["ph"].ok and rows["wrist"].ok
+    reading = rows["arduino"].reading
+    assert "the board has 6 valves (0-5) and 2 relays (0-1)" in reading
+    assert "dispenser 'NaOH' valve 7" in reading and "relay 'stir_plate' channel 2" in reading
+    assert "firmware btio v1" in reading
+    godirect = stand_in_godirect([PH, TMP])
+    monkeypatch.setitem(sys.modules, "godirect", godirect)
+    with pytest.raises(ValueError, match=r"dispenser 'NaOH' valve 7.*the board has 6 valves"):
+        real_bench(lab, WallClock())
+    assert godirect.state["scans"] == 0  # refused before any probe was looked for
+    with serial.Serial(classic_uno.path, exclusive=True):  # and the port was let go
+        pass

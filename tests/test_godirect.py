@@ -8,10 +8,15 @@ test is the real one (``GoDirectProbe`` and ``GoDirectLink``).
 """
 
 import asyncio
+import os
+import signal
+import subprocess
 import sys
+import textwrap
 import threading
 import time
 import types
+from pathlib import Path
 
 import pytest
 
@@ -57,7 +62,7 @@ class StandInDevice:
         self._loop.run_until_complete(asyncio.sleep(seconds))
 
     def open(self, auto_start=False):
-        self._run_loop(0.005)
+        self._run_loop(0.005 + self.spec.get("open_delay_s", 0.0))
         self._state["opens"] = self._state.get("opens", 0) + 1
         if self.spec.get("open_raises"):
             raise self.spec["open_raises"]
@@ -94,7 +99,7 @@ class StandInDevice:
             if self.reads == self.spec.get("drop_once_at") and not self.spec.get("dropped"):
                 self.spec["dropped"] = True
                 raise BleakError("Characteristic notification stopped: device disconnected")
-            if self._next_due is not None and time.monotonic() >= self._next_due:
+            if self._next_due is not None and time.monotonic() >= self._next_due and not self.spec.get("silent"):
                 self._next_due += self._period_s
                 self.reads += 1
                 for s in self.get_enabled_sensors():
@@ -333,3 +338,152 @@ def test_the_shared_link_stops_when_its_last_probe_closes(godirect):
     assert link is not None and link.running
     probe.close()
     assert GoDirectLink._shared is None and not link.running
+
+
+def test_a_probe_that_never_answers_times_out_without_blocking_or_spinning_the_runner(godirect):
+    godirect([dict(PH, silent=True)])  # connected, streaming, but no sample ever arrives
+
+    class Clock:
+        t = 0.0
+
+        def now(self):
+            return self.t
+
+    clock = Clock()
+    with GoDirectPhProbe(period_s=1.0, timeout_s=10.0, clock=clock, name="ph") as probe:
+        probe.open()
+        probe.request()
+        assert probe.poll() is None  # pending: poll answers at once
+        assert probe.next_deadline() == 1.0  # the sample is due one period after the request
+        for now in (1.0, 1.5, 4.0, 9.99):  # late: the runner must not be told to tick at once, forever
+            clock.t = now
+            assert probe.poll() is None
+            due = probe.next_deadline()
+            assert now < due <= 10.0, (now, due)  # a later look, and never past the timeout
+        clock.t = 10.01
+        with pytest.raises(ProbeError, match="'ph' sent no sample within 10 s"):
+            probe.poll()
+        assert probe.next_deadline() is None
+
+
+def test_a_process_that_exits_without_closing_its_probes_still_disconnects_them(tmp_path):
+    # On Linux BlueZ keeps a BLE connection that the process never closed: the probe stops
+    # advertising and the next run's scan cannot find it. The link's own thread is a daemon, so
+    # only an exit hook can stop it in time.
+    script = tmp_path / "leave_open.py"
+    script.write_text(textwrap.dedent(f"""
+        import atexit, sys
+        seen = {{}}  # registered first, so it runs last, after bt-lab's own exit hooks
+        atexit.register(lambda: print("at exit:", sorted(seen["state"]["closed"]), seen["state"]["quit"]))
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from test_godirect import PH, TMP, stand_in_godirect
+        module = stand_in_godirect([PH, TMP])
+        seen["state"] = module.state
+        sys.modules["godirect"] = module
+        from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe
+        ph = GoDirectPhProbe(period_s=0.05, name="ph")
+        ph.open()
+        GoDirectTemperatureProbe(period_s=0.05, name="thermometer").open()
+        print("read", ph.read(timeout_s=5.0))
+        # no close(): a script that forgot, or one that ended with an exception
+    """))
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "read 4.0" in r.stdout
+    assert "at exit: ['GDX-PH 0F1002Q7', 'GDX-TMP 1A2B3C'] 1" in r.stdout, r.stdout + r.stderr
+
+
+def test_ctrl_c_while_a_probe_opens_leaves_no_device_connected(godirect):
+    module = godirect([dict(PH, open_delay_s=0.5)])
+    probe = GoDirectPhProbe(period_s=0.05, name="ph")
+    timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))  # Ctrl-C during the connect
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            probe.open()
+    finally:
+        timer.cancel()
+    assert not probe.is_open
+    deadline = time.monotonic() + 5.0
+    while module.state["quit"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert module.state["opens"] == 1 and module.state["closed"] == ["GDX-PH 0F1002Q7"]  # opened, then closed
+    assert module.state["quit"] == 1 and GoDirectLink._shared is None
+
+
+def test_ctrl_c_while_a_second_probe_opens_closes_that_device_and_the_first_reads_on(godirect):
+    module = godirect([TMP, dict(PH, open_delay_s=0.5)])
+    thermometer = GoDirectTemperatureProbe(period_s=0.05, name="thermometer")
+    thermometer.open()
+    try:
+        probe = GoDirectPhProbe(period_s=0.05, name="ph")
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                probe.open()
+        finally:
+            timer.cancel()
+        deadline = time.monotonic() + 5.0
+        while "GDX-PH 0F1002Q7" not in module.state["closed"] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert module.state["closed"] == ["GDX-PH 0F1002Q7"]  # the link finished connecting, then closed it
+        assert thermometer.read(timeout_s=2.0) in (25.0, 25.5, 26.0)
+    finally:
+        thermometer.close()
+    assert module.state["quit"] == 1
+
+
+@pytest.mark.filterwarnings("ignore:coroutine 'sleep' was never awaited")  # the refused run's coroutine
+def test_the_stand_in_keeps_godirects_single_loop_rule():
+    # What the old code did (each probe read from its own thread) fails on the stand-in, as on the
+    # bench: both devices hold the scanning thread's loop, and one thread is running it.
+    module = stand_in_godirect([PH, TMP])
+    loop = asyncio.new_event_loop()
+    asyncio.set_event_loop(loop)
+    try:
+        ph, thermometer = module.GoDirect().list_devices()
+        errors = []
+        busy = threading.Thread(target=ph._run_loop, args=(0.4,))  # a long read of one probe
+        busy.start()
+        time.sleep(0.1)
+
+        def second():
+            try:
+                thermometer.open()
+            except RuntimeError as exc:
+                errors.append(str(exc))
+
+        other = threading.Thread(target=second)
+        other.start()
+        other.join()
+        busy.join()
+        assert errors == ["This event loop is already running"]
+    finally:
+        asyncio.set_event_loop(None)
+        loop.close()
+
+
+@pytest.mark.parametrize("probe_class, device, units", [
+    (GoDirectTemperatureProbe, "GDX-PH 0F1002Q7", "pH"),  # a copy-pasted device name in the lab file
+    (GoDirectPhProbe, "1A2B3C", "°C"),
+])
+def test_a_probe_on_a_device_that_measures_something_else_is_refused(godirect, probe_class, device, units):
+    # Read anyway, a pH of 4.01 would be logged as 4.01 degC (or a temperature as a pH).
+    module = godirect([PH, TMP])
+    probe = probe_class(device=device, period_s=0.05, name="probe")
+    with pytest.raises(ProbeError, match=rf"probe 'probe'.*measures {units}, not a"):
+        probe.open()
+    assert not probe.is_open and module.state["closed"] == [next(d.name for d in module.state["devices"]
+                                                                 if device in d.name)]
+    assert module.state["quit"] == 1
+    with GoDirectTemperatureProbe(device="1A2B3C", period_s=0.05) as thermometer:  # the right one reads
+        thermometer.open()
+        assert reading_of(thermometer).unit == "degC"
+
+
+def test_a_thermometer_in_fahrenheit_spelt_as_the_device_spells_it_reads_in_degc(godirect):
+    godirect([dict(TMP, units="ºF", values=[77.0])])  # U+00BA, as some firmware writes the degree sign
+    with GoDirectTemperatureProbe(period_s=0.05) as thermometer:
+        thermometer.open()
+        assert reading_of(thermometer).value == pytest.approx(25.0)

@@ -2,6 +2,7 @@
 
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -227,3 +228,44 @@ arduino: {port: sim, boot_wait: 1 h}
     assert "camera white_balance" in messages and "camera brightness_drift" in messages
     assert "arduino boot_wait" in messages
     assert len(problems) == 7 and all(line > 0 and col > 0 for line, col, _ in problems)
+
+
+@pytest.mark.parametrize("key", ["device", "serial"])
+def test_a_realsense_serial_written_as_a_bare_number_is_a_located_problem(key):
+    # YAML reads 819112070701 unquoted as an integer (and 012345 loses its leading zero): taken as
+    # no serial, the run would open whichever RealSense is plugged in.
+    text = MINIMAL + CAMERA.format(driver="realsense") + f"  {key}: 819112070701\n"
+    problems = problems_of(text)
+    assert len(problems) == 1, problems
+    line, col, message = problems[0]
+    assert line == text.splitlines().index(f"  {key}: 819112070701") + 1 and col == len(key) + 5
+    assert "RealSense" in message and "quote" in message and '"819112070701"' in message
+
+
+def test_a_real_lab_cannot_simulate_a_probe_or_the_camera():
+    # The real bench has no simulated probes or camera (they would read a simulated flask): the
+    # lab file says so where it is written, not the bench when the run starts.
+    text = Path(REAL_LAB).read_text()
+    text = text.replace("    driver: godirect          # Vernier Go Direct pH sensor over Bluetooth LE\n"
+                        "    vessel: flask\n    godirect: {device: GDX-PH 0F1001A2}\n",
+                        "    driver: sim\n    vessel: flask\n")
+    text = text.replace("  driver: realsense           # Intel RealSense D415 on the wrist\n", "  driver: sim\n")
+    assert text.count("driver: sim") == 2
+    problems = problems_of(text)
+    lines = text.splitlines()
+    at = [i + 1 for i, line in enumerate(lines) if line.strip() == "driver: sim"]
+    assert [(line, col) for line, col, _ in problems] == [(at[0], 13), (at[1], 11)], problems
+    assert "probe 'ph' driver sim needs backend: sim" in problems[0][2]
+    assert "camera driver sim needs backend: sim" in problems[1][2]
+    robot_sim = Path(REAL_LAB).read_text().replace(
+        "backend: panda-python      # the original Panda (libfranka 0.9); franky for an FR3", "backend: sim")
+    assert loads_lab(robot_sim, "lab.yaml").robot.backend == "sim"  # a simulated arm with the real devices
+
+
+def test_two_probes_naming_one_go_direct_device_is_a_located_problem():
+    text = Path(REAL_LAB).read_text().replace("godirect: {device: GDX-TMP 0F2002B3}", "godirect: {serial: 0f1001a2}")
+    problems = problems_of(text)
+    assert len(problems) == 1, problems
+    line, col, message = problems[0]
+    assert text.splitlines()[line - 1].strip() == "godirect: {serial: 0f1001a2}"
+    assert "probe 'thermometer' godirect: 0f1001a2 is the device of probe 'ph' (GDX-PH 0F1001A2)" in message

@@ -571,6 +571,7 @@ class _LabReader:
         out: dict[str, Probe] = {}
         if node is None:
             return out
+        devices: dict[str, tuple[str, str]] = {}  # a Go Direct name or serial -> (probe, as written)
         for name, key, v in self.named_entries(node, "probes"):
             what = f"probe '{name}'"
             m = self.r.mapping(v, what, ("kind", "driver", "vessel", "godirect"),
@@ -583,6 +584,10 @@ class _LabReader:
             kind = self.r.choice(knode, f"{what} kind", PROBE_KINDS)
             driver = self.r.choice(m.get("driver"), f"{what} driver", PROBE_DRIVERS) \
                 if "driver" in m else ("godirect" if real else "sim")
+            if real and driver == "sim":  # it would read a simulated flask on the real bench
+                self.problems.add(m.get("driver"), f"{what} driver sim needs backend: sim; a real lab "
+                                                   "reads its probes with driver: godirect")
+                driver = INVALID
             vessel = INVALID
             vnode = m.get("vessel")
             if vnode is not None:
@@ -606,6 +611,14 @@ class _LabReader:
                         device = self.r.string(g.get("device"), f"{what} godirect device")
                     elif "serial" in g:
                         device = self.r.string(g.get("serial"), f"{what} godirect serial")
+                    if isinstance(device, str):  # one device read as two probes' would be two wrong logs
+                        keys = {device.strip().upper(), device.strip().upper().rsplit(" ", 1)[-1]}
+                        other = next((devices[k] for k in keys if k in devices), None)
+                        if other is not None:
+                            self.problems.add(g.get("device") or g.get("serial"),
+                                              f"{what} godirect: {device} is the device of probe "
+                                              f"'{other[0]}' ({other[1]}); name each probe's own device")
+                        devices.update({k: (name, device) for k in keys})
             if INVALID in (kind, driver, vessel, device) or "kind" not in m:
                 continue
             out[name] = Probe(name, kind, driver, vessel, device, key.mark)
@@ -621,6 +634,10 @@ class _LabReader:
         name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
         driver = self.r.choice(m.get("driver"), "camera driver", CAMERA_DRIVERS) \
             if "driver" in m else ("realsense" if real else "sim")
+        if real and driver == "sim":  # it would film a simulated vial on the real bench
+            self.problems.add(m.get("driver"), "camera driver sim needs backend: sim; a real lab uses "
+                                               "driver: realsense or opencv")
+            driver = INVALID
         device = 0
         if "device" in m:
             dnode = m.get("device")
@@ -648,8 +665,18 @@ class _LabReader:
                     for k in ("fx", "fy", "cx", "cy") if k in im}
             if len(vals) == 4 and INVALID not in vals.values():
                 intr = Intrinsics(**vals)
-        serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
-            else (device if isinstance(device, str) else None)
+        bare = None  # a RealSense serial written as a bare number would mean "any RealSense"
+        if driver == "realsense":
+            key = "serial" if "serial" in m else "device"  # the serial, else the device stands for it
+            bare = key if isinstance(m.get(key), YScalar) and type(m.get(key).value) is int else None
+        if bare is not None:
+            node = m.get(bare)
+            self.problems.add(node, f"camera {bare}: a RealSense is chosen by its serial number as text: "
+                                    f'quote it ("{node.text}")')
+            serial = INVALID
+        else:
+            serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
+                else (device if isinstance(device, str) else None)
         if "serial" in m and driver not in (INVALID, "realsense"):
             self.problems.add(m.key_node("serial"), f"camera serial is for driver: realsense (this one is {driver})")
         warmup = self.r.integer(m.get("warmup_frames"), "camera warmup_frames", minimum=0, maximum=10_000) \

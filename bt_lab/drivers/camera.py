@@ -83,6 +83,16 @@ class Camera(ABC):
         ("lab file", "locked at warm-up", "auto" or "not adjustable") and the value read back."""
         return {"driver": type(self).__name__, "brightness_drift": self.brightness_drift}
 
+    @property
+    def reference_brightness(self) -> Optional[float]:
+        """The brightness drifts are measured from: the first checked frame's, or one set here (a
+        resumed run sets its first image's, from the journal). None until then."""
+        return self._reference_brightness
+
+    @reference_brightness.setter
+    def reference_brightness(self, value: Optional[float]) -> None:
+        self._reference_brightness = None if value is None else float(value)
+
     def check_brightness(self, frame: np.ndarray) -> tuple[float, Optional[str]]:
         """``(brightness, warning)``: the frame's brightness (``frame_brightness``) and, when it
         differs from the first checked frame's by more than ``brightness_drift``, a warning."""
@@ -171,7 +181,7 @@ class OpenCVCamera(Camera):
             self._lock_controls()
             # The first frame checks the size now rather than in the middle of a protocol.
             self._first = self._read()
-        except CameraError:
+        except BaseException:  # Ctrl-C included: an interrupted open leaves the device free
             self.close()
             raise
 
@@ -232,7 +242,7 @@ def _import_realsense():
     except ImportError as exc:
         raise CameraError(
             "the RealSense camera needs the 'pyrealsense2' package, which is not installed: "
-            "pip install 'bt-lab[realsense]' (or use camera driver: opencv or sim)"
+            "pip install 'bt-lab[realsense]' (or camera driver: opencv; backend: sim simulates every device)"
         ) from exc
 
 
@@ -281,16 +291,31 @@ class RealSenseCamera(Camera):
             profile = self._pipeline.start(config)
         except RuntimeError as exc:
             self._pipeline = None
+            plugged = self._connected()
+            if self.serial and plugged is not None and self.serial not in [number for _, number in plugged]:
+                found = ", ".join(f"{name} {number}" for name, number in plugged) or None
+                raise CameraError(f"{self._where}: not connected ("
+                                  + (f"connected: {found}" if found else "no RealSense camera is connected")
+                                  + "); check the serial in the lab file and the USB cable") from exc
             raise CameraError(f"{self._where}: cannot start the colour stream {width}x{height}@{fps}: {exc}") from exc
         try:
             for _ in range(self.warmup_frames):
                 self._wait()
             self._lock_controls(profile)
-        except Exception as exc:
+        except BaseException as exc:  # Ctrl-C included: an interrupted open leaves no stream running
             self.close()
-            if isinstance(exc, CameraError):
+            if isinstance(exc, CameraError) or not isinstance(exc, Exception):
                 raise
             raise CameraError(f"{self._where}: cannot set up the colour sensor: {exc}") from exc
+
+    def _connected(self) -> Optional[list[tuple[str, str]]]:
+        """``(name, serial)`` of every RealSense plugged in, or None when the SDK cannot tell."""
+        rs = self._rs
+        try:
+            return [(str(d.get_info(rs.camera_info.name)), str(d.get_info(rs.camera_info.serial_number)))
+                    for d in rs.context().query_devices()]
+        except Exception:  # noqa: BLE001 - only for a better message
+            return None
 
     def _lock_controls(self, profile) -> None:
         rs = self._rs

@@ -35,10 +35,12 @@ received it; the sensor measured it up to one sample period plus the BLE latency
 from __future__ import annotations
 
 import asyncio
+import atexit
 import importlib
 import logging
 import queue
 import threading
+import weakref
 from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
@@ -46,6 +48,23 @@ from typing import Any, Callable, Optional
 log = logging.getLogger(__name__)
 
 __all__ = ["GoDirectLink", "Sample", "KIND_PREFIXES", "describe_device"]
+
+
+#: every link whose thread was started; stopped at interpreter exit (see ``_stop_all_at_exit``)
+_started_links: "weakref.WeakSet[GoDirectLink]" = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all_at_exit() -> None:
+    """A process that ends without closing its probes still stops, closes and ``quit()``s every
+    device: the link's thread is a daemon and would die mid-connection, and BlueZ keeps a BLE
+    connection its client never closed (the probe stops advertising; the next scan misses it).
+    atexit runs before daemon threads are stopped."""
+    for link in list(_started_links):
+        try:
+            link.stop(timeout_s=5.0)
+        except Exception as exc:  # noqa: BLE001 - exiting: log, and stop the others
+            log.warning("stopping the Go Direct link at exit failed: %s", exc)
 
 
 def _error(message: str) -> Exception:
@@ -182,6 +201,7 @@ class GoDirectLink:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="godirect-link", daemon=True)
                 self._thread.start()
+                _started_links.add(self)
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Closes every device, calls ``quit()`` on every GoDirect object and ends the thread."""
@@ -214,7 +234,8 @@ class GoDirectLink:
         ``selector`` is a device name ("GDX-PH 0F1002Q7") or serial ("0F1002Q7"), compared
         exactly (case-insensitive); ``None`` takes the one device of this ``kind`` found, and
         fails listing every device found when there is none or more than one. ``convert`` gets
-        the enabled sensor and returns a value converter (units).
+        the enabled sensor and returns a value converter (units), or raises ``ValueError`` for a
+        sensor that does not measure this kind (the device is closed again).
         """
         with self._lock:
             handle = self._next_handle
@@ -335,7 +356,7 @@ class GoDirectLink:
                 except ImportError as exc:
                     raise _error(
                         f"{what}: the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
-                        "pip install 'bt-lab[godirect]' (or use driver: sim in the lab file)") from exc
+                        "pip install 'bt-lab[godirect]' (or backend: sim in the lab file, which simulates every device)") from exc
                 self._module = module
             try:
                 self._gds[key] = module.GoDirect(use_ble=key[0], use_usb=key[1])
@@ -408,6 +429,12 @@ class GoDirectLink:
                 raise _error(f"{label}: could not enable its sensor: {type(exc).__name__}: {exc}") from exc
             if not sensors:
                 raise _error(f"{label}: sensor {sensor if sensor is not None else '(default)'} is not available")
+            converter = None
+            if convert is not None:
+                try:  # refuses a sensor that measures something else (a thermometer on a GDX-PH)
+                    converter = convert(sensors[0])
+                except ValueError as exc:
+                    raise _error(f"{label}: {exc}") from exc
             try:
                 started = chosen.start(period=int(round(period_s * 1000)))
             except Exception as exc:
@@ -421,8 +448,8 @@ class GoDirectLink:
             raise
         entry.sensor = sensors[0]
         entry.sensor_number, entry.period_s = sensor, period_s
-        if convert is not None:
-            entry.convert = convert(entry.sensor)
+        if converter is not None:
+            entry.convert = converter
         with self._lock:
             self._devices[entry.handle] = entry
         return entry.handle

@@ -131,6 +131,13 @@ _TEMPERATURE_TO_C = {
     "°F": lambda v: (v - 32.0) * 5.0 / 9.0,
     "K": lambda v: v - 273.15,
 }
+_UNIT_SPELLINGS = {"c": "°C", "celsius": "°C", "f": "°F", "fahrenheit": "°F", "k": "K", "kelvin": "K"}
+
+
+def _temperature_unit(units: str) -> Optional[str]:
+    """A key of ``_TEMPERATURE_TO_C`` for a device's unit text ("°C", "ºC", "deg C", "K"...), else None."""
+    word = units.lower().replace("°", "").replace("º", "").replace("deg", "").replace(" ", "")
+    return _UNIT_SPELLINGS.get(word)
 
 
 class GoDirectProbe(Probe):
@@ -143,7 +150,8 @@ class GoDirectProbe(Probe):
     more than one. ``sensor`` is the channel number on the device; ``None`` uses the device's
     default sensor (the pH channel on a GDX-PH). ``period_s`` is the sample period; ``timeout_s``
     bounds how long a request may wait for a sample (clock seconds). Temperatures in degF or K
-    are converted to degC. ``name`` is the probe's name in the lab file, for messages.
+    are converted to degC; a sensor whose units do not fit ``kind`` (pH on a temperature probe)
+    is refused on opening. ``name`` is the probe's name in the lab file, for messages.
 
     Every call into ``godirect`` runs on one ``GoDirectLink`` thread (by default the process's
     shared one), which owns the vendor's asyncio loop and all devices; see
@@ -217,9 +225,12 @@ class GoDirectProbe(Probe):
         except ProbeError:
             self._release(link)
             raise
-        except Exception as exc:  # a timeout, or a vendor error that slipped past the link
-            future.cancel()
+        except BaseException as exc:  # a timeout, Ctrl-C, or a vendor error that slipped past the link
+            if not future.cancel():  # the link is connecting now: close the device it will have opened
+                future.add_done_callback(lambda f: f.exception() is None and link.close_device(f.result()))
             self._release(link)
+            if not isinstance(exc, Exception):
+                raise
             raise ProbeError(f"{self._what()}: Go Direct open failed: {type(exc).__name__}: {exc}") from exc
         self._link, self._handle = link, handle
 
@@ -228,10 +239,22 @@ class GoDirectProbe(Probe):
             link.release()
 
     def _converter(self, sensor):
-        if self.kind != "temperature":
+        """The value converter for the enabled ``sensor``; ``ValueError`` when its units say it
+        measures something else (a temperature probe named after a GDX-PH would log pH as degC).
+        A sensor that states no units is taken as it is."""
+        units = str(getattr(sensor, "sensor_units", "") or "").strip()
+        what = f"sensor {getattr(sensor, 'sensor_number', '?')} ({getattr(sensor, 'sensor_description', '?')})"
+        if self.kind == "ph":
+            if units and units.replace(" ", "").lower() != "ph":
+                raise ValueError(f"{what} measures {units}, not a pH: is this the pH sensor's name or serial?")
             return lambda v: v
-        units = str(getattr(sensor, "sensor_units", "°C")).strip()
-        return _TEMPERATURE_TO_C.get(units, lambda v: v)
+        if not units:
+            return lambda v: v
+        unit = _temperature_unit(units)
+        if unit is None:
+            raise ValueError(f"{what} measures {units}, not a temperature (°C, °F or K): is this the "
+                             "thermometer's name or serial?")
+        return _TEMPERATURE_TO_C[unit]
 
     def close(self) -> None:
         if self._handle is None:
@@ -279,9 +302,20 @@ class GoDirectProbe(Probe):
             self._future.cancel()
         self._future = self._requested_at = None
 
+    #: how often (clock seconds) a late sample is looked for once its period has passed
+    LATE_POLL_S = 0.05
+
     def next_deadline(self) -> Optional[float]:
-        """When the next sample after a pending request is due (clock time), or None."""
-        return None if self._requested_at is None else self._requested_at + self.period_s
+        """When the next sample after a pending request is due (clock time), or None. Once that has
+        passed with no sample (BLE latency, a dropout), every ``LATE_POLL_S`` until the timeout, so
+        a runner on a wall clock naps between looks instead of ticking as fast as it can."""
+        if self._requested_at is None:
+            return None
+        due = self._requested_at + self.period_s
+        now = self._clock.now()
+        if due > now:
+            return due
+        return min(now + self.LATE_POLL_S, self._requested_at + self.timeout_s)
 
 
 class GoDirectPhProbe(GoDirectProbe, PhProbe):

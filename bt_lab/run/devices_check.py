@@ -24,7 +24,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-__all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "main_devices"]
+__all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "restore_camera_reference",
+           "main_devices"]
 
 
 @dataclass(frozen=True)
@@ -48,16 +49,24 @@ def _row(name: str, driver: str, read: Callable[[], str]) -> DeviceCheck:
         return DeviceCheck(name, driver, "FAIL", f"{type(exc).__name__}: {exc}")
 
 
-def _read_arduino(arduino) -> str:
+def _read_arduino(arduino, lab=None) -> str:
     if arduino is None:
         raise RuntimeError("no Arduino on this bench")
     if not arduino.ping():
         raise RuntimeError("the board does not answer PING")
     version = getattr(arduino, "protocol_version", None)
     status = arduino.status()
-    return (f"firmware btio v{version if version is not None else '?'}; {len(status['valves'])} valves, "
+    text = (f"firmware btio v{version if version is not None else '?'}; {len(status['valves'])} valves, "
             f"{len(status['relays'])} relays, watchdog {status['watchdog_s']:g} s, "
             f"trips {status['watchdog_trips']}")
+    if lab is not None:  # every valve and relay the lab wires must exist on this board
+        from bt_lab.run.bench import check_channels
+
+        try:
+            check_channels(lab, len(status["valves"]), len(status["relays"]))
+        except ValueError as exc:
+            raise ValueError(f"{text}; {exc}") from None
+    return text
 
 
 def _read_probe(probe, clock, timeout_s: float) -> str:
@@ -128,17 +137,22 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
     except Exception as exc:
         return [DeviceCheck("bench", lab.backend, "FAIL", f"cannot open the bench: {type(exc).__name__}: {exc}")]
     rows: list[DeviceCheck] = []
+    # A sim lab simulates every device whatever driver it names: the column says what was read.
+    named = dict(_real_drivers_named(lab))
     try:
         port = lab.arduino.port
-        rows.append(_row("arduino", f"serial {port if port != 'sim' else 'sim (emulator on a pty)'}",
-                         lambda: _read_arduino(bench.arduino)))
+        rows.append(_row("arduino", "serial sim (emulator on a pty)" if port == "sim" else
+                         f"emulator (lab: port {port})", lambda: _read_arduino(bench.arduino, lab)))
         for name, p in lab.probes.items():
             probe = bench.probes.get(name)
-            rows.append(_row(name, f"{p.driver} {p.kind}",
+            rows.append(_row(name, f"sim {p.kind}" + (f" (lab: {named[name]})" if name in named else ""),
                              lambda probe=probe: _read_probe(probe, clock, probe_timeout_s)))
         if lab.camera is not None:
-            rows.append(_row(lab.camera.name, lab.camera.driver, lambda: _read_camera(bench.camera)))
-        rows.append(_row("robot", lab.robot.backend, lambda: _read_robot(bench.robot)))
+            camera = lab.camera.name
+            rows.append(_row(camera, "sim" + (f" (lab: {named[camera]})" if camera in named else ""),
+                             lambda: _read_camera(bench.camera)))
+        rows.append(_row("robot", "sim" + (f" (lab: {named['robot']})" if "robot" in named else ""),
+                         lambda: _read_robot(bench.robot)))
     finally:
         notes = bench.make_safe()
         bench.close(make_safe=False)
@@ -146,6 +160,20 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
         if failed:
             rows.append(DeviceCheck("bench", "safe state", "FAIL", "; ".join(failed)))
     return rows
+
+
+def _real_drivers_named(lab) -> list[tuple[str, str]]:
+    """``(device, what the lab file names)`` for each device of a sim lab that names a real driver
+    or port: simulated all the same (``bt_lab.sim.lab``)."""
+    if lab.backend != "sim":
+        return []
+    named = [] if lab.arduino.port == "sim" else [("arduino", f"port {lab.arduino.port}")]
+    named += [(name, p.driver) for name, p in lab.probes.items() if p.driver != "sim"]
+    if lab.camera is not None and lab.camera.driver != "sim":
+        named.append((lab.camera.name, lab.camera.driver))
+    if lab.robot.backend != "sim":
+        named.append(("robot", lab.robot.backend))
+    return named
 
 
 def _opened_then_read(open_device: Callable, read: Callable, close: Callable) -> str:
@@ -171,14 +199,14 @@ def _check_real(lab, clock, probe_timeout_s: float) -> list[DeviceCheck]:
     a = lab.arduino
     rows = [_row("arduino", f"serial {a.port}", lambda: _opened_then_read(
         lambda: Arduino(a.port, a.baud, watchdog_s=a.watchdog_s, boot_wait_s=a.boot_wait_s, heartbeat=False),
-        _read_arduino, lambda board: board.close()))]  # close() sends OFF: the board is left safe
+        lambda board: _read_arduino(board, lab), lambda board: board.close()))]  # close() sends OFF: left safe
     probes, failed = {}, {}
-    for name, p in lab.probes.items():  # all open at once: they share one Go Direct scan and link
-        try:
-            probes[name] = _probe(p, clock)
-        except Exception as exc:
-            failed[name] = f"{type(exc).__name__}: {exc}"
-    try:
+    try:  # the ones open are closed again, even when Ctrl-C comes while the next one connects
+        for name, p in lab.probes.items():  # all open at once: they share one Go Direct scan and link
+            try:
+                probes[name] = _probe(p, clock)
+            except Exception as exc:
+                failed[name] = f"{type(exc).__name__}: {exc}"
         for name, p in lab.probes.items():
             driver = f"{p.driver} {p.kind}"
             if name in failed:
@@ -223,6 +251,19 @@ def record_device_settings(bench, recorder) -> None:
             recorder.event("probe_device", probe=name, device=device)
 
 
+def restore_camera_reference(bench, events: list[dict]) -> None:
+    """On resume: drifts are measured from the run's first image (its journalled brightness), not
+    from the first frame the reopened camera happens to give, so a 5 h image taken after a resume
+    is still compared with the 1 h one taken before."""
+    camera = getattr(bench, "camera", None)
+    if camera is None or not hasattr(type(camera), "reference_brightness"):
+        return
+    first = next((e for e in events if e.get("event") == "action_finished" and e.get("kind") == "image"
+                  and isinstance(e.get("brightness"), (int, float))), None)
+    if first is not None:
+        camera.reference_brightness = first["brightness"]
+
+
 def main_devices(args, out, err) -> int:
     """``bt-lab devices check [--lab LAB]``: 0 when every device is OK, 1 when one failed, 2 for bad input
     (a lab file's problems, located, one per line)."""
@@ -241,6 +282,11 @@ def main_devices(args, out, err) -> int:
     print(f"devices of {lab.name!r} ({lab.path}, backend {lab.backend}):", file=out)
     rows = check_devices(lab)
     print(format_table(rows), file=out)
+    named = _real_drivers_named(lab)
+    if named:
+        print("note: backend sim: every device above is simulated, whatever the lab file names ("
+              + ", ".join(f"{name}: {what}" for name, what in named)
+              + "); say 'backend: real' in the lab file to check the real devices", file=out)
     failed = [r.name for r in rows if not r.ok]
     if failed:
         print(f"{len(failed)} of {len(rows)} devices FAILED: {', '.join(failed)}", file=err)
