@@ -20,6 +20,8 @@ from bt_lab.robot.backend import (
     check_joint_path,
     make_robot,
 )
+from bt_lab.robot.limits import check
+from bt_lab.robot.timelaw import trajectory
 from bt_lab.robot.timing import PANDA_A_MAX, path_timing, time_parametrise
 
 
@@ -126,24 +128,22 @@ def test_time_law_rejects_bad_arguments(panda):
 # -- the simulated arm --------------------------------------------------------------------------------------
 
 def test_simulated_arm_follows_the_path_in_time(panda, pick_plan):
+    # The simulated arm executes the same Trajectory every backend gets (bt_lab.robot.timelaw).
     clock = SimulatedClock(100.0)
-    sim = SimulatedRobot(panda, clock, a_max=False)
+    sim = SimulatedRobot(panda, clock)
     path = pick_plan.joint_path[: pick_plan.segment_ends[0] + 1]
     sim.start(path)
-    times = time_parametrise(path, panda.v_max, speed_scale=0.3, robot=panda)
+    traj = trajectory(path, model="panda", speed_scale=0.3, robot=panda)
     np.testing.assert_allclose(sim.q(), path[0])
     rows = []
-    for t in np.linspace(0.0, times[-1], 41)[1:-1]:
+    for t in np.linspace(0.0, traj.duration, 41)[1:-1]:
         clock.advance_to(100.0 + t)
         status = sim.poll()
         assert status.running and 0 < status.progress < 1
-        q = sim.q()
-        assert distance_to_polyline(path, q) < 1e-9
-        k = int(np.searchsorted(times, t, side="right") - 1)  # the row reached, by the time law alone
-        assert k <= status.row < k + 1
+        np.testing.assert_allclose(sim.q(), traj.q_at(t), atol=1e-12)
         rows.append(status.row)
     assert np.all(np.diff(rows) > 0)
-    clock.advance_to(100.0 + times[-1])
+    clock.advance_to(100.0 + traj.duration)
     status = sim.poll()
     assert status.done and status.progress == 1.0
     np.testing.assert_allclose(sim.q(), path[-1])
@@ -158,9 +158,8 @@ def test_gripper_events_pause_the_arm_and_call_the_listener(panda, pick_plan):
     sim.on_gripper(lambda action, q, t: heard.append((action, q, t)))
     sim.start(pick_plan)
     row = pick_plan.segment_ends[0]
-    timed = path_timing(pick_plan.joint_path, panda.v_max, PANDA_A_MAX * 0.3, 0.3,
-                        stop_rows=sorted({*pick_plan.segment_ends, row}), robot=panda)
-    t_row = timed.times[row]
+    timed = trajectory(pick_plan, model="panda", speed_scale=0.3, robot=panda)
+    t_row = timed.stops[0]
     clock.advance_to(t_row + 0.1)
     np.testing.assert_allclose(sim.q(), pick_plan.joint_path[row])
     assert 0.0 < sim.gripper_width() < 0.08  # closing
@@ -195,8 +194,7 @@ def test_next_deadline_finishes_a_motion_in_a_few_jumps(panda, pick_plan):
     assert polls == 5
     assert sim.next_deadline() is None
     np.testing.assert_allclose(sim.q(), pick_plan.joint_path[-1])
-    timed = path_timing(pick_plan.joint_path, panda.v_max, PANDA_A_MAX * 0.3, 0.3,
-                        stop_rows=pick_plan.segment_ends, robot=panda)
+    timed = trajectory(pick_plan, model="panda", speed_scale=0.3, robot=panda)
     assert clock.now() == pytest.approx(timed.duration + 2 * 0.8)
 
 
@@ -205,7 +203,7 @@ def test_stop_mid_motion_halts_at_the_interpolated_q(panda, pick_plan):
     sim = SimulatedRobot(panda, clock)
     path = pick_plan.joint_path[: pick_plan.segment_ends[0] + 1]
     sim.start(path)
-    clock.advance(0.4)
+    clock.advance(0.5 * trajectory(path, robot=panda).duration)
     q_now = sim.q()
     sim.stop()
     status = sim.poll()
@@ -237,7 +235,7 @@ def test_injected_protective_stop(panda, pick_plan):
     sim = SimulatedRobot(panda, clock)
     sim.start(pick_plan)
     clock.advance(0.3)
-    sim.inject_stop("robot-stop")
+    sim.inject_stop("robot-stop", auto_recover=False)  # a stop that needs the operator's recover()
     status = sim.poll()
     assert status.failed and status.reason == "robot-stop"
     q_held = sim.q()
@@ -246,6 +244,22 @@ def test_injected_protective_stop(panda, pick_plan):
     sim.recover()
     sim.start(np.array([q_held, q_held + 0.01]))
     assert sim.poll().running
+
+
+def test_a_reflex_recovers_automatically_and_the_arm_holds(panda, pick_plan):
+    clock = SimulatedClock()
+    sim = SimulatedRobot(panda, clock)
+    sim.start(pick_plan)
+    clock.advance(1.0)
+    q_then = sim.q()
+    sim.inject_stop("robot-stop")
+    status = sim.poll()
+    assert status.failed and status.reason == "robot-stop" and sim.recoveries == 1
+    clock.advance(3.0)
+    np.testing.assert_allclose(sim.q(), q_then)  # holds where the reflex stopped it
+    sim.start(np.array([q_then, q_then + 0.01]))  # a new motion from here starts at once
+    clock.advance(5.0)
+    assert sim.poll().done
 
 
 def test_move_gripper_alone(panda):
@@ -472,11 +486,13 @@ def fake_panda_py_module(log, tick_s=0.0005):
             self.references = []
 
         def set_control(self, position, velocity):
-            self.references.append((self.time, np.array(position), np.array(velocity)))
+            self.references.append((self.get_time(), np.array(position), np.array(velocity)))
             m.arm.q = np.array(position)  # a stand-in arm that tracks perfectly
 
-        def get_time(self):
-            return self.time
+        def get_time(self):  # the controller's own clock runs in real time from its start, as panda-py's
+            if m.arm.controller is not self:
+                return 0.0
+            return time.monotonic() - m.arm.controller_started
 
     class Context:
         def __init__(self, arm, frequency, max_runtime):
@@ -504,11 +520,13 @@ def fake_panda_py_module(log, tick_s=0.0005):
         def start_controller(self, controller):
             log.append(("start_controller",))
             self.controller = controller
+            self.controller_started = time.monotonic()
 
         def stop_controller(self):
             log.append(("stop_controller",))
 
         def create_context(self, frequency, max_runtime=0.0, max_iter=0):
+            log.append(("create_context",))  # its ok() sleeps holding the GIL: the adapter must not use it
             return Context(self, frequency, max_runtime)
 
         def recover(self):
@@ -568,15 +586,56 @@ def test_panda_python_adapter_steps_the_controller_along_the_time_law(panda, pic
     assert ("gripper.move", 0.08) in log  # opened at the end
     assert heard == [("close", True), ("open", True)]  # listeners run in the polling thread
     refs = module.arm.controller.references
-    timed = path_timing(pick_plan.joint_path, panda.v_max, PANDA_A_MAX * 0.3, 0.3,
-                        stop_rows=pick_plan.segment_ends, robot=panda)
-    # Every reference lies on the path and the joint references never outrun the speed limits.
+    traj = trajectory(pick_plan, model="panda", speed_scale=0.3, robot=panda)
+    # It streams the motion's Trajectory: each reference is the trajectory's state at the controller's time
+    # (position and velocity feedforward), and the trajectory itself passes the checker.
     for t, q, dq in refs[:: max(1, len(refs) // 40)]:
-        assert distance_to_polyline(pick_plan.joint_path, q) < 1e-9
         assert (np.abs(dq) <= 0.3 * panda.v_max * (1 + 1e-6)).all()
     np.testing.assert_allclose(refs[-1][1], pick_plan.joint_path[-1])
     np.testing.assert_allclose(refs[-1][2], 0.0)
-    assert len(refs) >= timed.duration * 500 * 0.9  # stepped at the asked frequency across the motion
+    ts, qs = traj.sample(1000)
+    assert check(ts, qs, "panda", 0.3).worst <= 1.0
+    assert len(refs) >= traj.duration * 500 * 0.5  # stepped near the asked frequency across the motion
+    assert ("create_context",) not in log  # never paced by ctx.ok(), which sleeps holding the GIL
+
+
+def test_panda_python_does_not_starve_the_ticking_thread(panda, pick_plan, monkeypatch):
+    log = []
+    module = fake_panda_py_module(log, tick_s=0.0)
+    monkeypatch.setitem(sys.modules, "panda_py", module)
+    arm = make_robot("panda-python", panda, SimulatedClock(), host="172.16.0.2", frequency_hz=1000.0)
+    arm.start(pick_plan)
+    ticks, t0 = 0, time.monotonic()
+    while time.monotonic() - t0 < 0.3:  # a tick loop doing a little work each round
+        arm.poll()
+        ticks += 1
+    refs = len(module.arm.controller.references)
+    arm.stop()
+    assert refs > 10 and ticks > 300, (refs, ticks)  # both threads made progress
+
+
+def test_panda_python_settle_timeout_is_an_error(panda, monkeypatch):
+    log = []
+    module = fake_panda_py_module(log, tick_s=0.0)
+    monkeypatch.setitem(sys.modules, "panda_py", module)
+    arm = make_robot("panda-python", panda, SimulatedClock(), host="172.16.0.2", settle_time_s=0.1)
+    stuck = READY_Q.copy()
+
+    def set_control(position, velocity):  # an arm that cannot move (a blocked joint)
+        module.arm.q = stuck.copy()
+
+    orig = module.controllers.JointPosition
+
+    class Blocked(orig):
+        def set_control(self, position, velocity):
+            set_control(position, velocity)
+
+    module.controllers.JointPosition = Blocked
+    path = np.array([READY_Q, READY_Q + 0.05])
+    arm.start(path)
+    wait_for(lambda: not arm.poll().running)
+    status = arm.poll()
+    assert status.failed and "did not settle" in status.reason and "rad off" in status.reason
 
 
 def test_panda_python_adapter_stop(panda, pick_plan, monkeypatch):

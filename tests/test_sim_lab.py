@@ -335,9 +335,11 @@ def test_robot_stop_fault(bench, skills):
     bench.faults["robot-stop"]()
     status = bench.robot.poll()
     assert status.failed and status.reason == "robot-stop" and 0.0 < status.progress < 1.0
-    with pytest.raises(RobotError):
-        bench.robot.start(bench.robot.q()[None, :])
-    bench.robot.recover()
+    # The backend ran its automatic error recovery (issue 10): the arm holds and a new motion starts.
+    assert bench.robot.recoveries == 1
+    q_held = bench.robot.q()
+    bench.clock.advance(2.0)
+    np.testing.assert_allclose(bench.robot.q(), q_held)
     bench.robot.start(bench.robot.q()[None, :])
 
 

@@ -6,7 +6,12 @@ from .planner import FAILURES, Plan, plan_screw_motion, plan_through
 from .backend import (FrankyRobot, MotionState, MotionStatus, PandaPythonRobot, RobotBackend, RobotError,
                       SimulatedRobot, check_joint_path, make_robot)
 from .timing import PANDA_A_MAX, TimedPath, path_timing, time_parametrise
+from .limits import MODELS, LimitReport, RobotModel, robot_model
+from .timelaw import Trajectory, TrajectoryError, trajectory
+from . import limits
 
 __all__ = ["FAILURES", "FrankyRobot", "MotionState", "MotionStatus", "PANDA_A_MAX", "Panda", "PandaPythonRobot",
            "Plan", "READY_Q", "RobotBackend", "RobotError", "SimulatedRobot", "TimedPath", "check_joint_path",
-           "make_robot", "panda_urdf_path", "path_timing", "plan_screw_motion", "plan_through", "time_parametrise"]
+           "make_robot", "panda_urdf_path", "path_timing", "plan_screw_motion", "plan_through", "time_parametrise",
+           "MODELS", "LimitReport", "RobotModel", "Trajectory", "TrajectoryError", "limits", "robot_model",
+           "trajectory"]

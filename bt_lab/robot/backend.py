@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import enum
 import importlib
+import math
 import threading
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -25,7 +26,8 @@ import numpy as np
 
 from ..clock import Clock, WallClock
 from .panda import Panda
-from .timing import PANDA_A_MAX, TimedPath, path_timing
+from .limits import robot_model
+from .timelaw import Trajectory, TrajectoryError, trajectory
 
 __all__ = [
     "GRIPPER_ACTIONS",
@@ -81,12 +83,13 @@ class MotionStatus:
 
 
 def check_joint_path(robot: Panda, joint_path, q_now=None, max_row_step_rad: float = 0.2,
-                     limit_tol: float = 1e-6) -> np.ndarray:
+                     limit_tol: float = 1e-6, model=None) -> np.ndarray:
     """The path as a float (N, 7) array, or a ``RobotError`` naming the first bad row and joint.
 
     Refused: a wrong shape, non-finite values, a row outside ``[q_min, q_max]`` (``limit_tol`` rad slack),
     a jump of more than ``max_row_step_rad`` between consecutive rows, and a first row farther than that
-    from ``q_now`` (the arm would have to jump to the path's start).
+    from ``q_now`` (the arm would have to jump to the path's start). With ``model`` (a ``RobotModel`` or
+    its name) the joint ranges are also those of that arm (the FR3's differ from the Panda URDF's).
     """
     path = np.asarray(joint_path, dtype=float)
     if path.ndim == 1 and path.shape == (robot.n_joints,):
@@ -97,12 +100,16 @@ def check_joint_path(robot: Panda, joint_path, q_now=None, max_row_step_rad: flo
     if bad.any():
         row, j = np.argwhere(bad)[0]
         raise RobotError(f"row {row}: {robot.joint_names[j]} is not a finite number")
-    low = path < robot.q_min - limit_tol
-    high = path > robot.q_max + limit_tol
+    q_min, q_max = robot.q_min, robot.q_max
+    if model is not None:
+        limits = robot_model(model)
+        q_min, q_max = np.maximum(q_min, limits.q_min), np.minimum(q_max, limits.q_max)
+    low = path < q_min - limit_tol
+    high = path > q_max + limit_tol
     if (low | high).any():
         row, j = np.argwhere(low | high)[0]
         raise RobotError(f"row {row}: {robot.joint_names[j]} = {path[row, j]:.4f} rad is outside its limits "
-                         f"[{robot.q_min[j]:.4f}, {robot.q_max[j]:.4f}]")
+                         f"[{q_min[j]:.4f}, {q_max[j]:.4f}]")
     if q_now is not None:
         gap = np.abs(path[0] - np.asarray(q_now, dtype=float))
         if gap.max() > max_row_step_rad:
@@ -236,42 +243,46 @@ class _Phase:
     row0: int
     row1: int
     action: str = ""
+    m0: float = 0.0  # the trajectory's own time at the phase's start (a move)
 
 
 class SimulatedRobot(RobotBackend):
-    """A Panda that follows joint paths exactly on the time law of ``bt_lab.robot.timing``.
+    """A Franka that executes each motion's ``Trajectory`` (``bt_lab.robot.timelaw``) exactly: the same
+    jerk-limited trajectory the real backends send, for the robot ``model`` ("panda" | "fr3") times
+    ``speed_scale``, with the tool point under ``tool_speed`` (m/s).
 
     Nothing runs in a thread: the state at clock time ``t`` is computed from ``clock.now()`` whenever it is
-    asked for, so a ``SimulatedClock`` may jump and the arm is exactly where the time law puts it. Gripper
-    actions take ``gripper_time_s`` each; the arm is at rest at each event row while the gripper acts.
-    ``a_max`` (rad/s^2, default the Panda's limits times ``speed_scale``) shapes the starts and stops;
-    ``a_max=False`` moves at constant speed along the path.
+    asked for, so a ``SimulatedClock`` may jump and the arm is exactly where the trajectory puts it.
+    Gripper actions take ``gripper_time_s`` each; the arm is at rest at each event row while the gripper
+    acts (the trajectory stops there).
     """
 
     def __init__(self, robot: Panda, clock: Clock | None = None, q0=None, speed_scale: float = 0.3,
-                 gripper_time_s: float = 0.8, a_max=None, tool_speed: float = 0.25,
-                 tool_turn_rate: float = 1.0, max_row_step_rad: float = 0.2,
-                 open_width: float = HAND_OPEN_WIDTH, closed_width: float = 0.0):
+                 gripper_time_s: float = 0.8, tool_speed: float = 0.25, max_row_step_rad: float = 0.2,
+                 open_width: float = HAND_OPEN_WIDTH, closed_width: float = 0.0, model: str = "panda"):
         super().__init__(clock)
         self.robot = robot
+        try:
+            self.model = robot_model(model)
+        except ValueError as exc:
+            raise RobotError(str(exc)) from None
         q0 = robot.q_ready if q0 is None else np.asarray(q0, dtype=float)
-        self._q_hold = check_joint_path(robot, q0)[0].copy()
+        self._q_hold = check_joint_path(robot, q0, model=self.model)[0].copy()
+        if not 0.0 < speed_scale <= 1.0:
+            raise RobotError(f"speed_scale must be in (0, 1], got {speed_scale}")
         self.speed_scale = float(speed_scale)
         self.gripper_time_s = float(gripper_time_s)
-        if a_max is None:
-            a_max = PANDA_A_MAX * self.speed_scale
-        self.a_max = None if a_max is False else np.asarray(a_max, dtype=float)
         self.tool_speed = tool_speed
-        self.tool_turn_rate = tool_turn_rate
         self.max_row_step_rad = max_row_step_rad
         self.open_width = float(open_width)
         self.closed_width = float(closed_width)
         self._width_hold = self.open_width
-        self._timed: TimedPath | None = None
+        self._timed: Trajectory | None = None
         self._phases: list[_Phase] = []
         self._next_phase = 0  # first phase whose end has not been handled yet
         self._status = MotionStatus(MotionState.IDLE)
         self._fault: str | None = None
+        self.recoveries = 0  # automatic error recoveries run
 
     # -- starting ---------------------------------------------------------------------------------------------
     def start(self, plan_or_joint_path, events=()) -> None:
@@ -280,30 +291,42 @@ class SimulatedRobot(RobotBackend):
             raise RobotError("the arm is already moving; stop() it or wait for poll() to say DONE")
         if self._fault is not None:
             raise RobotError(f"the arm is in a protective stop ({self._fault}); call recover() first")
-        path, events, segment_ends = _motion_parts(plan_or_joint_path, events)
-        path = check_joint_path(self.robot, path, self._q_hold, self.max_row_step_rad)
-        stop_rows = sorted({r for r, _ in events} | {r for r in segment_ends if 0 <= r < len(path)})
-        timed = path_timing(path, self.robot.v_max, self.a_max, self.speed_scale, stop_rows=stop_rows,
-                            robot=self.robot, tool_speed=self.tool_speed, tool_turn_rate=self.tool_turn_rate)
+        path, events, _ = _motion_parts(plan_or_joint_path, events)
+        path = check_joint_path(self.robot, path, self._q_hold, self.max_row_step_rad, model=self.model)
+        traj = self._trajectory(path, events)
         t = self.clock.now()
         phases: list[_Phase] = []
-        row, clock_at_row = 0, t  # clock time at which the arm reaches `row`
         pause = 0.0
-        for event_row, action in events + [(len(path) - 1, "")]:
-            if event_row > row:
-                t1 = timed.times[event_row] + t + pause
-                phases.append(_Phase("move", clock_at_row, t1, row, event_row))
-                row, clock_at_row = event_row, t1
-            if action:
-                phases.append(_Phase("grip", clock_at_row, clock_at_row + self.gripper_time_s, row, row, action))
-                clock_at_row += self.gripper_time_s
+        row = 0
+        pieces = list(zip(traj.pieces, traj.piece_rows))
+        grips = {}
+        for event_row, action in events:
+            grips.setdefault(event_row, []).append(action)
+        for action in grips.get(0, []):  # events at the first row: the gripper acts before the arm moves
+            phases.append(_Phase("grip", t + pause, t + pause + self.gripper_time_s, 0, 0, action))
+            pause += self.gripper_time_s
+        for (m0, m1), (row0, row1) in pieces:
+            if row1 > row0:
+                phases.append(_Phase("move", t + pause + m0, t + pause + m1, row0, row1, m0=m0))
+            for action in grips.get(row1, []) if row1 > 0 else []:
+                start = t + pause + m1
+                phases.append(_Phase("grip", start, start + self.gripper_time_s, row1, row1, action))
                 pause += self.gripper_time_s
+            row = row1
         if not phases:  # a one-row path and no events: nothing to do
             phases.append(_Phase("move", t, t, 0, 0))
-        self._timed, self._phases, self._next_phase = timed, phases, 0
+        self._timed, self._phases, self._next_phase = traj, phases, 0
         self._t_start, self._width_start = t, self._width_hold
         self._status = MotionStatus(MotionState.RUNNING, progress=0.0, row=0.0)
         self._advance()
+
+    def _trajectory(self, path, events):
+        """The motion's ``Trajectory`` (``bt_lab.robot.timelaw``), the same one every backend executes."""
+        try:
+            return trajectory(path, model=self.model, speed_scale=self.speed_scale, events=events,
+                              robot=self.robot, tool_speed=self.tool_speed)
+        except TrajectoryError as exc:
+            raise RobotError(str(exc)) from None
 
     # -- state from the clock ------------------------------------------------------------------------------
     def _pose_at(self, t: float) -> tuple[np.ndarray, float, float]:
@@ -316,19 +339,21 @@ class SimulatedRobot(RobotBackend):
                 break
             if candidate.kind == "grip":
                 width = self._width_after(candidate.action)
+        traj = self._timed
         if phase.kind == "move":
             if t <= phase.t0 or phase.t1 <= phase.t0:
-                row = float(phase.row0 if t <= phase.t0 else phase.row1)
-            else:
-                motion_t = self._timed.times[phase.row0] + (min(t, phase.t1) - phase.t0)
-                row = min(max(self._timed.row_at(motion_t), phase.row0), phase.row1)
-            return self._timed.q_at_row(row), width, float(row)
+                row = phase.row0 if t <= phase.t0 else phase.row1
+                return traj.joint_path[row].copy(), width, float(row)
+            # The trajectory's own time: the phase's start on it plus the time since the phase began.
+            motion_t = phase.m0 + (min(t, phase.t1) - phase.t0)
+            row = min(max(traj.row_at(motion_t), phase.row0), phase.row1)
+            return traj.q_at(motion_t), width, float(row)
         if t >= phase.t1:  # the last phase, already over
-            return self._timed.joint_path[phase.row0].copy(), width, float(phase.row0)
+            return traj.joint_path[phase.row0].copy(), width, float(phase.row0)
         span = phase.t1 - phase.t0
         frac = min(max((t - phase.t0) / span, 0.0), 1.0) if span > 0 else 1.0
         target = self._width_after(phase.action)
-        return self._timed.joint_path[phase.row0].copy(), width + frac * (target - width), float(phase.row0)
+        return traj.joint_path[phase.row0].copy(), width + frac * (target - width), float(phase.row0)
 
     def _width_after(self, action: str) -> float:
         return self.closed_width if action == "close" else self.open_width
@@ -394,11 +419,15 @@ class SimulatedRobot(RobotBackend):
         """Halt the arm (and the gripper) at their interpolated state now; a running motion FAILS "stopped"."""
         self._halt("stopped")
 
-    def inject_stop(self, reason: str = "robot-stop") -> None:
-        """A fault: the robot's protective stop. A running motion FAILS with ``reason``, the arm holds where
-        it is, and nothing starts until ``recover()``."""
+    def inject_stop(self, reason: str = "robot-stop", auto_recover: bool = True) -> None:
+        """A fault: the robot's reflex / protective stop. A running motion FAILS with ``reason`` and the arm
+        holds where it is (the gripper keeps what it holds). With ``auto_recover`` the backend then runs
+        its automatic error recovery at once, as the real backends do, so the next motion may start from
+        here; without it nothing starts until ``recover()`` (a stop that needs the operator)."""
         self._halt(reason)
-        self._fault = reason
+        self._fault = None if auto_recover else reason
+        if auto_recover:
+            self.recoveries += 1
 
     def recover(self) -> None:
         self._fault = None
@@ -442,12 +471,13 @@ def _import_vendor(module: str, package: str, robot: str):
 
 
 class _RealRobot(RobotBackend):
-    """What the two vendor adapters share: path checks, the time law, the event schedule, listener queue."""
+    """What the two vendor adapters share: path checks, the trajectory, the event schedule, listener queue."""
 
     poll_interval_s = 0.05
 
     def __init__(self, host: str, robot: Panda | None, clock: Clock | None, speed_scale: float,
-                 gripper_speed: float, grasp_force: float, max_row_step_rad: float):
+                 gripper_speed: float, grasp_force: float, max_row_step_rad: float, model: str = "panda",
+                 tool_speed: float = 0.25):
         super().__init__(clock)
         if not host:
             raise RobotError("a real robot needs its FCI host name or IP address (lab file: robot.host)")
@@ -455,7 +485,12 @@ class _RealRobot(RobotBackend):
         self.robot = robot if robot is not None else Panda()
         if not 0.0 < speed_scale <= 1.0:
             raise RobotError(f"speed_scale must be in (0, 1], got {speed_scale}")
+        try:
+            self.model = robot_model(model)
+        except ValueError as exc:
+            raise RobotError(str(exc)) from None
         self.speed_scale = float(speed_scale)
+        self.tool_speed = float(tool_speed)
         self.gripper_speed = float(gripper_speed)
         self.grasp_force = float(grasp_force)
         self.max_row_step_rad = max_row_step_rad
@@ -463,27 +498,33 @@ class _RealRobot(RobotBackend):
         self._status = MotionStatus(MotionState.IDLE)
         self._pending_gripper: list[tuple[str, np.ndarray, float]] = []
 
-    def _prepare(self, plan_or_joint_path, events) -> tuple[TimedPath, list[tuple[int, str]], list[int]]:
+    def _prepare(self, plan_or_joint_path, events) -> tuple[Trajectory, list[tuple[int, str]]]:
         if self._status.running:
             raise RobotError("the arm is already moving; stop() it or wait for poll() to say DONE")
-        path, events, segment_ends = _motion_parts(plan_or_joint_path, events)
-        path = check_joint_path(self.robot, path, self.q(), self.max_row_step_rad)
-        stop_rows = sorted({r for r, _ in events} | {r for r in segment_ends if 0 <= r < len(path)})
-        timed = path_timing(path, self.robot.v_max, PANDA_A_MAX * self.speed_scale, self.speed_scale,
-                            stop_rows=stop_rows, robot=self.robot)
-        return timed, events, stop_rows
+        path, events, _ = _motion_parts(plan_or_joint_path, events)
+        path = check_joint_path(self.robot, path, self.q(), self.max_row_step_rad, model=self.model)
+        try:
+            traj = trajectory(path, model=self.model, speed_scale=self.speed_scale, events=events,
+                              robot=self.robot, tool_speed=self.tool_speed)
+        except TrajectoryError as exc:
+            raise RobotError(str(exc)) from None
+        return traj, events
 
     @staticmethod
-    def _pieces(n_rows: int, events: list[tuple[int, str]]) -> list[tuple[int, int, list[str]]]:
-        """The motion as (first row, last row, gripper actions at the last row) pieces."""
-        pieces, row = [], 0
-        for event_row, action in events:
-            if event_row > row or not pieces:
-                pieces.append((row, event_row, []))
-                row = event_row
-            pieces[-1][2].append(action)
-        if row < n_rows - 1 or not pieces:
-            pieces.append((row, n_rows - 1, []))
+    def _pieces(traj: Trajectory, events: list[tuple[int, str]]) -> list[tuple[int, int, list[str]]]:
+        """The motion as (first row, last row, gripper actions at the last row) pieces: the trajectory's
+        pieces between stops, with a leading zero-length piece for actions at row 0."""
+        actions: dict[int, list[str]] = {}
+        for row, action in events:
+            actions.setdefault(row, []).append(action)
+        pieces = []
+        if actions.get(0):
+            pieces.append((0, 0, list(actions[0])))
+        for row0, row1 in traj.piece_rows:
+            if row1 > row0:
+                pieces.append((row0, row1, list(actions.get(row1, []))))
+        if not pieces:
+            pieces.append((0, 0, []))
         return pieces
 
     def _flush_listeners(self) -> None:
@@ -497,27 +538,51 @@ class _RealRobot(RobotBackend):
         return self.clock.now() + self.poll_interval_s if self._status.running else None
 
 
+REALTIME = ("enforce", "ignore")
+
+
 class FrankyRobot(_RealRobot):
     """The FR3 (or a Panda with a matching wheel) through ``franky-control``, without threads of ours.
 
     franky runs each motion in its own control thread (``Robot.move(motion, asynchronous=True)``) and its
     gripper calls have ``*_async`` variants that return futures; ``poll()`` only looks at them and starts the
-    next piece. The joint path goes to franky as a ``JointWaypointMotion`` through every row (thinned to
-    ``waypoint_step_rad``) with the time law's joint velocities at each waypoint and rest at the last one;
-    franky's Ruckig keeps within the robot's limits times ``relative_dynamics_factor`` (= ``speed_scale``).
+    next piece. Each piece of the motion's ``Trajectory`` goes to franky as a ``JointWaypointMotion``
+    through the trajectory's own states (position and velocity) every ``waypoint_period_s``, each waypoint
+    reached no sooner than the trajectory reaches it, at rest at the piece's end. The trajectory keeps
+    within the robot ``model``'s limits and franky's own table (the Panda's, the one franky 2.0 applies),
+    times ``speed_scale``, with a margin, so franky's Ruckig never meets a waypoint it must refuse; franky's
+    ``relative_dynamics_factor`` is ``speed_scale``.
+
+    ``realtime`` ("enforce" | "ignore") is franky's ``RealtimeConfig``: "ignore" connects without a
+    realtime kernel (a simulator, a test bench). On a robot error mid-motion (a reflex) the backend runs
+    franky's automatic error recovery at once, so the arm holds where it stopped, and never touches the
+    gripper: the motion fails with the robot's error text and a new one may start from where the arm is.
     """
 
     def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
                  speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
-                 waypoint_step_rad: float = 0.05, max_row_step_rad: float = 0.2, franky_module=None):
-        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad)
+                 waypoint_period_s: float = 0.1, max_row_step_rad: float = 0.2, model: str = "fr3",
+                 realtime: str = "enforce", tool_speed: float = 0.25, franky_module=None):
+        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad, model,
+                         tool_speed)
+        if realtime not in REALTIME:
+            raise RobotError(f"robot realtime must be one of {', '.join(REALTIME)}, got {realtime!r}")
         self._franky = franky_module if franky_module is not None else _import_vendor(
             "franky", "franky-control", "franky")
-        self.waypoint_step_rad = waypoint_step_rad
-        self._arm = self._franky.Robot(host)
+        f = self._franky
+        # franky 2.0 applies the Panda's table whatever the arm: keep within both.
+        self.model = self.model.within(robot_model("panda"))
+        self.waypoint_period_s = float(waypoint_period_s)
+        self.realtime = realtime
+        config = getattr(f, "RealtimeConfig", None)
+        if config is not None:
+            self._arm = f.Robot(host, realtime_config=config.Ignore if realtime == "ignore" else config.Enforce)
+        else:
+            self._arm = f.Robot(host)
         self._arm.relative_dynamics_factor = self.speed_scale
-        self._hand = self._franky.Gripper(host)
+        self._hand = f.Gripper(host)
         self._job: dict | None = None  # the running motion: its pieces and where it is in them
+        self.recoveries = 0
 
     def q(self) -> np.ndarray:
         return np.array(self._arm.current_joint_state.position, dtype=float)
@@ -525,32 +590,37 @@ class FrankyRobot(_RealRobot):
     def gripper_width(self) -> float:
         return float(self._hand.width)
 
-    def _waypoint_motion(self, timed: TimedPath, row0: int, row1: int):
+    def _waypoint_motion(self, traj: Trajectory, row0: int, row1: int):
         f = self._franky
-        rows = [row0]
-        for r in range(row0 + 1, row1):
-            if np.abs(timed.joint_path[r] - timed.joint_path[rows[-1]]).max() >= self.waypoint_step_rad:
-                rows.append(r)
-        if rows[-1] != row1:
-            rows.append(row1)
+        t0 = traj.time_at_row(row0) if row0 > 0 else 0.0
+        t1 = traj.time_at_row(row1)
+        n = max(1, int(math.ceil((t1 - t0) / self.waypoint_period_s - 1e-9)))
+        times = t0 + (t1 - t0) * np.arange(1, n + 1) / n
+        q, dq, _ = traj._state(times)
+        dq[-1] = 0.0
+        q[-1] = traj.joint_path[row1]
+        duration = getattr(f, "Duration", None)
         waypoints = []
-        for r in rows[1:]:
-            velocity = np.zeros(7) if r == row1 else timed.velocity_at(timed.times[r])
-            state = f.JointState(position=timed.joint_path[r].tolist(), velocity=velocity.tolist())
-            waypoints.append(f.JointWaypoint(state))
+        for k in range(n):
+            state = f.JointState(position=q[k].tolist(), velocity=dq[k].tolist())
+            if duration is not None:
+                ms = int(math.floor((times[k] - (times[k - 1] if k else t0)) * 1000.0))
+                waypoints.append(f.JointWaypoint(state, minimum_time=duration(max(ms, 1))))
+            else:
+                waypoints.append(f.JointWaypoint(state))
         return f.JointWaypointMotion(waypoints)
 
     def start(self, plan_or_joint_path, events=()) -> None:
         self.poll()
-        timed, events, _ = self._prepare(plan_or_joint_path, events)
-        pieces = self._pieces(len(timed.joint_path), events)
-        self._job = {"timed": timed, "pieces": pieces, "piece": 0, "action": 0, "future": None,
+        traj, events = self._prepare(plan_or_joint_path, events)
+        pieces = self._pieces(traj, events)
+        self._job = {"traj": traj, "pieces": pieces, "piece": 0, "action": 0, "future": None,
                      "phase": "start", "t0": self.clock.now()}
         self._status = MotionStatus(MotionState.RUNNING)
         try:
             self._step()
         except Exception as exc:  # noqa: BLE001 - franky raises libfranka's errors on move()
-            self._fail(f"robot error: {exc}")
+            self._robot_error(exc)
 
     def _step(self) -> None:
         """Advance the job as far as the robot allows without waiting: start each piece's motion, then its
@@ -560,7 +630,7 @@ class FrankyRobot(_RealRobot):
             row0, row1, actions = job["pieces"][job["piece"]]
             if job["phase"] == "start":
                 if row1 > row0:
-                    self._arm.move(self._waypoint_motion(job["timed"], row0, row1), asynchronous=True)
+                    self._arm.move(self._waypoint_motion(job["traj"], row0, row1), asynchronous=True)
                     job["phase"] = "moving"
                 else:
                     job["phase"] = "grip"
@@ -576,7 +646,7 @@ class FrankyRobot(_RealRobot):
                 if not ok:
                     self._fail(f"gripper {action} failed")
                     return
-                self._pending_gripper.append((action, job["timed"].joint_path[row1].copy(), self.clock.now()))
+                self._pending_gripper.append((action, job["traj"].joint_path[row1].copy(), self.clock.now()))
                 job["action"] += 1
             if job["action"] < len(actions):
                 if actions[job["action"]] == "close":
@@ -589,23 +659,36 @@ class FrankyRobot(_RealRobot):
             if job["piece"] >= len(job["pieces"]):
                 self._job = None
                 self._status = MotionStatus(MotionState.DONE, progress=1.0,
-                                            row=float(len(job["timed"].joint_path) - 1))
+                                            row=float(len(job["traj"].joint_path) - 1))
                 return
 
     def _fail(self, reason: str) -> None:
         self._job = None
         self._status = MotionStatus(MotionState.FAILED, reason, self._status.progress, self._status.row)
 
+    def _robot_error(self, exc: BaseException) -> None:
+        """A reflex or another libfranka error: fail the motion with its text, then run the automatic error
+        recovery so the arm holds where it is and the next motion may start. The gripper is left alone:
+        whatever it holds, it keeps."""
+        reason = f"robot error: {exc}"
+        self._fail(reason)
+        try:
+            self._arm.recover_from_errors()
+            self.recoveries += 1
+        except Exception as again:  # noqa: BLE001 - the recovery itself failed: say so in the reason
+            self._status = MotionStatus(MotionState.FAILED, f"{reason}; automatic recovery failed: {again}",
+                                        self._status.progress, self._status.row)
+
     def poll(self) -> MotionStatus:
         if self._status.running:
             try:
                 self._step()
             except Exception as exc:  # franky re-raises the control thread's error here
-                self._fail(f"robot error: {exc}")
+                self._robot_error(exc)
             if self._status.running:
                 job = self._job
                 elapsed = self.clock.now() - job["t0"]
-                progress = min(elapsed / max(job["timed"].duration, 1e-9), 0.99)
+                progress = min(elapsed / max(job["traj"].duration, 1e-9), 0.99)
                 self._status = MotionStatus(MotionState.RUNNING, progress=progress,
                                             row=float(job["pieces"][job["piece"]][0]))
                 self._emit_motion(self.q(), self.clock.now())
@@ -619,6 +702,12 @@ class FrankyRobot(_RealRobot):
         self._arm.stop()
         if future is not None:
             self._hand.stop()
+        # The preempted motion's thread ends with "Move command preempted"; take that error now, or the
+        # next start() would fail with it.
+        try:
+            self._arm.join_motion(timeout=1.0)
+        except Exception:  # noqa: BLE001 - the preemption itself
+            pass
         self._fail("stopped")
 
     def recover(self) -> None:
@@ -629,20 +718,23 @@ class FrankyRobot(_RealRobot):
 
 
 class PandaPythonRobot(_RealRobot):
-    """The original Panda through ``panda-python`` (libfranka 0.9), stepping a joint controller.
+    """The original Panda through ``panda-python`` (libfranka 0.9), streaming the motion's ``Trajectory``.
 
-    panda-py runs a torque controller in its own 1 kHz thread; a worker thread of ours sets its reference to
-    the time law's ``(q, dq)`` at ``frequency_hz`` (paced by ``Panda.create_context``), holds the arm at each
-    event row while the (blocking) libfranka gripper acts, and lets the impedance controller settle at the
-    end. Works with panda-py 1.x (``controllers.JointPosition.set_control``) and 2.x
-    (``controllers.JointImpedance.set_reference``).
+    panda-py runs its controller in its own 1 kHz thread; a worker thread of ours sets the joint
+    controller's reference to the trajectory's ``(q, dq)`` (position and velocity feedforward) at
+    ``frequency_hz``, holds the arm at each event row while the (blocking) libfranka gripper acts, and
+    lets the controller settle at each piece's end. The worker is paced by ``threading.Event.wait``, which
+    releases the GIL, never by ``ctx.ok()``'s sleep (which holds it and would starve the tick thread); a
+    piece that does not settle within ``settle_time_s`` after its end fails with a message.
     """
 
     def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
                  speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
                  frequency_hz: float = 200.0, settle_tol_rad: float = 0.005, settle_time_s: float = 1.0,
-                 max_row_step_rad: float = 0.2, panda_py_module=None):
-        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad)
+                 max_row_step_rad: float = 0.2, panda_py_module=None, model: str = "panda",
+                 tool_speed: float = 0.25):
+        super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad, model,
+                         tool_speed)
         self._pp = panda_py_module if panda_py_module is not None else _import_vendor(
             "panda_py", "panda-python", "panda-python")
         self.frequency_hz = float(frequency_hz)
@@ -662,20 +754,17 @@ class PandaPythonRobot(_RealRobot):
 
     def _controller(self):
         controllers = getattr(self._pp, "controllers", None) or importlib.import_module("panda_py.controllers")
-        if hasattr(controllers, "JointImpedance"):  # panda-py 2
-            ctrl = controllers.JointImpedance()
-            return ctrl, ctrl.set_reference
-        ctrl = controllers.JointPosition()  # panda-py 1
+        ctrl = controllers.JointPosition()  # panda-py 1.x: set_control(q, dq)
         return ctrl, ctrl.set_control
 
     def start(self, plan_or_joint_path, events=()) -> None:
         self.poll()
-        timed, events, _ = self._prepare(plan_or_joint_path, events)
-        pieces = self._pieces(len(timed.joint_path), events)
+        traj, events = self._prepare(plan_or_joint_path, events)
+        pieces = self._pieces(traj, events)
         self._stop_event.clear()
         self._status = MotionStatus(MotionState.RUNNING)
         self._t0 = self.clock.now()
-        self._worker = threading.Thread(target=self._run, args=(timed, pieces), name="panda-py motion",
+        self._worker = threading.Thread(target=self._run, args=(traj, pieces), name="panda-py motion",
                                         daemon=True)
         self._worker.start()
 
@@ -684,28 +773,38 @@ class PandaPythonRobot(_RealRobot):
             if self._status.running:
                 self._status = status
 
-    def _run(self, timed: TimedPath, pieces) -> None:
+    def _run(self, traj: Trajectory, pieces) -> None:
         try:
             ctrl, set_reference = self._controller()
             self._arm.start_controller(ctrl)  # the first reference (row 0, where the arm is) follows at once
             zero = np.zeros(7)
+            period = 1.0 / self.frequency_hz
             for row0, row1, actions in pieces:
-                t_begin, t_end = timed.times[row0], timed.times[row1]
-                ctx = self._arm.create_context(frequency=self.frequency_hz,
-                                               max_runtime=(t_end - t_begin) + self.settle_time_s + 1.0)
-                with ctx:
+                if row1 > row0:
+                    t_begin = traj.time_at_row(row0) if row0 > 0 else 0.0
+                    t_end = traj.time_at_row(row1)
                     t_start = ctrl.get_time()
-                    while ctx.ok():
+                    while True:
                         if self._stop_event.is_set():
                             return
                         t = min(t_begin + ctrl.get_time() - t_start, t_end)
-                        set_reference(timed.q_at(t), timed.velocity_at(t) if t < t_end else zero)
-                        if t >= t_end and (np.abs(self.q() - timed.joint_path[row1]).max() < self.settle_tol_rad
-                                           or ctrl.get_time() - t_start > (t_end - t_begin) + self.settle_time_s):
-                            break
-                        progress = t / max(timed.duration, 1e-9)
+                        set_reference(traj.q_at(t), traj.velocity_at(t) if t < t_end else zero)
+                        if t >= t_end:
+                            if np.abs(self.q() - traj.joint_path[row1]).max() < self.settle_tol_rad:
+                                break
+                            late = ctrl.get_time() - t_start - (t_end - t_begin)
+                            if late > self.settle_time_s:
+                                err = np.abs(self.q() - traj.joint_path[row1])
+                                j = int(np.argmax(err))
+                                raise RobotError(
+                                    f"the arm did not settle at row {row1} within {self.settle_time_s:g} s: "
+                                    f"{self.robot.joint_names[j]} is {err[j]:.4f} rad off (tolerance "
+                                    f"{self.settle_tol_rad:g} rad)")
+                        progress = t / max(traj.duration, 1e-9)
                         self._set_status(MotionStatus(MotionState.RUNNING, progress=min(progress, 0.99),
-                                                      row=timed.row_at(t)))
+                                                      row=traj.row_at(t)))
+                        # Event.wait releases the GIL while it waits, so the tick thread runs meanwhile.
+                        self._stop_event.wait(period)
                 for action in actions:
                     if self._stop_event.is_set():
                         return
@@ -718,9 +817,9 @@ class PandaPythonRobot(_RealRobot):
                                                       self._status.progress, float(row1)))
                         return
                     with self._lock:
-                        self._pending_gripper.append((action, timed.joint_path[row1].copy(), self.clock.now()))
-            self._set_status(MotionStatus(MotionState.DONE, progress=1.0, row=float(len(timed.joint_path) - 1)))
-        except Exception as exc:  # a libfranka error surfaces here, from ctx.ok() or the calls above
+                        self._pending_gripper.append((action, traj.joint_path[row1].copy(), self.clock.now()))
+            self._set_status(MotionStatus(MotionState.DONE, progress=1.0, row=float(len(traj.joint_path) - 1)))
+        except Exception as exc:  # a libfranka error surfaces here, from the calls above
             self._set_status(MotionStatus(MotionState.FAILED, f"robot error: {exc}", self._status.progress,
                                           self._status.row))
         finally:
