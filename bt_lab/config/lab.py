@@ -30,6 +30,8 @@ from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yam
 
 BACKENDS = ("sim", "real")
 ROBOT_BACKENDS = ("sim", "panda-python", "franky")
+ROBOT_MODELS = ("panda", "fr3")  # bt_lab.robot.limits.MODELS
+ROBOT_REALTIME = ("enforce", "ignore")
 PROBE_KINDS = ("ph", "temperature")
 PROBE_DRIVERS = ("sim", "godirect")
 CAMERA_DRIVERS = ("sim", "opencv", "realsense")
@@ -161,11 +163,14 @@ class Arduino:
 @dataclass(frozen=True)
 class Robot:
     """The arm: ``tcp`` is a frame of the Panda URDF; ``backend`` one of sim, panda-python, franky;
-    ``host`` the robot's network address for real backends."""
+    ``host`` the robot's network address for real backends; ``model`` whose limits the trajectories keep
+    (panda, fr3); ``realtime`` franky's realtime kernel requirement (enforce, ignore)."""
 
     tcp: str
     backend: str
     host: str | None
+    model: str = "panda"
+    realtime: str = "enforce"
 
 
 @dataclass(frozen=True, eq=False)
@@ -341,14 +346,17 @@ class _LabReader:
         default_backend = "panda-python" if real else "sim"
         if node is None:
             return Robot("panda_hand_tcp", default_backend, None)
-        m = self.r.mapping(node, "robot", ("tcp", "backend", "host"))
+        m = self.r.mapping(node, "robot", ("tcp", "backend", "host", "model", "realtime"))
         if m is INVALID:
             return None
         tcp = self.r.name(m.get("tcp"), "robot tcp") if "tcp" in m else "panda_hand_tcp"
         backend = self.r.choice(m.get("backend"), "robot backend", ROBOT_BACKENDS) \
             if "backend" in m else default_backend
         host = self.r.string(m.get("host"), "robot host") if "host" in m else None
-        return Robot(tcp, backend, host)
+        model = self.r.choice(m.get("model"), "robot model", ROBOT_MODELS) if "model" in m else "panda"
+        realtime = self.r.choice(m.get("realtime"), "robot realtime", ROBOT_REALTIME) \
+            if "realtime" in m else "enforce"
+        return Robot(tcp, backend, host, model or "panda", realtime or "enforce")
 
     def named_entries(self, node, what: str):
         """(name, key, value) for each entry of a mapping keyed by names."""

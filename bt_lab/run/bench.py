@@ -21,7 +21,11 @@ def real_bench(lab, clock) -> Bench:
 
     bench = Bench(lab=lab, clock=clock, robot=None)
     try:
-        bench.robot = make_robot(lab.robot.backend, Panda(tcp=lab.robot.tcp), clock, host=lab.robot.host)
+        options = {"model": lab.robot.model}
+        if lab.robot.backend == "franky":
+            options["realtime"] = lab.robot.realtime
+        bench.robot = make_robot(lab.robot.backend, Panda(tcp=lab.robot.tcp), clock, host=lab.robot.host,
+                                 **options)
         bench.on_close(bench.robot.close)
         arduino = Arduino(lab.arduino.port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s)
         bench.arduino = arduino

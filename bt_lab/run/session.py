@@ -272,6 +272,13 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                 _restore(replay, ctx, bench, recorder)
             root = build_tree(protocol.root, ctx)
             instrument(root, ctx)
+            if lab.robot.backend != "sim" and replay is None:  # a real arm stands wherever it was left
+                from .start_pose import bring_to_start
+
+                q_was = [round(float(x), 6) for x in bench.robot.q()]
+                if bring_to_start(bench.robot, panda.q_ready):
+                    recorder.event("moved_to_start", q_from=q_was,
+                                   q_to=[round(float(x), 6) for x in panda.q_ready])
             if options.preflight and replay is None:
                 refused = _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx)
                 if refused:

@@ -288,7 +288,14 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
             renderer = SimulatedCamera(clock=clock, view=VialView(), width=lab.camera.width,
                                        height=lab.camera.height, seed=seed, clutter_seed=seed)
             camera = WorldCamera(world, renderer, lab.camera.name)
-        robot = WorldArm(Panda(tcp or lab.robot.tcp), clock, world)
+        if lab.robot.backend == "franky":  # a real-protocol arm (a Franka, or franky-sim) in the simulated lab
+            from bt_lab.sim.franky_arm import FrankyWorldArm
+
+            robot = FrankyWorldArm(lab.robot.host, Panda(tcp or lab.robot.tcp), clock, world,
+                                   model=lab.robot.model, realtime=lab.robot.realtime)
+            closers.append(robot.close)
+        else:
+            robot = WorldArm(Panda(tcp or lab.robot.tcp), clock, world, model=lab.robot.model)
     except BaseException:
         for close in reversed(closers):
             try:
@@ -321,7 +328,8 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
 
     def robot_stop() -> None:
         world.note("fault", fault="robot-stop")
-        robot.inject_stop("robot-stop")
+        if hasattr(robot, "inject_stop"):  # the simulated arm; a franky arm's faults come from the robot
+            robot.inject_stop("robot-stop")
 
     bench.faults.update({"serial-disconnect": serial_disconnect, "ph-dropout": ph_dropout,
                          "camera-fail": camera_fail, "robot-stop": robot_stop})
