@@ -24,6 +24,7 @@ class MotionCheck:
     object: str
     where: str  # path:line:col of the leaf in the protocol
     plan: object
+    model: str = "panda"  # the robot model whose limits the motion's trajectory keeps (lab robot.model)
 
     @property
     def ok(self) -> bool:
@@ -33,9 +34,24 @@ class MotionCheck:
         p = self.plan
         if self.ok:
             return (f"ok    {self.path:<28} {self.name:<36} {p.iterations:4d} RMRC steps, "
-                    f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}")
+                    f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}"
+                    + self.timing_text(self.model))
         reason = f"{p.failure}: {p.message}" if p is not None else "no plan"
         return f"FAIL  {self.path:<28} {self.name:<36} {reason}"
+
+
+    def timing_text(self, model: str = "panda", speed_scale: float = 0.3) -> str:
+        """", 4.21 s, worst 0.95 of the limits": the motion's trajectory duration and the worst velocity /
+        acceleration / jerk fraction of its 1 kHz samples (``bt_lab.robot.limits.check``)."""
+        from bt_lab.robot.limits import check
+        from bt_lab.robot.timelaw import trajectory
+
+        try:
+            traj = trajectory(self.plan, model=model, speed_scale=speed_scale)
+            report = check(*traj.sample(1000.0), model, speed_scale)
+        except Exception as exc:  # noqa: BLE001 - the plan line still prints
+            return f", no trajectory: {exc}"
+        return f", {traj.duration:.2f} s, worst {report.worst:.2f} of the limits"
 
 
 def skill_leaves_in_order(spec):
@@ -68,7 +84,8 @@ def preflight(protocol, lab, skills, panda, q_start) -> list[MotionCheck]:
             from bt_lab.robot import Plan
 
             plan = Plan(False, q[None, :].copy(), failure="not_converged", message=f"{type(exc).__name__}: {exc}")
-        checks.append(MotionCheck(spec.path, spec.name, skill_name, obj, where, plan))
+        checks.append(MotionCheck(spec.path, spec.name, skill_name, obj, where, plan,
+                                  getattr(lab.robot, "model", "panda")))
         if plan.success:
             q = plan.q_end
     return checks
