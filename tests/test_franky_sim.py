@@ -93,3 +93,4 @@ def test_magnetite_runs_to_success_against_franky_sim(franky_sim, tmp_path):
     # into the flask, and the beaker went back empty.
     assert world["things"]["flask"]["contents"]["FeSO4"] > 90.0
     assert not world["things"]["beaker"]["contents"] and world["things"]["beaker"]["at"] == "beaker_pick"
+

@@ -15,6 +15,7 @@ action ends, ``on_motion(callback(q, time_s))`` on every poll while a motion run
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import importlib
 import math
@@ -570,8 +571,6 @@ class FrankyRobot(_RealRobot):
         self._franky = franky_module if franky_module is not None else _import_vendor(
             "franky", "franky-control", "franky")
         f = self._franky
-        # franky 2.0 applies the Panda's table whatever the arm: keep within both.
-        self.model = self.model.within(robot_model("panda"))
         self.waypoint_period_s = float(waypoint_period_s)
         self.realtime = realtime
         config = getattr(f, "RealtimeConfig", None)
@@ -580,9 +579,35 @@ class FrankyRobot(_RealRobot):
         else:
             self._arm = f.Robot(host)
         self._arm.relative_dynamics_factor = self.speed_scale
+        self._use_model_limits()
         self._hand = f.Gripper(host)
         self._job: dict | None = None  # the running motion: its pieces and where it is in them
         self.recoveries = 0
+
+    def _use_model_limits(self) -> None:
+        """franky re-times between waypoints with its own joint limits (franky 2.0: the Panda's table,
+        whatever the arm). Set them to the tighter of its table and the model's, and time our trajectory
+        with that same table, so both keep the robot model's limits times ``speed_scale``."""
+        own = robot_model("panda")  # what franky 2.0 applies when it cannot be asked
+        tables = {}
+        for attr in ("joint_velocity_limit", "joint_acceleration_limit", "joint_jerk_limit"):
+            limit = getattr(self._arm, attr, None)
+            tables[attr] = limit
+        try:
+            current = {a: np.asarray(lim.max, dtype=float) for a, lim in tables.items()}
+        except Exception:  # noqa: BLE001 - a franky without readable limits: assume its documented table
+            current = None
+        if current is not None and all(v.shape == (7,) for v in current.values()):
+            own = dataclasses.replace(own, name="franky", v_max=current["joint_velocity_limit"],
+                                      a_max=current["joint_acceleration_limit"],
+                                      j_max=current["joint_jerk_limit"])
+        self.model = self.model.within(own)
+        for attr, value in (("joint_velocity_limit", self.model.v_max),
+                            ("joint_acceleration_limit", self.model.a_max), ("joint_jerk_limit", self.model.j_max)):
+            try:
+                tables[attr].set([float(x) for x in value])
+            except Exception:  # noqa: BLE001 - read-only here: the trajectory keeps within both anyway
+                pass
 
     def q(self) -> np.ndarray:
         return np.array(self._arm.current_joint_state.position, dtype=float)

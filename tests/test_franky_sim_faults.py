@@ -1,0 +1,184 @@
+"""franky-sim with a command log and an injected reflex (``python -m bt_lab.sim.franky_sim``, started per
+test as a separate process on 127.0.0.1): the joints the arm was commanded at 1 kHz stay within the FR3's
+limits and 2 mm at the tool of the plan; a reflex mid-pour is recovered and retried, or ends the run safe.
+Skipped, saying why, without franky-control and franky-sim (``.ci/run`` installs them)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("franky", reason="franky-control is not installed (pip install 'bt-lab[franka-sim]')")
+pytest.importorskip("franky_sim", reason="franky-sim is not installed (pip install 'bt-lab[franka-sim]')")
+pytest.importorskip("mujoco", reason="franky-sim's MuJoCo simulator is not installed")
+
+from test_franky_sim import LAB, LIBFRANKA_PORT, ROOT, _journal, _wait_for_port  # noqa: E402
+
+
+# -- what the arm was commanded, and a reflex mid-motion: bt_lab.sim.franky_sim (franky-sim + log + fault) --
+
+class _Server:
+    """``python -m bt_lab.sim.franky_sim`` as a separate process, stopped with SIGINT on exit."""
+
+    def __init__(self, *args):
+        self.args = [str(a) for a in args]
+
+    def __enter__(self):
+        self.proc = subprocess.Popen([sys.executable, "-m", "bt_lab.sim.franky_sim", *self.args], cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        _wait_for_port(LIBFRANKA_PORT, 60.0, self.proc)
+        return self
+
+    def __exit__(self, *exc):
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.output = self.proc.communicate(timeout=20)[0]
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.output = self.proc.communicate()[0]
+        return False
+
+
+def _run_tree_file(tree: Path, out: Path):
+    return subprocess.run([sys.executable, "-m", "bt_lab.cli", "run", str(tree), "--lab", str(LAB), "--out",
+                           str(out), "--quiet"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+
+
+def _planned_paths(out: Path, events) -> list[np.ndarray]:
+    paths = []
+    for e in events:
+        if e["event"] == "motion_path":
+            rows = (out / e["file"]).read_text().splitlines()[1:]
+            paths.append(np.array([[float(x) for x in r.split(",")[-7:]] for r in rows]))
+        if e["event"] == "moved_to_start":
+            paths.append(np.linspace(e["q_from"], e["q_to"], 50))
+    return paths
+
+
+def loop_anomalies(q: np.ndarray) -> np.ndarray:
+    """The 1 ms ticks (indices into ``q``, one row per tick) where libfranka's loop was off its tick.
+
+    Without a realtime kernel (``realtime: ignore``; this machine's two cores are shared), libfranka's
+    1 kHz loop now and then computes a command a fraction of a millisecond early or late, or not at all.
+    Such a sample lies on the chord between its neighbours at the same fraction ``f`` != 0.5 for every
+    moving joint: a shift in time, not in the motion's shape. A realtime kernel is what prevents this."""
+    bad = []
+    for k in range(1, len(q) - 1):
+        chord = q[k + 1] - q[k - 1]
+        moving = np.abs(chord) > 2e-5
+        if moving.sum() < 2:
+            continue
+        f = (q[k] - q[k - 1])[moving] / chord[moving]
+        if abs(np.median(f) - 0.5) > 0.03 and f.max() - f.min() < 0.1:
+            bad.append(k)
+    return np.array(bad, dtype=int)
+
+
+def clean_fractions(t_motion: np.ndarray, q_motion: np.ndarray, model: str = "fr3",
+                    window_ms: int = 25, edge_ms: int = 5):
+    """(worst v, a, j fractions of ``model``'s limits, share of ticks excluded) of one motion's commands,
+    leaving out ``window_ms`` after each loop anomaly (libfranka's 100 Hz command filter settles in that
+    time), each missing tick, and ``edge_ms`` at each end."""
+    from bt_lab.robot.limits import robot_model
+
+    limits = robot_model(model)
+    ticks = np.round(t_motion * 1000).astype(int)
+    order = np.argsort(ticks)
+    ticks, q_motion = ticks[order], q_motion[order]
+    full = np.arange(ticks[0], ticks[-1] + 1)
+    q = np.column_stack([np.interp(full, ticks, q_motion[:, j]) for j in range(7)])
+    bad = np.zeros(len(full), dtype=bool)
+    bad[np.setdiff1d(full, ticks) - full[0]] = True
+    bad[loop_anomalies(q)] = True
+    keep = np.ones(len(full), dtype=bool)
+    for k in np.flatnonzero(bad):
+        keep[max(k - 2, 0):k + window_ms] = False
+    keep[:edge_ms] = keep[-edge_ms:] = False
+    v = np.diff(q, axis=0) * 1000
+    a = np.diff(v, axis=0) * 1000
+    j = np.diff(a, axis=0) * 1000
+    kv = keep[1:] & keep[:-1]
+    ka = kv[1:] & kv[:-1]
+    kj = ka[1:] & ka[:-1]
+    worst = [float((np.abs(x) / lim).max(axis=1)[k].max()) for x, lim, k in
+             ((v, limits.v_max, kv), (a, limits.a_max, ka), (j, limits.j_max, kj))]
+    return (*worst, 1.0 - keep.mean())
+
+
+def test_commanded_motion_is_within_the_fr3_limits_and_2_mm_of_the_plan(tmp_path):
+    from bt_lab.robot import Panda
+    from bt_lab.robot.timelaw import _polyline_distance, _tool_points
+
+    log = tmp_path / "commands.npz"
+    out = tmp_path / "ppp"
+    with _Server("--log", log):
+        r = _run_tree_file(ROOT / "trees" / "pick_pour_place.yaml", out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    data = np.load(log)
+    t, q, motion = data["t"], data["q"], data["motion"]
+    ids = np.unique(motion)
+    assert len(ids) >= 6  # the move to the start joints, pick (2 pieces), pour, place (2 pieces)
+    assert len(t) > 10_000  # tens of seconds of 1 kHz commands
+    figures = []
+    for m in ids:
+        sel = motion == m
+        fv, fa, fj, excluded = clean_fractions(t[sel], q[sel])
+        figures.append((int(m), fv, fa, fj, excluded))
+        assert max(fv, fa, fj) <= 1.0 and excluded <= 0.1, figures[-1]
+    print("motion, worst v/a/j fraction of the FR3 limits, share of ticks left out:", figures)
+    panda = Panda()
+    polylines = [_tool_points(panda, p) for p in _planned_paths(out, [json.loads(x) for x in
+                                                                       (out / "journal.jsonl").read_text().splitlines()])]
+    tool = _tool_points(panda, q[::10])
+    distance = np.min([_polyline_distance(tool, poly) for poly in polylines], axis=0)
+    assert distance.max() <= 2e-3, f"{distance.max() * 1e3:.2f} mm from the plan"
+
+
+RETRY_TREE = """protocol: pick, pour with a retry, place
+tree:
+  sequence:
+    - pick: {object: beaker_pick}
+    - retry:
+        times: 2
+        do:
+          pour: {object: flask}
+    - place: {object: beaker_pick}
+"""
+
+# Motions of a fresh franky-sim in pick_pour_place: 1 to the start joints, 2-3 pick, 4 pour, 5-6 place.
+POUR_MOVE = 4
+
+
+def test_a_reflex_mid_pour_is_recovered_and_retried(tmp_path):
+    tree = tmp_path / "retry.yaml"
+    tree.write_text(RETRY_TREE)
+    out = tmp_path / "retry"
+    with _Server("--reflex-move", POUR_MOVE, "--reflex-at", 2.0) as server:
+        r = _run_tree_file(tree, out)
+    assert "reflex injected in motion 4" in server.output
+    assert r.returncode == 0, r.stdout + r.stderr
+    events = _journal(out)
+    failed = [e for e in events if e["event"] == "leaf_failed"]
+    assert len(failed) == 1 and "reflex" in failed[0]["reason"] and "pour" in failed[0]["reason"]
+    pours = [e for e in events if e["event"] == "motion_path" and e.get("skill") == "pour"]
+    assert len(pours) == 2  # re-planned from where the arm held
+    world = json.loads((out / "sim_state.json").read_text())
+    assert world["held"] is None and world["things"]["beaker"]["at"] == "beaker_pick"
+
+
+def test_a_reflex_without_retry_ends_the_run_safe_holding_the_beaker(tmp_path):
+    out = tmp_path / "noretry"
+    with _Server("--reflex-move", POUR_MOVE, "--reflex-at", 2.0):
+        r = _run_tree_file(ROOT / "trees" / "pick_pour_place.yaml", out)
+    assert r.returncode == 1, r.stdout + r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and "reflex" in summary["reason"]
+    assert _journal(out)[-1]["event"] == "safe_state"
+    world = json.loads((out / "sim_state.json").read_text())
+    assert world["held"] == "beaker"  # never opened the gripper on it
