@@ -29,10 +29,28 @@ objects:
   beaker_pick:      {position: [0.40, 0.15, 0.05], yaw: 0 deg}
   flask:            {position: [0.55, 0.15, 0.14], yaw: 0 deg}
 
+# What each thing on the bench is: its kind gives its size, collision shape, capacity and grasp
+# width (docs/lab-file.md). `at` puts it at an object's pose; `position` (+ yaw/rpy) anywhere.
+# Pre-flight checks every motion against these, the bench top and the arm itself.
+bench_height: 0.0 m         # the bench top; the Panda's base stands on it
+labware:
+  vial_a:           {kind: vial, at: vial_a_pick}
+  vial_b:           {kind: vial, at: vial_b_pick}
+  lid_a:            {kind: lid, at: lid_a_pick}
+  lid_b:            {kind: lid, at: lid_b_pick}
+  beaker:           {kind: beaker, at: beaker_pick}
+  flask:            {kind: flask, at: flask}
+  stir_plate:       {kind: stir_plate, at: stir_plate}
+  kaucl4_dispenser: {kind: dispenser, at: kaucl4_dispenser}
+  t80_dispenser:    {kind: dispenser, at: t80_dispenser}
+  feso4_dispenser:  {kind: dispenser, at: feso4_dispenser}
+  naoh_dispenser:   {kind: dispenser, at: naoh_dispenser}
+
 arduino:
   port: /dev/ttyACM0         # Arduino UNO R4 WiFi with the L293D shield
   baud: 115200
   watchdog: 2 s
+  # boot_wait: 2 s           # the wait after opening the port (default 2 s): a classic Uno resets then
 
 dispensers:
   KAuCl4:
@@ -79,10 +97,14 @@ probes:
 camera:
   name: wrist
   driver: realsense           # Intel RealSense D415 on the wrist
-  device: "819112070701"      # the camera's serial number
+  device: "819112070701"      # the camera's serial number: this camera and no other
   width: 640
   height: 480
   intrinsics: {fx: 615.0, fy: 615.0, cx: 320.0, cy: 240.0}
+  warmup_frames: 30           # dropped on opening, while auto exposure and white balance settle
+  exposure: lock              # fixed where auto exposure settled (or a number, or auto)
+  white_balance: lock         # fixed likewise (or kelvin, e.g. 4600, or auto)
+  brightness_drift: 8         # grey levels an image may move from the first before a warning
 
 vials:
   vial_a: {click: [320, 300]}

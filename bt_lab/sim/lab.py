@@ -176,6 +176,10 @@ class WorldCamera(Camera):
         self._view = renderer.view
         self._closed = False
 
+    @property
+    def settings(self) -> dict:
+        return {"name": self.name, **self.renderer.settings, "brightness_drift": self.brightness_drift}
+
     def fail(self) -> None:
         self.failing = True
 
@@ -288,6 +292,7 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
             renderer = SimulatedCamera(clock=clock, view=VialView(), width=lab.camera.width,
                                        height=lab.camera.height, seed=seed, clutter_seed=seed)
             camera = WorldCamera(world, renderer, lab.camera.name)
+            camera.brightness_drift = renderer.brightness_drift = lab.camera.brightness_drift
         if lab.robot.backend == "franky":  # a real-protocol arm (a Franka, or franky-sim) in the simulated lab
             from bt_lab.sim.franky_arm import FrankyWorldArm
 
