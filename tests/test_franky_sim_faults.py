@@ -137,6 +137,7 @@ def test_commanded_motion_is_within_the_fr3_limits_and_2_mm_of_the_plan(tmp_path
                                                                        (out / "journal.jsonl").read_text().splitlines()])]
     tool = _tool_points(panda, q[::10])
     distance = np.min([_polyline_distance(tool, poly) for poly in polylines], axis=0)
+    print(f"tool: at most {distance.max() * 1e3:.2f} mm from the planned rows' polylines")
     assert distance.max() <= 2e-3, f"{distance.max() * 1e3:.2f} mm from the plan"
 
 

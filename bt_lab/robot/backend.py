@@ -20,6 +20,7 @@ import enum
 import importlib
 import math
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -554,6 +555,9 @@ class FrankyRobot(_RealRobot):
     times ``speed_scale``, with a margin, so franky's Ruckig never meets a waypoint it must refuse; franky's
     ``relative_dynamics_factor`` is ``speed_scale``.
 
+    A piece is over when the arm is within ``settle_tol_rad`` of its last row (franky's motion ends with its
+    commands; the arm arrives a little later), or fails after ``settle_time_s``.
+
     ``realtime`` ("enforce" | "ignore") is franky's ``RealtimeConfig``: "ignore" connects without a
     realtime kernel (a simulator, a test bench). On a robot error mid-motion (a reflex) the backend runs
     franky's automatic error recovery at once, so the arm holds where it stopped, and never touches the
@@ -563,7 +567,8 @@ class FrankyRobot(_RealRobot):
     def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
                  speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
                  waypoint_period_s: float = 0.1, max_row_step_rad: float = 0.2, model: str = "fr3",
-                 realtime: str = "enforce", tool_speed: float = 0.25, franky_module=None):
+                 realtime: str = "enforce", tool_speed: float = 0.25, settle_tol_rad: float = 0.002,
+                 settle_time_s: float = 2.0, franky_module=None):
         super().__init__(host, robot, clock, speed_scale, gripper_speed, grasp_force, max_row_step_rad, model,
                          tool_speed)
         if realtime not in REALTIME:
@@ -572,6 +577,8 @@ class FrankyRobot(_RealRobot):
             "franky", "franky-control", "franky")
         f = self._franky
         self.waypoint_period_s = float(waypoint_period_s)
+        self.settle_tol_rad = float(settle_tol_rad)
+        self.settle_time_s = float(settle_time_s)
         self.realtime = realtime
         config = getattr(f, "RealtimeConfig", None)
         if config is not None:
@@ -662,6 +669,20 @@ class FrankyRobot(_RealRobot):
             if job["phase"] == "moving":
                 if not self._arm.join_motion(timeout=0.0):  # True once the motion has finished
                     return
+                job["phase"], job["settle_t0"] = "settle", time.monotonic()
+            if job["phase"] == "settle":
+                # franky's motion ends when the commands do; the arm follows a few ms behind. The next
+                # piece (or motion) starts from where the arm is, so wait until it has arrived.
+                if row1 > row0:
+                    err = np.abs(self.q() - job["traj"].joint_path[row1])
+                    if err.max() > self.settle_tol_rad:
+                        if time.monotonic() - job["settle_t0"] <= self.settle_time_s:
+                            return
+                        j = int(np.argmax(err))
+                        self._fail(f"the arm did not settle at row {row1} within {self.settle_time_s:g} s: "
+                                   f"{self.robot.joint_names[j]} is {err[j]:.4f} rad off (tolerance "
+                                   f"{self.settle_tol_rad:g} rad)")
+                        return
                 job["phase"] = "grip"
             if job["future"] is not None:
                 if not job["future"].wait(0.0):
