@@ -216,6 +216,34 @@ class RobotBackend:
     def recover(self) -> None:
         raise NotImplementedError
 
+    #: A grasp narrower than this share of the expected width (or, with none expected, than
+    #: ``EMPTY_HAND_M``) missed: the fingers closed on nothing or on something else.
+    GRASP_MIN_FRACTION = 0.7
+    EMPTY_HAND_M = 0.002
+
+    def expect_grasp(self, width_m: float | None) -> None:
+        """The next motion's "close" should end with the fingers ``width_m`` (m) apart (the grasped thing's
+        grasp width; None: anything but an empty hand). A narrower grasp fails that motion with
+        "missed grasp: width W mm, expected V mm". Applies to the next ``start`` only."""
+        self._grasp_expected = None if width_m is None else float(width_m)
+        self._grasp_expected_set = True
+
+    def _take_grasp_expectation(self) -> tuple[bool, float | None]:
+        """(set, width) for the motion starting now; the expectation is used up."""
+        set_, width = getattr(self, "_grasp_expected_set", False), getattr(self, "_grasp_expected", None)
+        self._grasp_expected_set, self._grasp_expected = False, None
+        return set_, width
+
+    def _missed_grasp(self, width_m: float, expected_m: float | None) -> str | None:
+        """The failure reason when a grasp of ``width_m`` missed, else None."""
+        if expected_m is not None:
+            if width_m < self.GRASP_MIN_FRACTION * expected_m:
+                return f"missed grasp: width {width_m * 1e3:.1f} mm, expected {expected_m * 1e3:.1f} mm"
+            return None
+        if width_m < self.EMPTY_HAND_M:
+            return f"missed grasp: width {width_m * 1e3:.1f} mm, expected an object between the fingers"
+        return None
+
     def move_gripper(self, action: str) -> None:
         """Start a gripper action where the arm stands; poll it like a motion."""
         self.start(self.q()[None, :], events=[(0, action)])
@@ -246,6 +274,7 @@ class _Phase:
     row1: int
     action: str = ""
     m0: float = 0.0  # the trajectory's own time at the phase's start (a move)
+    width_after: float | None = None  # a grip's true opening once it ended (what the fingers closed on)
 
 
 class SimulatedRobot(RobotBackend):
@@ -318,6 +347,7 @@ class SimulatedRobot(RobotBackend):
         if not phases:  # a one-row path and no events: nothing to do
             phases.append(_Phase("move", t, t, 0, 0))
         self._timed, self._phases, self._next_phase = traj, phases, 0
+        self._grasp_check = self._take_grasp_expectation()
         self._t_start, self._width_start = t, self._width_hold
         self._status = MotionStatus(MotionState.RUNNING, progress=0.0, row=0.0)
         self._advance()
@@ -340,7 +370,8 @@ class SimulatedRobot(RobotBackend):
                 phase = candidate
                 break
             if candidate.kind == "grip":
-                width = self._width_after(candidate.action)
+                width = candidate.width_after if candidate.width_after is not None \
+                    else self._width_after(candidate.action)
         traj = self._timed
         if phase.kind == "move":
             if t <= phase.t0 or phase.t1 <= phase.t0:
@@ -360,6 +391,11 @@ class SimulatedRobot(RobotBackend):
     def _width_after(self, action: str) -> float:
         return self.closed_width if action == "close" else self.open_width
 
+    def _closed_on(self) -> float:
+        """The fingers' opening (m) once a "close" has ended: the true width of what they hold. The bare
+        simulated arm holds nothing (``closed_width``); the simulated lab's arm asks its world."""
+        return self.closed_width
+
     def _advance(self) -> None:
         """Bring the status up to the clock: fire the gripper listeners of every action that has ended."""
         if not self._status.running:
@@ -371,6 +407,16 @@ class SimulatedRobot(RobotBackend):
             if phase.kind == "grip":
                 self._width_hold = self._width_after(phase.action)
                 self._emit_gripper(phase.action, self._timed.joint_path[phase.row0], phase.t1)
+                if phase.action == "close":
+                    self._width_hold = phase.width_after = self._closed_on()
+                    checked, expected = getattr(self, "_grasp_check", (False, None))
+                    reason = self._missed_grasp(self._width_hold, expected) if checked else None
+                    if reason is not None:  # the arm stays at the grasp row, the hand as it closed
+                        self._q_hold = self._timed.joint_path[phase.row0].copy()
+                        total = self._phases[-1].t1 - self._t_start
+                        progress = (phase.t1 - self._t_start) / total if total > 0 else 1.0
+                        self._status = MotionStatus(MotionState.FAILED, reason, progress, float(phase.row0))
+                        return
         end = self._phases[-1].t1
         total = end - self._t_start
         if self._next_phase >= len(self._phases):
@@ -622,6 +668,10 @@ class FrankyRobot(_RealRobot):
     def gripper_width(self) -> float:
         return float(self._hand.width)
 
+    def _measured_grasp_width(self) -> float:
+        """The fingers' opening (m) after a grasp: the hand's own width."""
+        return self.gripper_width()
+
     def _waypoint_motion(self, traj: Trajectory, row0: int, row1: int):
         f = self._franky
         t0 = traj.time_at_row(row0) if row0 > 0 else 0.0
@@ -647,7 +697,7 @@ class FrankyRobot(_RealRobot):
         traj, events = self._prepare(plan_or_joint_path, events)
         pieces = self._pieces(traj, events)
         self._job = {"traj": traj, "pieces": pieces, "piece": 0, "action": 0, "future": None,
-                     "phase": "start", "t0": self.clock.now()}
+                     "phase": "start", "t0": self.clock.now(), "grasp": self._take_grasp_expectation()[1]}
         self._status = MotionStatus(MotionState.RUNNING)
         try:
             self._step()
@@ -689,15 +739,23 @@ class FrankyRobot(_RealRobot):
                     return
                 ok, action = job["future"].get(), actions[job["action"]]
                 job["future"] = None
-                if not ok:
+                if not ok and action != "close":
                     self._fail(f"gripper {action} failed")
                     return
                 self._pending_gripper.append((action, job["traj"].joint_path[row1].copy(), self.clock.now()))
                 job["action"] += 1
+                if action == "close":  # franky's own verdict is ignored: the width says what was grasped
+                    self._flush_listeners()
+                    reason = self._missed_grasp(self._measured_grasp_width(), job["grasp"])
+                    if reason is not None:
+                        self._fail(reason)
+                        return
             if job["action"] < len(actions):
                 if actions[job["action"]] == "close":
-                    job["future"] = self._hand.grasp_async(0.0, self.gripper_speed, self.grasp_force,
-                                                           epsilon_inner=0.005, epsilon_outer=1.0)
+                    # Close until the fingers stop, whatever is between them; the width is checked after.
+                    job["future"] = self._hand.grasp_async(job["grasp"] or 0.0, self.gripper_speed,
+                                                           self.grasp_force, epsilon_inner=1.0,
+                                                           epsilon_outer=1.0)
                 else:
                     job["future"] = self._hand.open_async(self.gripper_speed)
                 continue
@@ -810,7 +868,8 @@ class PandaPythonRobot(_RealRobot):
         self._stop_event.clear()
         self._status = MotionStatus(MotionState.RUNNING)
         self._t0 = self.clock.now()
-        self._worker = threading.Thread(target=self._run, args=(traj, pieces), name="panda-py motion",
+        grasp = self._take_grasp_expectation()[1]
+        self._worker = threading.Thread(target=self._run, args=(traj, pieces, grasp), name="panda-py motion",
                                         daemon=True)
         self._worker.start()
 
@@ -819,7 +878,7 @@ class PandaPythonRobot(_RealRobot):
             if self._status.running:
                 self._status = status
 
-    def _run(self, traj: Trajectory, pieces) -> None:
+    def _run(self, traj: Trajectory, pieces, grasp: float | None = None) -> None:
         try:
             ctrl, set_reference = self._controller()
             self._arm.start_controller(ctrl)  # the first reference (row 0, where the arm is) follows at once
@@ -854,11 +913,14 @@ class PandaPythonRobot(_RealRobot):
                 for action in actions:
                     if self._stop_event.is_set():
                         return
-                    if action == "close":
-                        ok = self._hand.grasp(0.0, self.gripper_speed, self.grasp_force, 0.005, 1.0)
-                    else:
-                        ok = self._hand.move(HAND_OPEN_WIDTH, self.gripper_speed)
-                    if not ok:
+                    if action == "close":  # close whatever is there; the width says what was grasped
+                        self._hand.grasp(grasp or 0.0, self.gripper_speed, self.grasp_force, 1.0, 1.0)
+                        reason = self._missed_grasp(float(self._hand.read_once().width), grasp)
+                        if reason is not None:
+                            self._set_status(MotionStatus(MotionState.FAILED, reason, self._status.progress,
+                                                          float(row1)))
+                            return
+                    elif not self._hand.move(HAND_OPEN_WIDTH, self.gripper_speed):
                         self._set_status(MotionStatus(MotionState.FAILED, f"gripper {action} failed",
                                                       self._status.progress, float(row1)))
                         return

@@ -45,6 +45,13 @@ class FrankyWorldArm(FrankyRobot):
         super().stop()
         self.poll()
 
+    def _measured_grasp_width(self) -> float:
+        """franky-sim's hand closes on air (its scene has no labware): the simulated world says what the
+        fingers hold, and so how wide they stopped."""
+        from bt_lab.sim.lab import grasp_width_held
+
+        return grasp_width_held(self.world, 0.0)
+
     def _gripper_done(self, action: str, q: np.ndarray, time_s: float) -> None:
         q_now = self.q()
         self.world.arm_state(q_now, self.gripper_width())

@@ -19,8 +19,9 @@ Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME
   raises ``ArduinoDisconnected`` from then on.
 - ``ph-dropout``: the pH probes give no reading (``ProbeError``) for ``ph_dropout_s`` clock seconds.
 - ``camera-fail``: ``capture()`` raises ``CameraError`` until ``bench.camera.repair()``.
-- ``robot-stop``: the arm's protective stop; a running motion fails "robot-stop", nothing starts until
-  ``bench.robot.recover()``.
+- ``robot-stop``: a reflex: a running motion fails "robot-stop", the arm holds and recovers at once.
+- ``missed-grasp``: the arm's next "close" closes on nothing (beside the thing); the pick fails with
+  "missed grasp: width 0.0 mm, expected V mm".
 
 Persistence: ``bench.world.persist_to(path)`` keeps a snapshot of the world (and of the arm and the
 reservoirs) in ``path`` after every change; a new bench's ``bench.world.restore_from_file(path)`` takes it
@@ -55,7 +56,7 @@ __all__ = ["simulated_bench", "WorldArm", "WorldCamera", "FAULTS"]
 
 log = logging.getLogger(__name__)
 
-FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop")
+FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop", "missed-grasp")
 MAX_CHANNELS = 8  # the emulator's (and the shield's) limit per kind
 
 
@@ -69,6 +70,7 @@ class WorldArm(SimulatedRobot):
     def __init__(self, robot: Panda, clock, world: SimWorld, **options):
         super().__init__(robot, clock, **options)
         self.world = world
+        self.miss_next_grasp = False  # the missed-grasp fault: the next close finds nothing
         self._path: Optional[np.ndarray] = None
         self._events: list[tuple[int, str]] = []
         self._next_event = 0
@@ -157,7 +159,29 @@ class WorldArm(SimulatedRobot):
             self._next_event += 1
             self._sweep(row)
         self.world.arm_state(q, self._width_after(action))
+        if action == "close" and self.miss_next_grasp:  # the fault: the fingers close beside the thing
+            self.miss_next_grasp = False
+            self.world.note("grasp_missed", fault="missed-grasp")
+            return
         self.world.gripper(action, self.robot.fk(q), time_s)
+
+    def _closed_on(self) -> float:
+        """The true opening of the fingers after a close: the held thing's grasp width, 0 for nothing."""
+        return grasp_width_held(self.world, self.closed_width)
+
+
+def grasp_width_held(world: SimWorld, nothing_m: float = 0.0) -> float:
+    """How far apart the fingers stop on what ``world`` says is held: its labware grasp width (or its
+    diameter), ``nothing_m`` when nothing is held."""
+    name = world.held
+    if name is None:
+        return float(nothing_m)
+    item = (getattr(world.lab, "labware", None) or {}).get(name)
+    width = getattr(item, "grasp_width_m", None)
+    if width:
+        return float(width)
+    thing = world.things.get(name) if hasattr(world, "things") else None
+    return float(getattr(getattr(thing, "vessel", None), "diameter_m", 0.0) or 0.03)
 
 
 class WorldCamera(Camera):
@@ -336,6 +360,10 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         if hasattr(robot, "inject_stop"):  # the simulated arm; a franky arm's faults come from the robot
             robot.inject_stop("robot-stop")
 
+    def missed_grasp() -> None:
+        world.note("fault", fault="missed-grasp")
+        robot.miss_next_grasp = True
+
     bench.faults.update({"serial-disconnect": serial_disconnect, "ph-dropout": ph_dropout,
-                         "camera-fail": camera_fail, "robot-stop": robot_stop})
+                         "camera-fail": camera_fail, "robot-stop": robot_stop, "missed-grasp": missed_grasp})
     return bench

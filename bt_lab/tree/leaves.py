@@ -17,6 +17,8 @@ import numpy as np
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.config.grasp import expected_grasp_width_m
+
 from .context import RunContext
 
 __all__ = [
@@ -203,6 +205,10 @@ class SkillLeaf(BenchLeaf):
                           deviation_chord=plan.max_deviation_chord)
         self.ctx.recorder.motion(self.action_id, plan.joint_path, plan.events, skill=self.skill_name,
                                  object=self.object)
+        expect_grasp = getattr(robot, "expect_grasp", None)
+        if expect_grasp is not None and any(action == "close" for _, action in plan.events):
+            # A close that ends much narrower than the thing's grasp width missed it (bt_lab.config.grasp).
+            expect_grasp(expected_grasp_width_m(self.bench.lab, self.object))
         robot.start(plan.joint_path, plan.events)
 
     def poll(self) -> Status:
