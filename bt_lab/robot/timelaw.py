@@ -447,6 +447,24 @@ def _polyline_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return best
 
 
+def _banded_deviation(traj: "Trajectory", t: np.ndarray, q: np.ndarray, path: np.ndarray, robot,
+                      band: int = 3) -> float:
+    """``tool_deviation`` for the trajectory's own samples: each sample is compared only with the polyline
+    segments within ``band`` rows of the row it is at (``row_at``), not with all of them."""
+    poly = _tool_points(robot, path)
+    pts = _tool_points(robot, q)
+    rows = traj._state(t)[2]
+    n = len(poly) - 1
+    base = np.clip(np.floor(rows).astype(int), 0, n - 1)
+    idx = np.clip(base[:, None] + np.arange(-band, band + 1)[None, :], 0, n - 1)  # (M, 2 band + 1)
+    a, b = poly[idx], poly[idx + 1]
+    d = b - a
+    dd = np.maximum((d * d).sum(axis=2), 1e-30)
+    u = np.clip(((pts[:, None, :] - a) * d).sum(axis=2) / dd, 0.0, 1.0)
+    dist = np.linalg.norm(pts[:, None, :] - (a + u[..., None] * d), axis=2).min(axis=1)
+    return float(dist.max()) if len(dist) else 0.0
+
+
 def tool_deviation(q_samples: np.ndarray, joint_path: np.ndarray, robot) -> float:
     """Largest distance (m) of the tool points of ``q_samples`` from the polyline of ``joint_path``'s."""
     poly = _tool_points(robot, np.asarray(joint_path, dtype=float))
@@ -521,7 +539,7 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
             break
         ts, qs = traj.sample(1000.0)
         report = check(ts, qs, base, speed_scale)
-        deviation = tool_deviation(qs[:: 5], path, robot) if len(path) > 1 else 0.0
+        deviation = _banded_deviation(traj, ts[::5], qs[::5], path, robot) if len(path) > 1 else 0.0
         speed = _tool_speed_max(qs, robot, 1000.0)
         over = max(report.worst, speed / tool_speed)
         if over <= 1.0 and deviation <= tool_tol_m:
