@@ -142,3 +142,18 @@ def test_franky_missed_grasp_fails_with_the_width(panda, grasp_plan, monkeypatch
     arm._hand.futures[-1].ready = True
     status = arm.poll()
     assert status.failed and status.reason == "missed grasp: width 0.0 mm, expected 28.0 mm"
+
+
+def test_bad_robot_model_and_realtime_are_located_errors(tmp_path):
+    text = (ROOT / "devices" / "franka_sim_lab.yaml").read_text()
+    bad = tmp_path / "lab.yaml"
+    bad.write_text(text.replace("  model: fr3", "  model: fr4").replace("  realtime: ignore", "  realtime: maybe"))
+    r = subprocess.run(CLI + ["run", "trees/pick_pour_place.yaml", "--lab", str(bad)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{bad}:12:10: robot model must be one of: panda, fr3; got 'fr4' (did you mean 'fr3'?)" in r.stderr
+    assert f"{bad}:14:13: robot realtime must be one of: enforce, ignore" in r.stderr
+    lab = load_lab(ROOT / "devices" / "franka_sim_lab.yaml")
+    assert (lab.robot.backend, lab.robot.model, lab.robot.host, lab.robot.realtime) == \
+        ("franky", "fr3", "127.0.0.1", "ignore")
+    assert load_lab(ROOT / "devices" / "sim_lab.yaml").robot.model == "panda"
