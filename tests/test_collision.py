@@ -311,3 +311,45 @@ def test_a_lab_overlap_message_names_both_items():
         loads_lab(text, "lab.yaml")
     (p,) = e.value.problems
     assert "'vial_a'" in p.message and "'vial_c'" in p.message and "overlaps" in p.message
+
+
+# -- the motion the arm executes, not the rows ---------------------------------------------------------
+
+
+def _hits(checker, q, scene, name):
+    return [c for c in checker.check(np.array([q]), scene).collisions if name in (c.body_a, c.body_b)]
+
+
+def test_a_collision_is_reported_at_the_time_the_trajectory_reaches_it(tmp_path, checker, panda):
+    """The pre-flight walks the Trajectory the arm executes: the time it reports is the trajectory's, so the
+    arm is clear of a shelf over the beaker just before it and in the shelf just after it (on the old row
+    time law the same contact was reported 0.18 s earlier)."""
+    from bt_lab.robot.timelaw import trajectory
+
+    lab_file = lab_with(tmp_path, "  shelf: {kind: box, position: [0.40, 0.18, 0.27], size: [0.04, 0.04, 0.02]}\n")
+    lab, checks = plan_tree("pick_pour_place.yaml", lab_file, panda)
+    pick = checks[0]
+    hit = pick.geometry.geometry.first
+    assert hit is not None and "shelf" in (hit.body_a, hit.body_b)
+    traj = trajectory(pick.plan, model=lab.robot.model, speed_scale=0.3, robot=panda)
+    assert 0.1 < hit.time_s < traj.stops[0]  # on the way down to the beaker, before the gripper closes
+    scene = pick.geometry.scene_before
+    assert not _hits(checker, traj.q_at(hit.time_s - 0.04), scene, "shelf")
+    assert _hits(checker, traj.q_at(hit.time_s + 0.04), scene, "shelf")
+
+
+def test_the_checked_samples_follow_the_trajectory_in_space_and_time(panda):
+    from bt_lab.robot.timelaw import _polyline_distance, trajectory
+    from bt_lab.run.geometry import phase_samples
+
+    _, checks = plan_tree("pick_pour_place.yaml", SIM_LAB, panda)
+    for c in checks:
+        traj = trajectory(c.plan, model="panda", speed_scale=0.3, robot=panda)
+        assert len(traj.pieces) == len(c.plan.events) + 1
+        for (t0, t1), (r0, r1) in zip(traj.pieces, traj.piece_rows):
+            q, t = phase_samples(traj, r0, r1)
+            assert t[0] == pytest.approx(t0) and t[-1] == pytest.approx(t1)
+            assert np.all(np.diff(t) > 0) and np.diff(t).max() <= 0.02 + 1e-9
+            np.testing.assert_allclose(q, np.array([traj.q_at(x) for x in t]), atol=1e-6)
+            dense = traj.sample(1000.0)[1][int(round(t0 * 1000)) + 1:int(t1 * 1000)]
+            assert _polyline_distance(dense, q).max() < 5e-4  # rad: the checker's joint-linear path is the arm's

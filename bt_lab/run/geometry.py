@@ -16,8 +16,10 @@ surfaces they stand on (the bench, a stand, the vial a lid is put on), an item w
 and by up to 2 mm a held vessel's lip with the spout or the mouth of the leaf's object (the dispenser
 it is filled from, the flask it pours into). Everything else is a collision.
 
-Times in a motion are the simulated arm's time law (``bt_lab.robot.timing.path_timing`` with the
-``SimulatedRobot``'s defaults, gripper actions 0.8 s each).
+What is checked is the motion as the arm executes it: its ``Trajectory`` (``bt_lab.robot.timelaw``, the
+lab's ``robot.model`` at the ``SimulatedRobot``'s speed scale), its spline's path timed by its ``s(t)``
+(``phase_samples``), densified as ever to 5 mm, not the planner's rows; times are the trajectory's, the arm standing still
+for 0.8 s per gripper action.
 """
 
 from __future__ import annotations
@@ -29,10 +31,10 @@ import numpy as np
 
 from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
-from bt_lab.robot.timing import PANDA_A_MAX, path_timing
+from bt_lab.robot.timelaw import trajectory
 
 __all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "geometry_fields", "GRASP_REACH_M",
-           "PLACE_SNAP_M"]
+           "PLACE_SNAP_M", "motion_trajectory", "phase_samples"]
 
 GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its grasp point this close
 PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
@@ -117,25 +119,52 @@ def _target_item(lab, obj: str | None) -> str | None:
     return item.name if item is not None else None
 
 
-def motion_times(panda, joint_path, events) -> np.ndarray:
-    """When each row is reached (s from the motion's start) on the simulated arm's time law."""
-    path = np.atleast_2d(np.asarray(joint_path, dtype=float))
-    stop_rows = sorted({int(r) for r, _ in events})
-    timed = path_timing(path, panda.v_max, PANDA_A_MAX * SPEED_SCALE, SPEED_SCALE, stop_rows=stop_rows,
-                        robot=panda)
-    times = timed.times.copy()
-    for r, _ in sorted(events):
-        times[int(r) + 1:] += GRIPPER_TIME_S
-    return times
+def motion_trajectory(panda, plan, model: str = "panda"):
+    """The ``Trajectory`` the arm executes for ``plan`` (``bt_lab.robot.timelaw``, as the simulated arm and
+    the real backends time it: ``model``'s limits times ``SPEED_SCALE``, the tool under 0.25 m/s)."""
+    return trajectory(plan, model=model, speed_scale=SPEED_SCALE, robot=panda)
+
+
+def phase_samples(traj, row0: int, row1: int, per_knot: int = 4, step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """The configurations (M, 7) the arm passes through between the stops at rows ``row0`` and ``row1``,
+    and when (M,) on the trajectory (s from its start, gripper actions not counted).
+
+    A piece of a trajectory is a spline ``p(s)`` through its knots timed by ``s(t)``: the configurations
+    are the spline at its knots and ``per_knot - 1`` points between each two (the joint-linear path through
+    them is within 5e-4 rad of the spline, for the collision checker to densify to its spacing), where the
+    trajectory's 1 kHz ``s(t)`` reaches them, and the trajectory every ``step_s`` s besides, so that the
+    time of a point between two samples is known to better than ``step_s``."""
+    for piece in traj._pieces:
+        if piece.row0 == row0 and piece.row1 == row1:
+            break
+    else:
+        return traj.joint_path[row1][None, :].copy(), np.array([traj.time_at_row(row1)])
+    knots = piece.spline.s
+    if len(knots) < 2 or piece.duration <= 0.0:
+        return traj.joint_path[row1][None, :].copy(), np.array([piece.t0])
+    sub = np.linspace(0.0, 1.0, per_knot + 1)[:-1]
+    s = np.concatenate([(knots[:-1, None] + np.diff(knots)[:, None] * sub[None]).ravel(), knots[-1:]])
+    tau = np.linspace(0.0, piece.duration, max(2, int(math.ceil(piece.duration * 1000.0)) + 1))
+    s_of_t = np.maximum.accumulate(piece.s_state(tau)[0])
+    t = np.interp(s, s_of_t, tau)
+    t[0], t[-1] = 0.0, piece.duration
+    # and every ``step_s``, so that a time found between two of them is off by less than that
+    extra = tau[::int(round(step_s * 1000.0))]
+    t = np.unique(np.concatenate([t, extra]))
+    s = np.interp(t, tau, s_of_t)
+    q = piece.spline.eval(s)
+    q[0], q[-1] = traj.joint_path[row0], traj.joint_path[row1]
+    return q, piece.t0 + t
 
 
 def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, obj: str | None,
                     ) -> tuple[MotionGeometry, Scene]:
     """Check one planned motion (``plan.joint_path`` with ``plan.events``) for the leaf's object ``obj``
-    from ``scene``; returns the check and the scene after the motion."""
+    from ``scene``; returns the check and the scene after the motion. What is checked is the motion's
+    ``Trajectory`` (its samples and times, the arm standing still for each gripper action), not the rows."""
     path = np.atleast_2d(np.asarray(plan.joint_path, dtype=float))
     events = sorted((int(r), a) for r, a in getattr(plan, "events", []))
-    times = motion_times(panda, path, events)
+    traj = motion_trajectory(panda, plan, getattr(getattr(lab, "robot", None), "model", "panda"))
     scene = scene.copy()
     target = _target_item(lab, obj)
     place_pose = lab.objects[obj].pose if obj in lab.objects else None
@@ -161,14 +190,15 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
                 lips.add((name, target))
 
     total = MotionGeometry(None, [], 0, 0)
-    start = 0
-    for k, (row, action) in enumerate(events + [(len(path) - 1, None)]):
-        part = path[start:row + 1]
-        g = checker.check(part, scene, allowed=allowed, lip_pairs=lips, times=times[start:row + 1])
+    start, done = 0, 0  # the phase's first row; the gripper actions done before it
+    for row, action in events + [(len(path) - 1, None)]:
+        part, times = phase_samples(traj, start, row)
+        g = checker.check(part, scene, allowed=allowed, lip_pairs=lips, times=times + done * GRIPPER_TIME_S)
         offset = total.samples
         total = _merge(total, g, offset)
         if action is not None:
             _event(scene, panda, path[row], action, place_pose, set())
+            done += 1
         start = row
     return total, scene
 
