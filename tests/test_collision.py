@@ -281,6 +281,31 @@ def test_the_shipped_trees_are_collision_free_on_the_real_lab_example(tree, pand
     assert all(c.geometry.geometry.clearance is not None for c in checks)
 
 
+@pytest.mark.parametrize("tree", ["pick_pour_place.yaml", "gold_nanoparticles.yaml", "magnetite.yaml"])
+def test_the_shipped_trees_are_collision_free_on_the_franky_sim_lab(tree):
+    """devices/franka_sim_lab.yaml is the simulated bench with the arm reached through franky: its trees must
+    pass the same pre-flight (``bt-lab run`` refuses to start otherwise, before it connects to the arm)."""
+    r = bt_lab("plan", f"trees/{tree}", "--lab", "devices/franka_sim_lab.yaml")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "FAIL" not in r.stdout
+
+
+def test_the_franky_sim_lab_is_the_sim_lab_but_for_its_arm():
+    sim, franky = load_lab(SIM_LAB), load_lab(ROOT / "devices" / "franka_sim_lab.yaml")
+    assert (franky.robot.backend, franky.robot.model, franky.robot.host, franky.robot.realtime) == \
+        ("franky", "fr3", "127.0.0.1", "ignore")
+    assert sorted(sim.objects) == sorted(franky.objects)
+    for name, obj in sim.objects.items():
+        np.testing.assert_allclose(franky.objects[name].pose, obj.pose, atol=1e-12, err_msg=name)
+    assert sorted(sim.labware) == sorted(franky.labware)
+    for name, item in sim.labware.items():
+        np.testing.assert_allclose(franky.labware[name].pose, item.pose, atol=1e-12, err_msg=name)
+        a, b = franky.labware[name].shape.parts, item.shape.parts
+        assert [(p.kind, p.dims, p.role) for p in a] == [(p.kind, p.dims, p.role) for p in b], name
+        for pa, pb in zip(a, b):
+            np.testing.assert_allclose(pa.pose, pb.pose, atol=1e-12, err_msg=name)
+
+
 # -- at run time ---------------------------------------------------------------------------------------
 
 
