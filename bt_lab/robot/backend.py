@@ -518,6 +518,22 @@ def _import_vendor(module: str, package: str, robot: str):
         ) from None
 
 
+def _connect(host: str, make, library: str):
+    """``make()`` (the vendor's robot or gripper for ``host``), a refused or failed connection turned into a
+    ``RobotError`` that says where and what to check (franky-sim on a loopback address, else the arm)."""
+    try:
+        return make()
+    except Exception as exc:  # noqa: BLE001 - the vendor's exception types differ between versions
+        if str(host).startswith("127.") or host == "localhost":
+            hint = (f"nothing answers there: start franky-sim first (`franky-sim -s mujoco --hostname {host}` in "
+                    f"another terminal) and wait until it listens")
+        else:
+            hint = ("check that the arm is switched on and unlocked, that FCI is enabled in Desk, and that this "
+                    "computer reaches it (robot.host in the lab file)")
+        raise RobotError(f"cannot connect to the arm at {host} through {library} ({type(exc).__name__}: {exc}); "
+                         f"{hint}") from None
+
+
 class _RealRobot(RobotBackend):
     """What the two vendor adapters share: path checks, the trajectory, the event schedule, listener queue."""
 
@@ -628,12 +644,13 @@ class FrankyRobot(_RealRobot):
         self.realtime = realtime
         config = getattr(f, "RealtimeConfig", None)
         if config is not None:
-            self._arm = f.Robot(host, realtime_config=config.Ignore if realtime == "ignore" else config.Enforce)
+            mode = config.Ignore if realtime == "ignore" else config.Enforce
+            self._arm = _connect(host, lambda: f.Robot(host, realtime_config=mode), "franky")
         else:
-            self._arm = f.Robot(host)
+            self._arm = _connect(host, lambda: f.Robot(host), "franky")
         self._arm.relative_dynamics_factor = self.speed_scale
         self._use_model_limits()
-        self._hand = f.Gripper(host)
+        self._hand = _connect(host, lambda: f.Gripper(host), "franky")
         self._job: dict | None = None  # the running motion: its pieces and where it is in them
         self.recoveries = 0
 
@@ -844,9 +861,9 @@ class PandaPythonRobot(_RealRobot):
         self.frequency_hz = float(frequency_hz)
         self.settle_tol_rad = settle_tol_rad
         self.settle_time_s = settle_time_s
-        self._arm = self._pp.Panda(host)
+        self._arm = _connect(host, lambda: self._pp.Panda(host), "panda-python")
         libfranka = getattr(self._pp, "libfranka", None) or importlib.import_module("panda_py.libfranka")
-        self._hand = libfranka.Gripper(host)
+        self._hand = _connect(host, lambda: libfranka.Gripper(host), "panda-python")
         self._stop_event = threading.Event()
         self._worker: threading.Thread | None = None
 
