@@ -157,3 +157,14 @@ def test_bad_robot_model_and_realtime_are_located_errors(tmp_path):
     assert (lab.robot.backend, lab.robot.model, lab.robot.host, lab.robot.realtime) == \
         ("franky", "fr3", "127.0.0.1", "ignore")
     assert load_lab(ROOT / "devices" / "sim_lab.yaml").robot.model == "panda"
+
+
+def test_a_robot_model_in_capitals_is_refused_with_its_spelling(tmp_path):
+    text = (ROOT / "devices" / "franka_sim_lab.yaml").read_text()
+    bad = tmp_path / "lab.yaml"
+    bad.write_text(text.replace("  model: fr3", "  model: FR3").replace("  realtime: ignore", "  realtime: no"))
+    r = subprocess.run(CLI + ["plan", "trees/pick_pour_place.yaml", "--lab", str(bad)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{bad}:12:10: robot model must be one of: panda, fr3; got 'FR3' (did you mean 'fr3'?)" in r.stderr
+    assert f"{bad}:14:13: robot realtime must be one of: enforce, ignore; got 'no'" in r.stderr

@@ -41,8 +41,9 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+\-]*\Z")
 
 
 def suggest(word: str, choices: Iterable[str]) -> str:
-    """`` (did you mean 'x'?)`` for the closest choice, or ``''``."""
-    close = difflib.get_close_matches(word, sorted(set(choices)), n=1, cutoff=0.6)
+    """`` (did you mean 'x'?)`` for the closest choice (the same word in other letter case first), or ``''``."""
+    same = [c for c in sorted(set(choices)) if c.lower() == word.lower()]
+    close = same or difflib.get_close_matches(word, sorted(set(choices)), n=1, cutoff=0.6)
     return f" (did you mean '{close[0]}'?)" if close else ""
 
 
