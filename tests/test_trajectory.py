@@ -153,3 +153,37 @@ def test_checker_measures_finite_differences():
     assert check(np.arange(10) * 0.001, step, "panda").jerk[0] > 100
     with pytest.raises(ValueError, match="constant rate"):
         check(np.array([0, 0.001, 0.003]), np.zeros((3, 7)), "panda")
+
+
+def test_careless_input_is_refused_with_a_reason(panda):
+    path = np.linspace(READY_Q, READY_Q + [0.3, 0.2, -0.1, 0.3, 0.1, -0.2, 0.4], 20)
+    with pytest.raises(TrajectoryError, match=r"unknown gripper action 'wiggle' at row 3; expected 'close' or 'open'"):
+        trajectory(path, events=[(3, "wiggle")], robot=panda)
+    # a speed scale so small that a motion would last for days (the 1 kHz check alone would exhaust memory)
+    with pytest.raises(TrajectoryError, match=r"speed_scale must be in \[0.01, 1\], got 1e-06"):
+        trajectory(path, speed_scale=1e-6, robot=panda)
+    assert trajectory(path, speed_scale=0.01, robot=panda).duration > 10.0
+    bad = path.copy()
+    bad[5, 2] = np.nan
+    with pytest.raises(TrajectoryError, match="non-finite"):
+        trajectory(bad, robot=panda)
+
+
+def test_a_trajectory_that_cannot_be_brought_within_its_bounds_is_an_error_not_returned(panda):
+    path = np.linspace(READY_Q, READY_Q + [0.3, 0.2, -0.1, 0.3, 0.1, -0.2, 0.4], 20)
+    path[10] += [0.0, 0.05, 0.0, -0.05, 0.0, 0.05, 0.0]  # a bend the spline must round off
+    with pytest.raises(TrajectoryError, match=r"the tool leaves the planned path by .* mm \(allowed 1e-09 mm\)"):
+        trajectory(path, robot=panda, tool_tol_m=1e-12)
+
+
+def test_consecutive_gripper_events_stop_the_arm_for_each(panda):
+    path = np.linspace(READY_Q, READY_Q + [0.3, 0.2, -0.1, 0.3, 0.1, -0.2, 0.4], 20)
+    same = trajectory(path, events=[(10, "close"), (10, "open")], robot=panda)
+    assert same.stops[0] == same.stops[1] and len(same.pieces) == 2
+    adjacent = trajectory(path, events=[(10, "close"), (11, "open")], robot=panda)
+    assert len(adjacent.pieces) == 3 and adjacent.stops[0] < adjacent.stops[1]
+    for traj in (same, adjacent):
+        assert check(*traj.sample(1000), "panda", 0.3).worst <= 1.0
+        for stop, (row, _) in zip(traj.stops, traj.events):
+            np.testing.assert_allclose(traj.q_at(stop), path[row], atol=1e-12)
+            np.testing.assert_allclose(traj.velocity_at(stop), 0.0, atol=1e-9)

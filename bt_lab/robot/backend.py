@@ -29,7 +29,7 @@ import numpy as np
 from ..clock import Clock, WallClock
 from .panda import Panda
 from .limits import robot_model
-from .timelaw import Trajectory, TrajectoryError, trajectory
+from .timelaw import MIN_SPEED_SCALE, Trajectory, TrajectoryError, trajectory
 
 __all__ = [
     "GRIPPER_ACTIONS",
@@ -299,8 +299,8 @@ class SimulatedRobot(RobotBackend):
             raise RobotError(str(exc)) from None
         q0 = robot.q_ready if q0 is None else np.asarray(q0, dtype=float)
         self._q_hold = check_joint_path(robot, q0, model=self.model)[0].copy()
-        if not 0.0 < speed_scale <= 1.0:
-            raise RobotError(f"speed_scale must be in (0, 1], got {speed_scale}")
+        if not MIN_SPEED_SCALE <= speed_scale <= 1.0:
+            raise RobotError(f"speed_scale must be in [{MIN_SPEED_SCALE:g}, 1], got {speed_scale:g}")
         self.speed_scale = float(speed_scale)
         self.gripper_time_s = float(gripper_time_s)
         self.tool_speed = tool_speed
@@ -547,8 +547,8 @@ class _RealRobot(RobotBackend):
             raise RobotError("a real robot needs its FCI host name or IP address (lab file: robot.host)")
         self.host = host
         self.robot = robot if robot is not None else Panda()
-        if not 0.0 < speed_scale <= 1.0:
-            raise RobotError(f"speed_scale must be in (0, 1], got {speed_scale}")
+        if not MIN_SPEED_SCALE <= speed_scale <= 1.0:
+            raise RobotError(f"speed_scale must be in [{MIN_SPEED_SCALE:g}, 1], got {speed_scale:g}")
         try:
             self.model = robot_model(model)
         except ValueError as exc:

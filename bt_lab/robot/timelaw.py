@@ -45,6 +45,9 @@ __all__ = ["Trajectory", "TrajectoryError", "trajectory", "tool_deviation"]
 
 #: Design margins: the time law aims at this share of each limit, the checker then holds it to 1.0.
 MARGIN = 0.95
+#: The smallest speed scale: 1 % of the limits already makes a 1 s motion last about 30 s; far below it a
+#: motion would last for days, and its 1 kHz check alone would exhaust the memory.
+MIN_SPEED_SCALE = 0.01
 
 
 class TrajectoryError(ValueError):
@@ -497,6 +500,8 @@ def _parts(plan_or_joint_path, events):
             raise TrajectoryError(f"a gripper event is (row, action), got {event!r}") from None
         if not 0 <= row < len(path):
             raise TrajectoryError(f"gripper event {action!r} at row {row} is outside the path's {len(path)} rows")
+        if action not in ("close", "open"):
+            raise TrajectoryError(f"unknown gripper action {action!r} at row {row}; expected 'close' or 'open'")
         checked.append((row, str(action)))
     checked.sort(key=lambda e: e[0])
     return path, tuple(checked)
@@ -507,16 +512,17 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
                sub_segment_rad: float = 0.01, corner_rad: float = 1e-2, verify: bool = True) -> Trajectory:
     """Time a planned joint path (a ``Plan`` brings its own events) into a ``Trajectory`` (module docs).
 
-    ``model`` "panda" | "fr3" | a ``RobotModel``; ``speed_scale`` in (0, 1] scales its velocity,
+    ``model`` "panda" | "fr3" | a ``RobotModel``; ``speed_scale`` in [0.01, 1] scales its velocity,
     acceleration and jerk limits; ``events`` (row, "close" | "open") are where the arm stops for the
     gripper. ``robot`` (a ``Panda``, made when None) gives the kinematics for the tool speed cap
     ``tool_speed`` (m/s) and the tool deviation bound ``tool_tol_m`` (m); ``row_tol_rad`` is the
     row-dropping tolerance. With ``verify`` the 1 kHz samples are checked and the law tightened until
-    every fraction is at most 1.0 and the tool stays within ``tool_tol_m``.
+    every fraction is at most 1.0 and the tool stays within ``tool_tol_m``; a ``TrajectoryError`` when
+    six attempts cannot, and for bad input (shape, non-finite rows, events, speed scale).
     """
     started = _time.perf_counter()
-    if not 0.0 < speed_scale <= 1.0:
-        raise TrajectoryError(f"speed_scale must be in (0, 1], got {speed_scale}")
+    if not MIN_SPEED_SCALE <= speed_scale <= 1.0:
+        raise TrajectoryError(f"speed_scale must be in [{MIN_SPEED_SCALE:g}, 1], got {speed_scale:g}")
     base = robot_model(model)
     path, events = _parts(plan_or_joint_path, events)
     if robot is None:
@@ -524,6 +530,7 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
         robot = _default_robot()
     cut = sorted({0, len(path) - 1} | {r for r, _ in events})
     tol, factor, corner = row_tol_rad, MARGIN, corner_rad
+    over, deviation = 0.0, 0.0
     for _attempt in range(6):
         limits = base.scaled(speed_scale * factor)
         pieces, t = [], 0.0
@@ -549,6 +556,11 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
         if deviation > tool_tol_m:
             tol *= 0.5
             corner *= 0.5
+    else:  # never hand over a trajectory outside its bounds: the arm would refuse it (or worse)
+        if deviation > tool_tol_m:
+            raise TrajectoryError(f"the tool leaves the planned path by {deviation * 1e3:.3g} mm (allowed "
+                                  f"{tool_tol_m * 1e3:.3g} mm) however the path is timed")
+        raise TrajectoryError(f"the trajectory reaches {over:.3f} of the limits however it is timed")
     traj.compute_s = _time.perf_counter() - started
     return traj
 
