@@ -202,7 +202,8 @@ class _FaultSchedule:
 
 
 def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list[Problem]:
-    checks = preflight(protocol, lab, skills, panda, bench.robot.q())
+    q_start = panda.q_ready if lab.robot.backend != "sim" else bench.robot.q()  # a real arm goes there next
+    checks = preflight(protocol, lab, skills, panda, q_start)
     problems = []
     for c in checks:
         recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
@@ -276,19 +277,19 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                 _restore(replay, ctx, bench, recorder)
             root = build_tree(protocol.root, ctx)
             instrument(root, ctx)
-            if lab.robot.backend != "sim" and replay is None:  # a real arm stands wherever it was left
-                from .start_pose import bring_to_start
-
-                q_was = [round(float(x), 6) for x in bench.robot.q()]
-                if bring_to_start(bench.robot, panda.q_ready):
-                    recorder.event("moved_to_start", q_from=q_was,
-                                   q_to=[round(float(x), 6) for x in panda.q_ready])
             if options.preflight and replay is None:
                 refused = _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx)
                 if refused:
                     outcome = RunOutcome("failed", "pre-flight: " + "; ".join(p.message for p in refused), 0,
                                          clock.now(), clock.now())
                     raise PreflightFailed(refused, folder)
+            if lab.robot.backend != "sim" and replay is None:  # a real arm stands wherever it was left
+                from .start_pose import bring_to_start, start_move_guard  # after pre-flight: a refusal moves nothing
+
+                q_was = [round(float(x), 6) for x in bench.robot.q()]
+                if bring_to_start(bench.robot, panda.q_ready, guard=start_move_guard(lab, panda)):
+                    recorder.event("moved_to_start", q_from=q_was,
+                                   q_to=[round(float(x), 6) for x in panda.q_ready])
             if options.viz:
                 viz = _live_view(lab, err)
                 if viz is not None and hasattr(bench.robot, "on_gripper"):
