@@ -1,5 +1,5 @@
 """franky-sim with a command log and an injected reflex (``python -m bt_lab.sim.franky_sim``, started per
-test as a separate process on 127.0.0.1): the joints the arm was commanded at 1 kHz stay within the FR3's
+test as a separate process on a loopback address of its own, ``test_franky_sim.HOST``): the joints the arm was commanded at 1 kHz stay within the FR3's
 limits and 2 mm at the tool of the plan; a reflex mid-pour is recovered and retried, or ends the run safe.
 Skipped, saying why, without franky-control and franky-sim (``.ci/run`` installs them)."""
 
@@ -18,7 +18,7 @@ pytest.importorskip("franky", reason="franky-control is not installed (pip insta
 pytest.importorskip("franky_sim", reason="franky-sim is not installed (pip install 'bt-lab[franka-sim]')")
 pytest.importorskip("mujoco", reason="franky-sim's MuJoCo simulator is not installed")
 
-from test_franky_sim import LAB, LIBFRANKA_PORT, ROOT, _journal, _wait_for_port  # noqa: E402
+from test_franky_sim import HOST, LAB, LIBFRANKA_PORT, ROOT, _journal, _wait_for_port  # noqa: E402
 
 
 # -- what the arm was commanded, and a reflex mid-motion: bt_lab.sim.franky_sim (franky-sim + log + fault) --
@@ -30,7 +30,8 @@ class _Server:
         self.args = [str(a) for a in args]
 
     def __enter__(self):
-        self.proc = subprocess.Popen([sys.executable, "-m", "bt_lab.sim.franky_sim", *self.args], cwd=ROOT,
+        self.proc = subprocess.Popen([sys.executable, "-m", "bt_lab.sim.franky_sim", "--hostname", HOST, *self.args],
+                                     cwd=ROOT,
                                      stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         _wait_for_port(LIBFRANKA_PORT, 60.0, self.proc)
         return self
