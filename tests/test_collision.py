@@ -378,3 +378,15 @@ def test_the_checked_samples_follow_the_trajectory_in_space_and_time(panda):
             np.testing.assert_allclose(q, np.array([traj.q_at(x) for x in t]), atol=1e-6)
             dense = traj.sample(1000.0)[1][int(round(t0 * 1000)) + 1:int(t1 * 1000)]
             assert _polyline_distance(dense, q).max() < 5e-4  # rad: the checker's joint-linear path is the arm's
+
+
+def test_a_motion_that_cannot_be_timed_is_still_checked_along_its_rows(checker, panda):
+    """trajectory() refuses it (here an unknown gripper action; the arm's start() refuses it too): the
+    geometry walk checks its rows instead of failing the whole pre-flight with a traceback."""
+    from bt_lab.run.geometry import motion_geometry
+
+    lab = load_lab(SIM_LAB)
+    path = np.linspace(panda.q_ready, panda.q_ready + [0.2, 0.1, 0.0, 0.1, 0.0, 0.1, 0.0], 5)
+    plan = Plan(True, path, events=[(2, "wiggle")])
+    g, _ = motion_geometry(checker, Scene.of_lab(lab), panda, plan, lab, None)
+    assert g.ok and g.samples >= len(path)

@@ -169,11 +169,12 @@ def test_careless_input_is_refused_with_a_reason(panda):
         trajectory(bad, robot=panda)
 
 
-def test_a_trajectory_that_cannot_be_brought_within_its_bounds_is_an_error_not_returned(panda):
+def test_a_tool_tolerance_that_cannot_be_met_still_gives_a_trajectory_within_the_limits(panda):
     path = np.linspace(READY_Q, READY_Q + [0.3, 0.2, -0.1, 0.3, 0.1, -0.2, 0.4], 20)
     path[10] += [0.0, 0.05, 0.0, -0.05, 0.0, 0.05, 0.0]  # a bend the spline must round off
-    with pytest.raises(TrajectoryError, match=r"the tool leaves the planned path by .* mm \(allowed 1e-09 mm\)"):
-        trajectory(path, robot=panda, tool_tol_m=1e-12)
+    traj = trajectory(path, robot=panda, tool_tol_m=1e-12)
+    assert check(*traj.sample(1000), "panda", 0.3).worst <= 1.0
+    assert 0.0 < traj.tool_deviation_m(panda) < trajectory(path, robot=panda).tool_deviation_m(panda) + 1e-12
 
 
 def test_consecutive_gripper_events_stop_the_arm_for_each(panda):

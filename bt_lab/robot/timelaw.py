@@ -517,8 +517,9 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
     gripper. ``robot`` (a ``Panda``, made when None) gives the kinematics for the tool speed cap
     ``tool_speed`` (m/s) and the tool deviation bound ``tool_tol_m`` (m); ``row_tol_rad`` is the
     row-dropping tolerance. With ``verify`` the 1 kHz samples are checked and the law tightened until
-    every fraction is at most 1.0 and the tool stays within ``tool_tol_m``; a ``TrajectoryError`` when
-    six attempts cannot, and for bad input (shape, non-finite rows, events, speed scale).
+    every fraction is at most 1.0 and the tool stays within ``tool_tol_m`` (a ``TrajectoryError`` when six
+    attempts cannot bring the fractions to 1.0; the deviation is then as near as they got), and for bad
+    input (shape, non-finite rows, events, speed scale).
     """
     started = _time.perf_counter()
     if not MIN_SPEED_SCALE <= speed_scale <= 1.0:
@@ -556,11 +557,12 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
         if deviation > tool_tol_m:
             tol *= 0.5
             corner *= 0.5
-    else:  # never hand over a trajectory outside its bounds: the arm would refuse it (or worse)
-        if deviation > tool_tol_m:
-            raise TrajectoryError(f"the tool leaves the planned path by {deviation * 1e3:.3g} mm (allowed "
-                                  f"{tool_tol_m * 1e3:.3g} mm) however the path is timed")
-        raise TrajectoryError(f"the trajectory reaches {over:.3f} of the limits however it is timed")
+    else:
+        # Never hand over a trajectory outside the limits: a Franka's reflexes would stop it. The tool
+        # deviation is kept as close to ``tool_tol_m`` as six attempts get it (a folded path may end a little
+        # over): what the arm really sweeps is what the geometry pre-flight checks for collisions.
+        if over > 1.0:
+            raise TrajectoryError(f"the trajectory reaches {over:.3f} of the limits however it is timed")
     traj.compute_s = _time.perf_counter() - started
     return traj
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
-from bt_lab.robot.timelaw import trajectory
+from bt_lab.robot.timelaw import TrajectoryError, trajectory
 
 __all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "geometry_fields", "GRASP_REACH_M",
            "PLACE_SNAP_M", "motion_trajectory", "phase_samples"]
@@ -164,7 +164,10 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
     ``Trajectory`` (its samples and times, the arm standing still for each gripper action), not the rows."""
     path = np.atleast_2d(np.asarray(plan.joint_path, dtype=float))
     events = sorted((int(r), a) for r, a in getattr(plan, "events", []))
-    traj = motion_trajectory(panda, plan, getattr(getattr(lab, "robot", None), "model", "panda"))
+    try:
+        traj = motion_trajectory(panda, plan, getattr(getattr(lab, "robot", None), "model", "panda"))
+    except TrajectoryError:  # the arm refuses it at start() with the reason; check the rows meanwhile
+        traj = None
     scene = scene.copy()
     target = _target_item(lab, obj)
     place_pose = lab.objects[obj].pose if obj in lab.objects else None
@@ -192,8 +195,12 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
     total = MotionGeometry(None, [], 0, 0)
     start, done = 0, 0  # the phase's first row; the gripper actions done before it
     for row, action in events + [(len(path) - 1, None)]:
-        part, times = phase_samples(traj, start, row)
-        g = checker.check(part, scene, allowed=allowed, lip_pairs=lips, times=times + done * GRIPPER_TIME_S)
+        if traj is not None:
+            part, times = phase_samples(traj, start, row)
+            times = times + done * GRIPPER_TIME_S
+        else:
+            part, times = path[start:row + 1], None
+        g = checker.check(part, scene, allowed=allowed, lip_pairs=lips, times=times)
         offset = total.samples
         total = _merge(total, g, offset)
         if action is not None:
