@@ -31,8 +31,8 @@ from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
 from bt_lab.robot.timing import PANDA_A_MAX, path_timing
 
-__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "geometry_fields", "GRASP_REACH_M",
-           "PLACE_SNAP_M"]
+__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "resume_guard", "geometry_fields",
+           "GRASP_REACH_M", "PLACE_SNAP_M"]
 
 GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its grasp point this close
 PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
@@ -283,3 +283,14 @@ class GeometryGuard:
             self.checker = CollisionChecker(self.panda, camera=self.lab.camera is not None)
         g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj)
         return None if g.ok else g.first.describe()
+
+
+def resume_guard(protocol, lab, skills, panda, q_now) -> GeometryGuard:
+    """The run-time check for a resumed run. A resume skips pre-flight (what finished is not planned
+    again), so every leaf still to run re-plans from where the arm is; this walks the protocol's motions
+    forward once more (planned from ``q_now``: the scene before each leaf depends only on where the
+    gripper closes and opens, at the skills' guiding poses) so that each of those re-planned motions is
+    checked from the scene expected before its leaf, against the lab file as it is now."""
+    from .preflight import preflight
+
+    return GeometryGuard(lab, panda, preflight(protocol, lab, skills, panda, q_now))

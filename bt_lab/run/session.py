@@ -38,7 +38,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from .journal import JournalRecorder, read_journal, write_clean_journal
-from .geometry import GeometryGuard, geometry_fields
+from .geometry import GeometryGuard, geometry_fields, resume_guard
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
 
@@ -282,6 +282,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                     outcome = RunOutcome("failed", "pre-flight: " + "; ".join(p.message for p in refused), 0,
                                          clock.now(), clock.now())
                     raise PreflightFailed(refused, folder)
+            elif replay is not None:  # every leaf still to run re-plans: check each against today's bench
+                ctx.geometry_guard = resume_guard(protocol, lab, skills, panda, bench.robot.q())
             if options.viz:
                 viz = _live_view(lab, err)
                 if viz is not None and hasattr(bench.robot, "on_gripper"):
