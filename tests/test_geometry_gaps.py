@@ -69,3 +69,40 @@ def test_a_resumed_run_on_an_unchanged_bench_still_finishes(tmp_path, capsys):
     assert main(["resume", str(killed), "--quiet"]) == 0
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["status"] == "success" and summary["sessions"] == 2
+
+
+# -- a pick that closes on nothing ------------------------------------------------------------------------
+
+THIRD_VIAL_OBJECTS = ("  vial_c_pick:      {position: [0.38, -0.46, 0.04], yaw: 0 deg, note: vpick of vial C}\n"
+                      "  vial_c_stand:     {position: [0.62, -0.30, 0.04], yaw: 0 deg, note: vplace of vial C}\n")
+PICK_C = "protocol: c\ntree:\n  sequence:\n    - pick: {object: vial_c_pick}\n    - place: {object: vial_c_stand}\n"
+
+
+def third_vial_lab(declared: bool) -> str:
+    text = SIM_LAB.read_text().replace("\nobjects:\n", "\nobjects:\n" + THIRD_VIAL_OBJECTS, 1)
+    return text.replace("\nlabware:\n", "\nlabware:\n  vial_c: {kind: vial, at: vial_c_pick}\n", 1) if declared \
+        else text
+
+
+def test_a_pick_of_an_object_with_no_labware_item_is_refused(tmp_path, capsys):
+    """Vial C's poses were added but not the vial itself: what the hand would carry is unknown to the
+    check, so the pick is refused, located, instead of passing as a pick of air."""
+    tree = tmp_path / "c.yaml"
+    tree.write_text(PICK_C)
+    lab = lab_file(tmp_path, third_vial_lab(declared=False))
+    capsys.readouterr()
+    assert main(["plan", str(tree), "--lab", str(lab)]) == 1
+    out, err = capsys.readouterr()
+    fail = [line for line in out.splitlines() if line.startswith("FAIL")]
+    assert len(fail) == 1 and "pick vial_c_pick" in fail[0] and "closes on nothing" in fail[0]
+    assert f"{tree}:4:7: pick vial_c_pick: pick at vial_c_pick closes on nothing" in err, err
+    assert "labware" in err and "Traceback" not in err
+    # run refuses it before anything moves, exit 2
+    assert main(["run", str(tree), "--lab", str(lab), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "closes on nothing" in err
+    assert not any(e["event"] == "action_started" for e in read_journal(tmp_path / "run"))
+    # declared, the same pick carries vial C
+    lab.write_text(third_vial_lab(declared=True))
+    assert main(["plan", str(tree), "--lab", str(lab)]) == 0, capsys.readouterr()
+

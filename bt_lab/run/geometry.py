@@ -7,7 +7,8 @@ arm or what it holds moves more than 5 mm between two checks), phase by phase be
 
 - **close**: the item whose grasp point is nearest the tool point (within ``GRASP_REACH_M``) is grasped;
   a movable one is attached to the tool, with whatever stands on it (a lid goes with its vial); the
-  gripper's opening becomes the item's grasp width (0 when it closes on nothing).
+  gripper's opening becomes the item's grasp width. A close on nothing refuses the motion: what the hand
+  would carry there is not in the lab file's labware, so nothing it carries could be checked.
 - **open**: what the hand holds is let go; the grasped item stands at the leaf's object pose when it is
   within ``PLACE_SNAP_M`` of it (a place leaves it at the place pose), else where it was released.
 
@@ -49,10 +50,25 @@ class GeometryResult:
     geometry: MotionGeometry | None
     scene_before: Scene
     note: str = ""
+    #: a refusal that is not a collision: the gripper closes on nothing ("" when none)
+    grasp_problem: str = ""
 
     @property
     def ok(self) -> bool:
-        return self.geometry is None or self.geometry.ok
+        return (self.geometry is None or self.geometry.ok) and not self.grasp_problem
+
+    @property
+    def failure(self) -> str | None:
+        """``collision``, ``grasp`` (closes on nothing) or None."""
+        if self.geometry is not None and not self.geometry.ok:
+            return "collision"
+        return "grasp" if self.grasp_problem else None
+
+    def refusal(self) -> str:
+        """Why the motion is refused, after "<skill> at <object> " ("" when it is not)."""
+        if self.geometry is not None and not self.geometry.ok:
+            return "collides: " + self.geometry.first.describe()
+        return self.grasp_problem
 
     def clearance_text(self) -> str:
         g = self.geometry
@@ -60,6 +76,8 @@ class GeometryResult:
             return f"geometry not checked ({self.note})" if self.note else ""
         if g.collisions:
             return "COLLISION " + g.first.describe()
+        if self.grasp_problem:
+            return "NO GRASP: " + self.grasp_problem
         if g.clearance is None:
             return "clearance: nothing near"
         c = g.clearance
@@ -130,9 +148,10 @@ def motion_times(panda, joint_path, events) -> np.ndarray:
 
 
 def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, obj: str | None,
-                    ) -> tuple[MotionGeometry, Scene]:
+                    problems: list | None = None) -> tuple[MotionGeometry, Scene]:
     """Check one planned motion (``plan.joint_path`` with ``plan.events``) for the leaf's object ``obj``
-    from ``scene``; returns the check and the scene after the motion."""
+    from ``scene``; returns the check and the scene after the motion. A gripper close on nothing is
+    appended to ``problems`` (when given) as a sentence."""
     path = np.atleast_2d(np.asarray(plan.joint_path, dtype=float))
     events = sorted((int(r), a) for r, a in getattr(plan, "events", []))
     times = motion_times(panda, path, events)
@@ -144,7 +163,10 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
     involved: set[str] = set()
     preview = scene.copy()
     for row, action in events:
-        _event(preview, panda, path[row], action, place_pose, involved)
+        nothing = _event(preview, panda, path[row], action, place_pose, involved)
+        if nothing and problems is not None:
+            problems.append(f"closes on nothing at {times[row]:.2f} s into the motion: {nothing}; "
+                            "declare what it picks in the lab file's labware")
     allowed = set()
     for name in involved:
         for finger in FINGERS + (HAND,):  # the hand too: see bt_lab.robot.collision
@@ -185,19 +207,28 @@ def _merge(a: MotionGeometry, b: MotionGeometry, offset: int) -> MotionGeometry:
     return MotionGeometry(clearance, collisions, a.samples + b.samples, a.exact_pairs + b.exact_pairs)
 
 
-def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> None:
+def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> str:
+    """Run a gripper event on ``scene``; returns why a close grasps nothing ("" otherwise)."""
     tool = panda.fk(q)
     if action == "close":
         best, best_d = None, GRASP_REACH_M
+        nearest, nearest_d = None, math.inf
         for name, item in scene.labware.items():
             if item.grasp_width_m is None or name in scene.attached:
                 continue
             d = float(np.linalg.norm(_grasp_point(item, scene.poses[name]) - tool[:3, 3]))
             if d <= best_d:
                 best, best_d = name, d
+            if d < nearest_d:
+                nearest, nearest_d = name, d
         if best is None:
             scene.width_m = 0.0
-            return
+            why = f"no labware item's grasp point is within {GRASP_REACH_M * 1e3:.0f} mm of the tool point"
+            if scene.attached:
+                why += f" (the hand still holds {', '.join(scene.attached)})"
+            elif nearest is not None:
+                why += f" (the nearest is {nearest}'s, {nearest_d * 1e3:.0f} mm away)"
+            return why
         involved.add(best)
         item = scene.labware[best]
         scene.width_m = float(item.grasp_width_m)
@@ -209,7 +240,7 @@ def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> No
     elif action == "open":
         scene.width_m = OPEN_WIDTH_M
         if not scene.attached:
-            return
+            return ""
         held = list(scene.attached)
         main = held[0]
         involved.add(main)
@@ -224,6 +255,7 @@ def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> No
             if scene.labware[under].is_vessel or scene.labware[under].movable:
                 scene.on[main] = under
                 break
+    return ""
 
 
 def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) -> list[GeometryResult]:
@@ -238,8 +270,9 @@ def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) 
         if c.plan is None or not c.plan.success:
             result = GeometryResult(None, before, "the motion was not planned")
         else:
-            g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object)
-            result = GeometryResult(g, before)
+            problems: list[str] = []
+            g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object, problems)
+            result = GeometryResult(g, before, grasp_problem="; ".join(problems))
         c.geometry = result
         out.append(result)
     return out
@@ -259,13 +292,15 @@ def geometry_fields(check) -> dict:
         c = g.first
         out.update(collision={"bodies": [c.body_a, c.body_b], "time_s": round(c.time_s, 3),
                               "depth_m": round(c.depth_m, 6)})
+    if result.grasp_problem:
+        out.update(grasp_problem=result.grasp_problem)
     return out
 
 
 class GeometryGuard:
     """The run-time check of a motion a leaf re-plans from where the arm is: the same check, from the scene
     pre-flight expected before that leaf. ``guard(path, plan, obj)`` is None when the motion is clear, else
-    the reason."""
+    the reason ("collides: ...", "closes on nothing ...")."""
 
     def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None):
         self.lab, self.panda = lab, panda
@@ -281,8 +316,11 @@ class GeometryGuard:
             return None
         if self.checker is None:
             self.checker = CollisionChecker(self.panda, camera=self.lab.camera is not None)
-        g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj)
-        return None if g.ok else g.first.describe()
+        problems: list[str] = []
+        g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj, problems)
+        if not g.ok:
+            return "collides: " + g.first.describe()
+        return problems[0] if problems else None
 
 
 def resume_guard(protocol, lab, skills, panda, q_now) -> GeometryGuard:

@@ -43,8 +43,15 @@ class MotionCheck:
             return f"cannot plan {self.skill} at {self.object}: " + (f"{p.failure}: {p.message}" if p is not None
                                                                       else "no plan")
         if not self.ok:
-            return f"{self.skill} at {self.object} collides: {self.geometry.geometry.first.describe()}"
+            return f"{self.skill} at {self.object} {self.geometry.refusal()}"
         return ""
+
+    @property
+    def failure(self) -> str | None:
+        """The planner's failure, else the geometry's (``collision``, ``grasp``), else None."""
+        if not self.planned:
+            return self.plan.failure if self.plan is not None else "no plan"
+        return self.geometry.failure if self.geometry is not None else None
 
     def line(self) -> str:
         p = self.plan

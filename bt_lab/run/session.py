@@ -207,7 +207,7 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     for c in checks:
         recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
                        rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
-                       failure=c.plan.failure if not c.planned else ("collision" if not c.ok else None),
+                       failure=c.failure,
                        message="" if c.ok else (c.plan.message if not c.planned else c.problem),
                        **geometry_fields(c))
         if c.ok:

@@ -61,7 +61,7 @@ class RunContext:
     last_change: float = float("-inf")  # clock time of the last action that changed the world
     replay: Any = None  # a tree.replay.Replay when the run is resumed
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
-    #: checks a motion a leaf re-plans at run time: ``guard(path, plan, object)`` -> None or the collision
+    #: checks a motion a leaf re-plans at run time: ``guard(path, plan, object)`` -> None or the refusal
     geometry_guard: Any = None
 
     @property

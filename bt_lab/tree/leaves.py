@@ -200,10 +200,10 @@ class SkillLeaf(BenchLeaf):
         if not plan.success:
             raise RuntimeError(f"cannot plan {self.skill_name} at {self.object}: {plan.failure}: {plan.message}")
         if replanned and self.ctx.geometry_guard is not None:  # the pre-flight's check, from where the arm is
-            collision = self.ctx.geometry_guard(self.spec.path, plan, self.object)
-            if collision:
+            refusal = self.ctx.geometry_guard(self.spec.path, plan, self.object)
+            if refusal:
                 raise RuntimeError(f"{self.skill_name} at {self.object} re-planned from where the arm is "
-                                   f"collides: {collision}")
+                                   f"{refusal}")
         self.start_action(skill=self.skill_name, object=self.object, rows=len(plan.joint_path),
                           rmrc_steps=plan.iterations, deviation_m=plan.max_deviation_m,
                           deviation_chord=plan.max_deviation_chord)
