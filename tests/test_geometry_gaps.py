@@ -106,3 +106,42 @@ def test_a_pick_of_an_object_with_no_labware_item_is_refused(tmp_path, capsys):
     lab.write_text(third_vial_lab(declared=True))
     assert main(["plan", str(tree), "--lab", str(lab)]) == 0, capsys.readouterr()
 
+
+# -- vials and probe vessels the labware does not hold ------------------------------------------------------
+
+
+def test_a_watched_vial_that_is_not_labware_is_refused_located(tmp_path, capsys):
+    """The third vial added to ``vials:`` (and its poses) but not to ``labware:``: the simulated world
+    would have no vial C to fill or photograph. validate says so, located, exit 2."""
+    text = third_vial_lab(declared=False).replace("\nvials:\n", "\nvials:\n  vial_c: {click: [320, 300]}\n", 1)
+    lab = lab_file(tmp_path, text)
+    line = next(i for i, ln in enumerate(text.splitlines(), 1) if ln.startswith("  vial_c: {click"))
+    capsys.readouterr()
+    assert main(["validate", str(lab)]) == 2
+    err = capsys.readouterr().err
+    assert f"{lab}:{line}:3: vial 'vial_c' is not in the lab's labware" in err, err
+    assert "kind: vial" in err and "Traceback" not in err
+    # declared, it is fine
+    lab.write_text(third_vial_lab(declared=True).replace("\nvials:\n", "\nvials:\n  vial_c: {click: [320, 300]}\n", 1))
+    assert main(["validate", str(lab)]) == 0, capsys.readouterr().err
+
+
+def test_a_probe_in_a_vessel_that_is_not_labware_is_refused_located(tmp_path, capsys):
+    text = SIM_LAB.read_text()
+    assert "  flask:            {kind: flask, at: flask}\n" in text
+    text = text.replace("  flask:            {kind: flask, at: flask}\n", "")
+    lab = lab_file(tmp_path, text)
+    lines = text.splitlines()
+    ph = next(i for i, ln in enumerate(lines, 1) if ln.startswith("  ph: {kind: ph"))
+    capsys.readouterr()
+    assert main(["validate", str(lab)]) == 2
+    err = capsys.readouterr().err
+    assert f"{lab}:{ph}:" in err and "probe 'ph' vessel: no vessel in the lab's labware is 'flask'" in err, err
+    assert "probe 'thermometer'" in err  # every problem at once
+    # a vessel standing at the object the probe names is fine (the item named otherwise)
+    lab.write_text(text.replace("\nlabware:\n", "\nlabware:\n  rbf: {kind: flask, at: flask}\n", 1))
+    assert main(["validate", str(lab)]) == 0, capsys.readouterr().err
+    # a lid is not a vessel
+    lab.write_text(text.replace("vessel: flask", "vessel: lid_a_pick"))
+    assert main(["validate", str(lab)]) == 2
+    assert "probe 'ph' vessel: 'lid_a_pick' is a lid (lid_a), not a vessel" in capsys.readouterr().err

@@ -26,8 +26,8 @@ from typing import Mapping
 import numpy as np
 
 from bt_lab.config.fields import INVALID, Reader, suggest
-from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, implied_labware,
-                                   read_labware, moved_labware)
+from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, check_vessel_names,
+                                   implied_labware, read_labware, moved_labware)
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
 
 BACKENDS = ("sim", "real")
@@ -367,6 +367,8 @@ class _LabReader:
         if len(self.problems) > self.before:
             return None
         check_labware(labware, bench, self.problems, implied="labware" not in top)
+        if "labware" in top:
+            check_vessel_names(labware, vials, probes, self.problems)
         if len(self.problems) > self.before:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,

@@ -40,7 +40,8 @@ from bt_lab.config.located import Mark, Problems, YMap, YScalar
 
 __all__ = ["Labware", "Part", "Shape", "Kind", "KINDS", "Vessel", "VESSELS", "LID_BELOW_M",
            "OVERLAP_TOLERANCE_M", "ARM_SHOULDER", "ARM_REACH_M", "DEFAULT_BENCH_HEIGHT_M",
-           "read_labware", "implied_labware", "moved_labware", "check_labware", "make_labware", "lowest_z"]
+           "read_labware", "implied_labware", "moved_labware", "check_labware", "check_vessel_names", "make_labware",
+           "lowest_z"]
 
 #: The bench top's height when the lab file does not say (m): the Panda's base stands on the bench.
 DEFAULT_BENCH_HEIGHT_M = 0.0
@@ -535,3 +536,30 @@ def check_labware(labware: Mapping, bench_height_m: float, problems: Problems, i
                 first, second = sorted((a, b), key=lambda w: (w.mark.line, w.mark.col))
                 problems.add(second.mark, f"labware '{second.name}' ({second.kind}) overlaps '{first.name}' "
                                           f"({first.kind}, {first.mark}) by {depth * 1e3:.1f} mm")
+
+
+def check_vessel_names(labware: Mapping, vials: Mapping, probes: Mapping, problems: Problems) -> None:
+    """Refuse a watched vial (``vials:``) that is not a vessel of the labware, and a probe whose ``vessel``
+    is not one (by its name, or the object it stands at). The simulated world's containers are the
+    labware's vessels: without this, a vial added only to ``vials:`` would silently not exist."""
+    vessels = {n: w for n, w in labware.items() if w.is_vessel}
+    for name, vial in vials.items():
+        item = labware.get(name)
+        if item is None:
+            problems.add(vial.mark, f"vial '{name}' is not in the lab's labware: add it there too, e.g. "
+                                    f"'{name}: {{kind: vial, at: {name}_pick}}'{suggest(name, vessels)}")
+        elif not item.is_vessel:
+            problems.add(vial.mark, f"vial '{name}' is a {item.kind} in the labware ({item.mark}), not a vessel")
+    for name, probe in probes.items():
+        vessel = probe.vessel
+        item = labware.get(vessel)
+        if item is None:
+            item = next((w for w in labware.values() if w.at == vessel), None)
+        what = f"probe '{name}' vessel"
+        if item is None:
+            at = sorted(vessels) + sorted(w.at for w in vessels.values() if w.at)
+            problems.add(probe.mark, f"{what}: no vessel in the lab's labware is '{vessel}' or stands there; "
+                                     f"add it to the labware (e.g. '{vessel}: {{kind: flask, at: {vessel}}}')"
+                                     f"{suggest(vessel, at)}")
+        elif not item.is_vessel:
+            problems.add(probe.mark, f"{what}: '{vessel}' is a {item.kind} ({item.name}), not a vessel")
