@@ -145,3 +145,52 @@ def test_a_probe_in_a_vessel_that_is_not_labware_is_refused_located(tmp_path, ca
     lab.write_text(text.replace("vessel: flask", "vessel: lid_a_pick"))
     assert main(["validate", str(lab)]) == 2
     assert "probe 'ph' vessel: 'lid_a_pick' is a lid (lid_a), not a vessel" in capsys.readouterr().err
+
+
+# -- motions pre-flight did not walk (a selector's later children) -----------------------------------------
+
+FALLBACK = """protocol: fallbacks
+tree:
+  sequence:
+    - pick: {object: beaker_pick}
+    - selector:
+        - elapsed: {at_least: 1 h}
+        - pour: {object: flask}
+    - place: {object: beaker_pick}
+    - selector:
+        - pick: {object: vial_a_pick}
+        - pick: {object: vial_b_pick}
+"""
+
+
+def test_a_motion_in_a_selectors_fallback_is_checked_at_run_time(tmp_path):
+    """Pre-flight walks a selector's first child only; a later child's motion re-plans at run time and
+    must still be checked, from the scene expected when that child starts."""
+    import numpy as np
+
+    from bt_lab.robot import Panda, Plan
+    from bt_lab.run.geometry import protocol_guard
+    from bt_lab.run.preflight import preflight
+    from bt_lab.run.session import RunOptions, prepare
+
+    tree = tmp_path / "fallbacks.yaml"
+    tree.write_text(FALLBACK)
+    lab, skills, protocol = prepare(RunOptions(protocol=str(tree), lab=str(SIM_LAB), skills=None))
+    panda = Panda()
+    checks = preflight(protocol, lab, skills, panda, panda.q_ready)
+    assert [c.path for c in checks] == ["root/0", "root/2", "root/3/0"]
+    assert all(c.ok for c in checks)
+    guard = protocol_guard(protocol, lab, panda, checks)
+    # the fallback pour starts with the beaker in the hand (after the pick, the selector's first child
+    # moved nothing); the fallback pick of vial B starts as the selector did, vial A not picked
+    assert guard.scene_for("root/1/1").held == ["beaker"]
+    assert guard.scene_for("root/3/1").held == []
+    # a fallback motion that folds the arm onto itself is refused
+    folding = np.array([0.88, 0.22, 1.54, -3.04, -1.71, 2.24, 0.44])
+    plan = Plan(True, np.linspace(panda.q_ready, folding, 20))
+    refusal = guard("root/3/1", plan, "vial_b_pick")
+    assert refusal and "collides" in refusal and "panda_link5" in refusal
+    # and on the simulated lab the fallbacks run (the pour re-plans and is checked clear)
+    assert main(["run", str(tree), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    events = read_journal(tmp_path / "run")
+    assert any(e["event"] == "action_started" and e.get("skill") == "pour" for e in events)

@@ -32,8 +32,8 @@ from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
 from bt_lab.robot.timing import PANDA_A_MAX, path_timing
 
-__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "resume_guard", "geometry_fields",
-           "GRASP_REACH_M", "PLACE_SNAP_M"]
+__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "protocol_guard", "resume_guard",
+           "geometry_fields", "GRASP_REACH_M", "PLACE_SNAP_M"]
 
 GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its grasp point this close
 PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
@@ -52,6 +52,8 @@ class GeometryResult:
     note: str = ""
     #: a refusal that is not a collision: the gripper closes on nothing ("" when none)
     grasp_problem: str = ""
+    #: the scene after the motion (None: as before it)
+    scene_after: Scene | None = None
 
     @property
     def ok(self) -> bool:
@@ -272,7 +274,7 @@ def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) 
         else:
             problems: list[str] = []
             g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object, problems)
-            result = GeometryResult(g, before, grasp_problem="; ".join(problems))
+            result = GeometryResult(g, before, grasp_problem="; ".join(problems), scene_after=scene.copy())
         c.geometry = result
         out.append(result)
     return out
@@ -297,23 +299,51 @@ def geometry_fields(check) -> dict:
     return out
 
 
+def _path_key(path: str) -> tuple:
+    return tuple(int(p) if p.isdigit() else p for p in path.split("/")[1:])
+
+
 class GeometryGuard:
     """The run-time check of a motion a leaf re-plans from where the arm is: the same check, from the scene
     pre-flight expected before that leaf. ``guard(path, plan, obj)`` is None when the motion is clear, else
-    the reason ("collides: ...", "closes on nothing ...")."""
+    the reason ("collides: ...", "closes on nothing ...").
 
-    def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None):
+    A leaf pre-flight did not walk (a later child of a selector: pre-flight walks the first) is checked from
+    the scene expected when its branch starts: after the last walked leaf before it in the tree, leaving
+    out the leaves of the selector's earlier children (they failed). ``selectors``: the selectors' paths."""
+
+    def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None,
+                 selectors=()):
         self.lab, self.panda = lab, panda
         self.checker = checker
         #: the scene pre-flight expects before each leaf, by leaf path
         self.scenes = dict(scenes or {})
         self.scenes.update({c.path: c.geometry.scene_before for c in checks
                             if getattr(c, "geometry", None) is not None})
+        #: (path key, scene after) of each walked leaf, in the walk's order
+        self.walked = [(_path_key(c.path), c.geometry.scene_after or c.geometry.scene_before) for c in checks
+                       if getattr(c, "geometry", None) is not None]
+        self.selectors = {_path_key(p) for p in selectors}
+
+    def scene_for(self, path: str) -> Scene:
+        """The scene the check of leaf ``path``'s motion starts from."""
+        scene = self.scenes.get(path)
+        if scene is not None:
+            return scene
+        key = _path_key(path)
+        for walked, after in reversed(self.walked):
+            if walked >= key:
+                continue
+            common = 0
+            while common < min(len(walked), len(key)) and walked[common] == key[common]:
+                common += 1
+            if key[:common] in self.selectors:
+                continue  # in an earlier child of a selector that leaf's branch follows
+            return after
+        return Scene.of_lab(self.lab, OPEN_WIDTH_M)
 
     def __call__(self, path: str, plan, obj: str | None) -> str | None:
-        scene = self.scenes.get(path)
-        if scene is None:
-            return None
+        scene = self.scene_for(path)
         if self.checker is None:
             self.checker = CollisionChecker(self.panda, camera=self.lab.camera is not None)
         problems: list[str] = []
@@ -331,4 +361,18 @@ def resume_guard(protocol, lab, skills, panda, q_now) -> GeometryGuard:
     checked from the scene expected before its leaf, against the lab file as it is now."""
     from .preflight import preflight
 
-    return GeometryGuard(lab, panda, preflight(protocol, lab, skills, panda, q_now))
+    return protocol_guard(protocol, lab, panda, preflight(protocol, lab, skills, panda, q_now))
+
+
+def protocol_guard(protocol, lab, panda, checks) -> GeometryGuard:
+    """The ``GeometryGuard`` of a run of ``protocol`` from pre-flight's ``checks``."""
+    selectors = []
+
+    def walk(spec):
+        if spec.kind != "skill" and spec.type == "selector":
+            selectors.append(spec.path)
+        for child in spec.children or ():
+            walk(child)
+
+    walk(protocol.root)
+    return GeometryGuard(lab, panda, checks, selectors=selectors)

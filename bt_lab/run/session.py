@@ -38,7 +38,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from .journal import JournalRecorder, read_journal, write_clean_journal
-from .geometry import GeometryGuard, geometry_fields, resume_guard
+from .geometry import geometry_fields, protocol_guard, resume_guard
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
 
@@ -215,7 +215,7 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
         else:
             path, line, col = c.where.rsplit(":", 2)
             problems.append(Problem(path, int(line), int(col), f"{c.name}: {c.problem}"))
-    ctx.geometry_guard = GeometryGuard(lab, panda, checks)
+    ctx.geometry_guard = protocol_guard(protocol, lab, panda, checks)
     return problems
 
 
