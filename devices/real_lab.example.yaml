@@ -41,7 +41,7 @@ labware:
   lid_b:            {kind: lid, at: lid_b_pick}
   beaker:           {kind: beaker, at: beaker_pick}
   flask:            {kind: flask, at: flask}
-  stir_plate:       {kind: stir_plate, at: stir_plate, size: [0.04, 0.04, 0.03]}
+  stir_plate:       {kind: stir_plate, at: stir_plate, size: [0.04, 0.04, 0.025]}
   kaucl4_dispenser: {kind: dispenser, position: [0.45, 0.30, 0.33], yaw: 60 deg}
   t80_dispenser:    {kind: dispenser, position: [0.55, 0.30, 0.33], yaw: 60 deg}
   feso4_dispenser:  {kind: dispenser, position: [0.35, 0.38, 0.28], yaw: 90 deg}

@@ -194,3 +194,46 @@ def test_a_motion_in_a_selectors_fallback_is_checked_at_run_time(tmp_path):
     assert main(["run", str(tree), "--out", str(tmp_path / "run"), "--quiet"]) == 0
     events = read_journal(tmp_path / "run")
     assert any(e["event"] == "action_started" and e.get("skill") == "pour" for e in events)
+
+
+# -- a knob is grasped, the stir plate's housing is not ------------------------------------------------------
+
+
+def test_turning_the_knob_allows_the_fingers_on_the_knob_only_not_on_the_housing():
+    """The stirrer closes on the stir plate's knob: the fingers may touch the knob, not the housing under
+    it. Raised 5 mm, the housing meets the fingertips; that is a collision. As shipped, the fingertips
+    clear the housing."""
+    import dataclasses
+
+    import numpy as np
+
+    from bt_lab.config.labware import Shape
+    from bt_lab.robot import Panda
+    from bt_lab.run.preflight import preflight
+    from bt_lab.run.session import RunOptions, prepare
+
+    lab, skills, protocol = prepare(RunOptions(protocol=str(ROOT / "trees" / "magnetite.yaml"), lab=str(SIM_LAB),
+                                               skills=None))
+    panda = Panda()
+    checks = preflight(protocol, lab, skills, panda, panda.q_ready)
+    stir = next(c for c in checks if c.name.startswith("stirrer"))
+    assert stir.ok
+    c = stir.geometry.geometry.clearance
+    assert c.distance_m > 0.001 and {c.body_a, c.body_b} != {"panda_leftfinger", "stir_plate"}
+    # the same plate with its housing 5 mm higher
+    plate = lab.labware["stir_plate"]
+    raised = []
+    for part in plate.shape.parts:
+        if part.role == "body":
+            pose = np.array(part.pose)
+            pose[2, 3] += 0.005
+            pose.setflags(write=False)
+            part = dataclasses.replace(part, pose=pose)
+        raised.append(part)
+    labware = dict(lab.labware, stir_plate=dataclasses.replace(plate, shape=Shape(tuple(raised))))
+    lab = dataclasses.replace(lab, labware=labware)
+    checks = preflight(protocol, lab, skills, panda, panda.q_ready)
+    stir = next(c for c in checks if c.name.startswith("stirrer"))
+    assert stir.planned and not stir.ok
+    pairs = {frozenset((x.body_a, x.body_b)) for x in stir.geometry.geometry.collisions}
+    assert frozenset(("panda_leftfinger", "stir_plate")) in pairs or frozenset(("panda_rightfinger", "stir_plate")) in pairs

@@ -151,7 +151,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          f"{LID_BELOW_M * 1e3:g} mm below the lid's base", ("diameter", "height"), (0.030, 0.015), None,
          True, True),
     Kind("stir_plate", "a magnetic stir plate's control housing with its speed knob; frame at the top of "
-         "the knob, z along its axis", ("x", "y", "z"), (0.06, 0.06, 0.03), None, False, True),
+         "the knob, z along its axis", ("x", "y", "z"), (0.06, 0.06, 0.025), None, False, True),
     Kind("dispenser", "a dispenser's valve block, set back from its outlet; frame at the outlet, x away from "
          "the robot", ("x", "y", "z"), (0.04, 0.04, 0.06), None, False, False),
     Kind("box", "a box; frame at the centre of its bottom face", ("x", "y", "z"), None, None, False, False),
@@ -159,7 +159,9 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          False),
 )}
 
-KNOB_RADIUS_M, KNOB_HEIGHT_M, KNOB_GRASP_DEPTH_M = 0.015, 0.020, 0.012
+#: The knob stands taller than the fingers reach down it (the grasp depth plus the fingertips' 9.5 mm past the
+#: tool point, 21.5 mm), so the fingers close on the knob clear of the housing under it.
+KNOB_RADIUS_M, KNOB_HEIGHT_M, KNOB_GRASP_DEPTH_M = 0.015, 0.025, 0.012
 #: A dispenser's valve block stands this far along its x (away from the robot) from the outlet, its bottom
 #: this far above it; the flexible feed tube down to the outlet is not modelled (docs/geometry.md).
 VALVE_SET_BACK_M, VALVE_ABOVE_M = 0.16, 0.03

@@ -434,7 +434,7 @@ class CollisionChecker:
         """Check ``joint_path`` (N, 7) with the world and the held items of ``scene``.
 
         ``widths`` (N,) the gripper opening at each row (default ``scene.width_m``); ``allowed``: owner pairs
-        that may touch; ``lip_pairs``: owner pairs that may touch by ``LIP_ALLOWANCE_M`` at a mouth / spout;
+        that may touch (``"item#role"`` for only the parts of that role of an item that stands still); ``lip_pairs``: owner pairs that may touch by ``LIP_ALLOWANCE_M`` at a mouth / spout;
         ``times`` (N,) s of each row (for the reports)."""
         Q = np.atleast_2d(np.asarray(joint_path, dtype=float))
         N = len(Q)
@@ -478,7 +478,8 @@ class CollisionChecker:
             for j, b in enumerate(statics):
                 if b.owner == BENCH and a.owner in ("panda_link0",):
                     continue
-                if frozenset((a.owner, b.owner)) in allowed_set:
+                if frozenset((a.owner, b.owner)) in allowed_set or \
+                        frozenset((a.owner, f"{b.owner}#{b.role}")) in allowed_set:
                     continue
                 ms_pairs.append((i, j))
         mm_pairs = list(self.arm.self_pairs)

@@ -171,8 +171,11 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
                             "declare what it picks in the lab file's labware")
     allowed = set()
     for name in involved:
-        for finger in FINGERS + (HAND,):  # the hand too: see bt_lab.robot.collision
-            allowed.add((finger, name))
+        # a carried item: all of it (the hand too: see bt_lab.robot.collision); an item grasped and not
+        # carried (a stir plate): only its knob, not the housing under it
+        touched = name if scene.labware[name].movable else f"{name}#knob"
+        for finger in FINGERS + (HAND,):
+            allowed.add((finger, touched))
         for s in (scene, preview):
             if name in s.poses and name not in s.attached:
                 allowed |= {(name, sup) for sup in _supports(s, name)}
