@@ -237,3 +237,22 @@ def test_turning_the_knob_allows_the_fingers_on_the_knob_only_not_on_the_housing
     assert stir.planned and not stir.ok
     pairs = {frozenset((x.body_a, x.body_b)) for x in stir.geometry.geometry.collisions}
     assert frozenset(("panda_leftfinger", "stir_plate")) in pairs or frozenset(("panda_rightfinger", "stir_plate")) in pairs
+
+
+def test_a_dispenser_that_is_not_labware_is_refused_located(tmp_path, capsys):
+    """A dispenser in ``dispensers:`` with no labware item: the motions under its spout would not be checked
+    against it."""
+    text = SIM_LAB.read_text()
+    assert "  naoh_dispenser:   {kind: dispenser, at: naoh_dispenser}\n" in text
+    text = text.replace("  naoh_dispenser:   {kind: dispenser, at: naoh_dispenser}\n", "")
+    lab = lab_file(tmp_path, text)
+    naoh = next(i for i, ln in enumerate(text.splitlines(), 1) if ln.startswith("  NaOH:"))
+    capsys.readouterr()
+    assert main(["validate", str(lab)]) == 2
+    err = capsys.readouterr().err
+    assert f"{lab}:{naoh}:3: dispenser 'NaOH': nothing in the lab's labware is 'naoh_dispenser' or stands there" in err, err
+    assert "kind: dispenser, at: naoh_dispenser" in err
+    # modelled as a box of the user's own, named so, it is fine
+    lab.write_text(text.replace("\nlabware:\n", "\nlabware:\n  naoh_dispenser: {kind: box, position: [0.70, 0.15, 0.33], "
+                                                 "size: [0.04, 0.04, 0.06]}\n", 1))
+    assert main(["validate", str(lab)]) == 0, capsys.readouterr().err

@@ -368,7 +368,7 @@ class _LabReader:
             return None
         check_labware(labware, bench, self.problems, implied="labware" not in top)
         if "labware" in top:
-            check_vessel_names(labware, vials, probes, self.problems)
+            check_vessel_names(labware, vials, probes, self.problems, dispensers)
         if len(self.problems) > self.before:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,

@@ -540,10 +540,19 @@ def check_labware(labware: Mapping, bench_height_m: float, problems: Problems, i
                                           f"({first.kind}, {first.mark}) by {depth * 1e3:.1f} mm")
 
 
-def check_vessel_names(labware: Mapping, vials: Mapping, probes: Mapping, problems: Problems) -> None:
-    """Refuse a watched vial (``vials:``) that is not a vessel of the labware, and a probe whose ``vessel``
-    is not one (by its name, or the object it stands at). The simulated world's containers are the
-    labware's vessels: without this, a vial added only to ``vials:`` would silently not exist."""
+def check_vessel_names(labware: Mapping, vials: Mapping, probes: Mapping, problems: Problems,
+                       dispensers: Mapping | None = None) -> None:
+    """Refuse a watched vial (``vials:``) that is not a vessel of the labware, a probe whose ``vessel``
+    is not one (by its name, or the object it stands at), and a dispenser with no labware item named as
+    its ``at`` object or standing there. The simulated world's containers are the labware's vessels and
+    the collision check sees only the labware: without this, a vial added only to ``vials:`` would
+    silently not exist, and the motions under an undeclared dispenser would not be checked against it."""
+    for reagent, d in (dispensers or {}).items():
+        if d.at in labware or any(w.at == d.at for w in labware.values()):
+            continue
+        problems.add(d.mark, f"dispenser '{reagent}': nothing in the lab's labware is '{d.at}' or stands there; "
+                             f"add it (e.g. '{d.at}: {{kind: dispenser, at: {d.at}}}') so that the motions "
+                             "under it are checked against it")
     vessels = {n: w for n, w in labware.items() if w.is_vessel}
     for name, vial in vials.items():
         item = labware.get(name)
