@@ -40,7 +40,8 @@ from bt_lab.config.located import Mark, Problems, YMap, YScalar
 
 __all__ = ["Labware", "Part", "Shape", "Kind", "KINDS", "Vessel", "VESSELS", "LID_BELOW_M",
            "OVERLAP_TOLERANCE_M", "ARM_SHOULDER", "ARM_REACH_M", "DEFAULT_BENCH_HEIGHT_M",
-           "read_labware", "implied_labware", "moved_labware", "check_labware", "make_labware", "lowest_z"]
+           "read_labware", "implied_labware", "moved_labware", "check_labware", "check_vessel_names", "make_labware",
+           "lowest_z"]
 
 #: The bench top's height when the lab file does not say (m): the Panda's base stands on the bench.
 DEFAULT_BENCH_HEIGHT_M = 0.0
@@ -150,7 +151,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          f"{LID_BELOW_M * 1e3:g} mm below the lid's base", ("diameter", "height"), (0.030, 0.015), None,
          True, True),
     Kind("stir_plate", "a magnetic stir plate's control housing with its speed knob; frame at the top of "
-         "the knob, z along its axis", ("x", "y", "z"), (0.06, 0.06, 0.03), None, False, True),
+         "the knob, z along its axis", ("x", "y", "z"), (0.06, 0.06, 0.025), None, False, True),
     Kind("dispenser", "a dispenser's valve block, set back from its outlet; frame at the outlet, x away from "
          "the robot", ("x", "y", "z"), (0.04, 0.04, 0.06), None, False, False),
     Kind("box", "a box; frame at the centre of its bottom face", ("x", "y", "z"), None, None, False, False),
@@ -158,7 +159,9 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
          False),
 )}
 
-KNOB_RADIUS_M, KNOB_HEIGHT_M, KNOB_GRASP_DEPTH_M = 0.015, 0.020, 0.012
+#: The knob stands taller than the fingers reach down it (the grasp depth plus the fingertips' 9.5 mm past the
+#: tool point, 21.5 mm), so the fingers close on the knob clear of the housing under it.
+KNOB_RADIUS_M, KNOB_HEIGHT_M, KNOB_GRASP_DEPTH_M = 0.015, 0.025, 0.012
 #: A dispenser's valve block stands this far along its x (away from the robot) from the outlet, its bottom
 #: this far above it; the flexible feed tube down to the outlet is not modelled (docs/geometry.md).
 VALVE_SET_BACK_M, VALVE_ABOVE_M = 0.16, 0.03
@@ -535,3 +538,39 @@ def check_labware(labware: Mapping, bench_height_m: float, problems: Problems, i
                 first, second = sorted((a, b), key=lambda w: (w.mark.line, w.mark.col))
                 problems.add(second.mark, f"labware '{second.name}' ({second.kind}) overlaps '{first.name}' "
                                           f"({first.kind}, {first.mark}) by {depth * 1e3:.1f} mm")
+
+
+def check_vessel_names(labware: Mapping, vials: Mapping, probes: Mapping, problems: Problems,
+                       dispensers: Mapping | None = None) -> None:
+    """Refuse a watched vial (``vials:``) that is not a vessel of the labware, a probe whose ``vessel``
+    is not one (by its name, or the object it stands at), and a dispenser with no labware item named as
+    its ``at`` object or standing there. The simulated world's containers are the labware's vessels and
+    the collision check sees only the labware: without this, a vial added only to ``vials:`` would
+    silently not exist, and the motions under an undeclared dispenser would not be checked against it."""
+    for reagent, d in (dispensers or {}).items():
+        if d.at in labware or any(w.at == d.at for w in labware.values()):
+            continue
+        problems.add(d.mark, f"dispenser '{reagent}': nothing in the lab's labware is '{d.at}' or stands there; "
+                             f"add it (e.g. '{d.at}: {{kind: dispenser, at: {d.at}}}') so that the motions "
+                             "under it are checked against it")
+    vessels = {n: w for n, w in labware.items() if w.is_vessel}
+    for name, vial in vials.items():
+        item = labware.get(name)
+        if item is None:
+            problems.add(vial.mark, f"vial '{name}' is not in the lab's labware: add it there too, e.g. "
+                                    f"'{name}: {{kind: vial, at: {name}_pick}}'{suggest(name, vessels)}")
+        elif not item.is_vessel:
+            problems.add(vial.mark, f"vial '{name}' is a {item.kind} in the labware ({item.mark}), not a vessel")
+    for name, probe in probes.items():
+        vessel = probe.vessel
+        item = labware.get(vessel)
+        if item is None:
+            item = next((w for w in labware.values() if w.at == vessel), None)
+        what = f"probe '{name}' vessel"
+        if item is None:
+            at = sorted(vessels) + sorted(w.at for w in vessels.values() if w.at)
+            problems.add(probe.mark, f"{what}: no vessel in the lab's labware is '{vessel}' or stands there; "
+                                     f"add it to the labware (e.g. '{vessel}: {{kind: flask, at: {vessel}}}')"
+                                     f"{suggest(vessel, at)}")
+        elif not item.is_vessel:
+            problems.add(probe.mark, f"{what}: '{vessel}' is a {item.kind} ({item.name}), not a vessel")

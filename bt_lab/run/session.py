@@ -38,7 +38,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from .journal import JournalRecorder, read_journal, write_clean_journal
-from .geometry import GeometryGuard, geometry_fields
+from .geometry import geometry_fields, protocol_guard, resume_guard
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
 
@@ -207,7 +207,7 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     for c in checks:
         recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
                        rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
-                       failure=c.plan.failure if not c.planned else ("collision" if not c.ok else None),
+                       failure=c.failure,
                        message="" if c.ok else (c.plan.message if not c.planned else c.problem),
                        **geometry_fields(c))
         if c.ok:
@@ -215,7 +215,7 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
         else:
             path, line, col = c.where.rsplit(":", 2)
             problems.append(Problem(path, int(line), int(col), f"{c.name}: {c.problem}"))
-    ctx.geometry_guard = GeometryGuard(lab, panda, checks)
+    ctx.geometry_guard = protocol_guard(protocol, lab, panda, checks)
     return problems
 
 
@@ -289,6 +289,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                     outcome = RunOutcome("failed", "pre-flight: " + "; ".join(p.message for p in refused), 0,
                                          clock.now(), clock.now())
                     raise PreflightFailed(refused, folder)
+            elif replay is not None:  # every leaf still to run re-plans: check each against today's bench
+                ctx.geometry_guard = resume_guard(protocol, lab, skills, panda, bench.robot.q())
             if options.viz:
                 viz = _live_view(lab, err)
                 if viz is not None and hasattr(bench.robot, "on_gripper"):
