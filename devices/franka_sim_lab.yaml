@@ -22,22 +22,23 @@ objects:
   vial_a_pick:      {position: [0.38, -0.30, 0.04], yaw: 0 deg, note: vpick of vial A (rack)}
   vial_b_pick:      {position: [0.38, -0.38, 0.04], yaw: 0 deg, note: vpick of vial B (rack)}
   vial_a_stand:     {position: [0.55, -0.22, 0.04], yaw: 0 deg, note: vplace of vial A}
-  vial_b_stand:     {position: [0.60, -0.05, 0.10], yaw: 0 deg, note: "vplace of vial B, on the stir plate"}
+  vial_b_stand:     {position: [0.64, -0.15, 0.10], yaw: 0 deg, note: "vplace of vial B, on the stir plate"}
   lid_a_pick:       {position: [0.36, -0.18, -0.012], yaw: 0 deg, note: cpick of lid A}
   lid_b_pick:       {position: [0.36, -0.08, -0.012], yaw: 0 deg, note: cpick of lid B}
   lid_a_regrasp:    {position: [0.44, -0.14, -0.012], yaw: 45 deg, note: cplacei of lid A}
   lid_b_regrasp:    {position: [0.44, -0.04, -0.012], yaw: 45 deg, note: cplacei of lid B}
   lid_a_on_vial:    {position: [0.55, -0.22, 0.069], yaw: 0 deg, note: cplace of lid A}
-  lid_b_on_vial:    {position: [0.60, -0.05, 0.129], yaw: 0 deg, note: cplace of lid B}
+  lid_b_on_vial:    {position: [0.64, -0.15, 0.129], yaw: 0 deg, note: cplace of lid B}
   stir_plate:       {position: [0.50, -0.05, 0.05], yaw: 45 deg, note: the stir plate's knob}
+  stir_plate_top:   {position: [0.64, -0.17, 0.10], yaw: 0 deg, note: "the middle of the stir plate's top (vial B stands on it)"}
   camera_view:      {position: [0.45, -0.12, 0.30], rpy: [180 deg, 0 deg, 0 deg], note: a neutral pose looking down at the stands}
   # dispenser spouts (the predispense skill goes under them)
-  kaucl4_dispenser: {position: [0.45, 0.30, 0.28], yaw: 0 deg}
-  t80_dispenser:    {position: [0.55, 0.30, 0.28], yaw: 0 deg}
+  kaucl4_dispenser: {position: [0.45, 0.30, 0.33], yaw: 0 deg}
+  t80_dispenser:    {position: [0.55, 0.30, 0.33], yaw: 0 deg}
   feso4_dispenser:  {position: [0.35, 0.38, 0.28], yaw: 0 deg}
   naoh_dispenser:   {position: [0.55, 0.15, 0.30], yaw: 0 deg, note: drips straight into the flask}
   # magnetite: the 250 mL beaker and the 500 mL round-bottom flask in its heating mantle
-  beaker_pick:      {position: [0.40, 0.15, 0.05], yaw: 0 deg, note: "bpick; the beaker goes back here"}
+  beaker_pick:      {position: [0.40, 0.18, 0.05], yaw: 0 deg, note: "bpick; the beaker goes back here"}
   flask:            {position: [0.55, 0.15, 0.14], yaw: 20 deg, note: "500 mL round-bottom flask, the pour target"}
 # ---------------------------------------------------------------------------------------------
 
@@ -53,10 +54,10 @@ labware:
   lid_b:            {kind: lid, at: lid_b_pick}
   beaker:           {kind: beaker, at: beaker_pick}
   flask:            {kind: flask, at: flask}
-  stir_plate:       {kind: stir_plate, at: stir_plate}
-  kaucl4_dispenser: {kind: dispenser, at: kaucl4_dispenser}
-  t80_dispenser:    {kind: dispenser, at: t80_dispenser}
-  feso4_dispenser:  {kind: dispenser, at: feso4_dispenser}
+  stir_plate:       {kind: stir_plate, at: stir_plate, size: [0.04, 0.04, 0.025]}
+  kaucl4_dispenser: {kind: dispenser, position: [0.45, 0.30, 0.33], yaw: 60 deg}
+  t80_dispenser:    {kind: dispenser, position: [0.55, 0.30, 0.33], yaw: 60 deg}
+  feso4_dispenser:  {kind: dispenser, position: [0.35, 0.38, 0.28], yaw: 90 deg}
   naoh_dispenser:   {kind: dispenser, at: naoh_dispenser}
 
 arduino:
