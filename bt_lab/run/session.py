@@ -37,6 +37,7 @@ from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
+from .lock import RunFolderLock
 from .journal import JournalRecorder, read_journal, write_clean_journal
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
@@ -218,24 +219,35 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
 
 
 def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None = None,
-                 folder: Path | None = None) -> tuple[RunOutcome, Path]:
-    """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input and
-    PreflightFailed when a motion cannot be planned (the folder then holds the journal of it)."""
+                 folder: Path | None = None, lock: RunFolderLock | None = None) -> tuple[RunOutcome, Path]:
+    """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input (and for
+    a run folder another process holds: ``run.lock``) and PreflightFailed when a motion cannot be planned
+    (the folder then holds the journal of it). ``lock``: the folder's lock, already held (a resume)."""
     out = out or sys.stdout
     err = err or sys.stderr
     lab, skills, protocol = prepare(options)
     start = replay.last_time if replay is not None else 0.0
     clock = make_clock(options.speed, options.realtime, start=start)
+    fresh = folder is None
     if folder is None:
         folder = _run_folder(options, protocol.name)
-        if (folder / "journal.jsonl").exists():
-            raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
-                                       "this folder already holds a run: continue it with 'bt-lab resume "
-                                       f"{folder}', or give --out another folder")])
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError([Problem(str(folder), 1, 1, f"cannot make the run folder: {exc.strerror or exc}")]) from None
+    if lock is None:
+        lock = RunFolderLock(folder).acquire()  # before anything is written into the folder
+    try:
+        if fresh and (folder / "journal.jsonl").exists():
+            raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
+                                       "this folder already holds a run: continue it with 'bt-lab resume "
+                                       f"{folder}', or give --out another folder")])
+        return _run_in(folder, options, lab, skills, protocol, clock, out, err, replay)
+    finally:
+        lock.release()
+
+
+def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay):
     recorder = JournalRecorder(folder, clock, resume=replay is not None)
     if replay is None:
         recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
@@ -464,6 +476,16 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
     finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again. A run that
     ended (success or failure) is not resumed; an aborted one is."""
     folder = Path(folder)
+    if not (folder / "journal.jsonl").is_file():
+        raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
+    lock = RunFolderLock(folder).acquire()  # before the journal is read: one process per run folder
+    try:
+        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults)
+    finally:
+        lock.release()
+
+
+def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults):
     events = read_journal(folder)
     if not events:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
@@ -500,7 +522,7 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
                                   "action_id": a["action_id"], "kind": a.get("kind")})
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, events + decisions)
-    return run_protocol(options, out=out, err=err, replay=replay, folder=folder)
+    return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)
 
 
 def _step(runner: Runner, root, out) -> RunOutcome:

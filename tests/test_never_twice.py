@@ -1,0 +1,111 @@
+"""Issue 9, "never twice, never lost": one process per run folder, the tree's fingerprint on resume,
+every millilitre accounted for, and the chemistry checked before the first drop."""
+
+import fcntl
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bt_lab.cli import main
+from bt_lab.run.journal import read_journal
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
+
+
+def start(*args):
+    return subprocess.Popen(CLI + list(args), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(folder: Path, predicate, timeout_s=60.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        events = read_journal(folder)
+        if predicate(events):
+            return events
+        time.sleep(0.01)
+    raise AssertionError("the journal never showed what was awaited")
+
+
+def finished_once(events):
+    done = [e["action_id"] for e in events if e["event"] == "action_finished" and e.get("ok", True)]
+    return len(done) == len(set(done))
+
+
+# -- 1. one process per run folder ------------------------------------------------------------------------
+
+def test_a_resume_while_the_run_goes_on_is_refused_and_writes_nothing(tmp_path):
+    folder = tmp_path / "D"
+    first = start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "600", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "action_started" for e in ev))
+        second = subprocess.run(CLI + ["resume", str(folder), "--quiet"], cwd=ROOT, capture_output=True,
+                                text=True, timeout=60)
+        assert second.returncode == 2, second.stderr
+        assert f"process {first.pid}" in second.stderr and "Traceback" not in second.stderr
+        again = subprocess.run(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--quiet"], cwd=ROOT,
+                               capture_output=True, text=True, timeout=60)
+        assert again.returncode == 2 and f"process {first.pid}" in again.stderr
+        assert first.wait(timeout=120) == 0
+    finally:
+        if first.poll() is None:
+            first.kill()
+    events = read_journal(folder)
+    names = [e["event"] for e in events]
+    assert names.count("run_started") == 1 and "run_resumed" not in names and "error" not in names
+    assert names[-1] == "safe_state" and finished_once(events)
+    assert json.loads((folder / "summary.json").read_text())["status"] == "success"
+    rows = (folder / "data" / "titration.csv").read_text().splitlines()
+    assert rows[0].startswith("total_dispensed_ml") and sum(r.startswith("total") for r in rows) == 1
+    assert len(rows) - 1 == sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH" for e in events)
+
+
+def test_two_runs_started_together_into_one_folder_one_of_them_runs(tmp_path):
+    folder = tmp_path / "D"
+    procs = [start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "600", "--quiet")
+             for _ in range(2)]
+    codes = sorted(p.wait(timeout=120) for p in procs)
+    assert codes == [0, 2]
+    events = read_journal(folder)
+    assert [e["event"] for e in events].count("run_started") == 1 and finished_once(events)
+    header = (folder / "data" / "titration.csv").read_text().count("total_dispensed_ml")
+    assert header == 1
+
+
+def test_two_resumes_of_a_killed_run_at_once_one_of_them_runs(tmp_path):
+    folder = tmp_path / "D"
+    run = start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "600", "--quiet")
+    wait_for(folder, lambda ev: sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH"
+                                    for e in ev) >= 3)
+    run.send_signal(signal.SIGKILL)
+    run.wait(timeout=30)
+    procs = [start("resume", str(folder), "--quiet", "--interrupted", "done", "--speed", "600") for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], outs
+    events = read_journal(folder)
+    assert finished_once(events) and events[-1]["event"] == "safe_state"
+    assert [e["event"] for e in events].count("run_resumed") == 1
+
+
+def test_a_lock_held_by_another_process_names_it_and_a_dead_holders_lock_is_taken_over(tmp_path, capsys):
+    folder = tmp_path / "D"
+    folder.mkdir()
+    fd = os.open(folder / "run.lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    os.write(fd, b"4242\n")
+    try:
+        assert main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--quiet"]) == 2
+        assert "process 4242" in capsys.readouterr().err
+        assert sorted(p.name for p in folder.iterdir()) == ["run.lock"]  # nothing written
+    finally:
+        os.close(fd)  # the holder "dies": its lock goes with it; its pid stays in the file
+    assert (folder / "run.lock").read_text() == "4242\n"
+    assert main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--quiet"]) == 0
+    assert read_journal(folder)[-1]["event"] == "safe_state"
