@@ -52,9 +52,10 @@ def _parser() -> argparse.ArgumentParser:
 
     resume = sub.add_parser("resume", help="continue a run that was killed, without repeating what finished")
     resume.add_argument("dir", metavar="DIR", help="the run folder")
-    resume.add_argument("--interrupted", choices=("done", "redo"),
+    resume.add_argument("--interrupted", choices=("done", "redo", "rest"),
                         help="how to treat an action that started and did not finish (a dispense killed "
-                             "halfway): count it as done, or do it again")
+                             "halfway): count it as done (a dose: what it delivered), do it again, or "
+                             "(a dose) deliver only the rest")
     resume.add_argument("--speed", metavar="FACTOR", type=_positive, help="as for run")
     resume.add_argument("--quiet", action="store_true")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
@@ -164,7 +165,10 @@ def _dispatch(args, ap, out, err) -> int:
             return 2
         except Interrupted as exc:
             print(str(exc), file=err)
-            print("check the bench, then: bt-lab resume DIR --interrupted done   (it happened)\n"
+            print("check the bench, then: bt-lab resume DIR --interrupted done   (it happened; a dose counts "
+                  "what it delivered)\n"
+                  "                   or: bt-lab resume DIR --interrupted rest   (a dose: deliver what is "
+                  "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
         print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "

@@ -16,6 +16,7 @@ from bt_lab.cli import main
 from bt_lab.run.journal import read_journal
 
 ROOT = Path(__file__).resolve().parents[1]
+FAST = "100000"  # a resume at this speed takes a second or two of wall time
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
 
 
@@ -109,3 +110,108 @@ def test_a_lock_held_by_another_process_names_it_and_a_dead_holders_lock_is_take
     assert (folder / "run.lock").read_text() == "4242\n"
     assert main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--quiet"]) == 0
     assert read_journal(folder)[-1]["event"] == "safe_state"
+
+
+# -- 4, 5. every millilitre accounted for ------------------------------------------------------------------
+
+def summary_of(folder):
+    return json.loads((folder / "summary.json").read_text())["results"]
+
+
+def csv_total(folder):
+    rows = (folder / "data" / "titration.csv").read_text().splitlines()[1:]
+    return float(rows[-1].split(",")[0]) if rows else 0.0, len(rows)
+
+
+def world(folder):
+    return json.loads((folder / "sim_state.json").read_text())["things"]
+
+
+def sigterm_during_feso4(folder):
+    proc = start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "100", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "valve_open" and e.get("reagent") == "FeSO4" for e in ev))
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 1
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    cut = [e for e in read_journal(folder) if e["event"] == "dispense_cancelled"]
+    assert len(cut) == 1 and 0 < cut[0]["volume_ml"] < 100 and cut[0]["estimated"] is False
+    return cut[0]
+
+
+def test_a_dose_cut_by_sigterm_says_what_it_delivered_and_done_counts_that_once(tmp_path, capsys):
+    folder = tmp_path / "run"
+    cut = sigterm_during_feso4(folder)
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert f"{cut['volume_ml']:.1f} of 100 mL delivered" in err and "--interrupted rest" in err
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--speed", FAST]) == 0
+    results = summary_of(folder)
+    assert results["dispensed_ml"]["FeSO4"] == pytest.approx(cut["volume_ml"], abs=0.001)
+    total, rows = csv_total(folder)
+    assert results["dispensed_ml"]["NaOH"] == pytest.approx(total, abs=0.01)
+    assert results["doses"]["NaOH"] == rows and results["doses"]["FeSO4"] == 1
+    poured = world(folder)["flask"]["contents"]["FeSO4"]
+    assert poured == pytest.approx(cut["volume_ml"], rel=0.025)  # the true flow is within 2 % of the model
+
+
+def test_rest_delivers_only_what_is_missing(tmp_path, capsys):
+    folder = tmp_path / "run"
+    cut = sigterm_during_feso4(folder)
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest", "--speed", FAST]) == 0
+    events = read_journal(folder)
+    rest = [e for e in events if e["event"] == "action_finished" and e.get("reagent") == "FeSO4" and e["ok"]]
+    assert len(rest) == 1
+    again = [e for e in events if e["event"] == "action_started" and e.get("reagent") == "FeSO4"][1:]
+    assert len(again) == 1 and again[0]["rest_of_cut_dose"] and again[0]["requested_ml"] == 100
+    assert rest[0]["volume_ml"] == pytest.approx(100 - cut["volume_ml"], abs=0.05)
+    assert summary_of(folder)["dispensed_ml"]["FeSO4"] == pytest.approx(100.0, abs=0.05)
+    assert world(folder)["flask"]["contents"]["FeSO4"] == pytest.approx(100.0, rel=0.025)
+    assert finished_once(events)
+
+
+def test_a_kill_during_a_dose_is_rebuilt_from_its_valve_events(tmp_path, capsys):
+    folder = tmp_path / "run"
+    proc = start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "100", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "valve_open" and e.get("reagent") == "FeSO4" for e in ev))
+        time.sleep(0.15)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    events = read_journal(folder)
+    opened = [e for e in events if e["event"] == "valve_open" and e.get("reagent") == "FeSO4"]
+    assert opened and all("up_to_ml" in e and "time" in e and "ms" in e for e in opened)
+    if any(e["event"] == "action_finished" and e.get("reagent") == "FeSO4" for e in events):
+        pytest.skip("the dose finished before the kill")
+    sent = opened[-1]["up_to_ml"]  # the board ends an opening it was sent by itself
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet"]) == 3
+    assert f"about {sent:.1f} of 100 mL delivered" in capsys.readouterr().err
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--speed", FAST]) == 0
+    assert summary_of(folder)["dispensed_ml"]["FeSO4"] == pytest.approx(sent, abs=0.001)
+    assert world(folder)["flask"]["contents"]["FeSO4"] == pytest.approx(sent, rel=0.025)
+
+
+def test_a_serial_disconnect_during_a_dose_still_journals_its_estimated_volume(tmp_path):
+    folder = tmp_path / "run"
+    r = subprocess.run(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--quiet",
+                              "--fault", "serial-disconnect@40s"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    events = read_journal(folder)
+    cut = [e for e in events if e["event"] == "dispense_cancelled"]
+    assert len(cut) == 1 and cut[0]["estimated"] is True and cut[0]["reagent"] == "FeSO4"
+    failed = next(e for e in events if e["event"] == "action_finished" and e.get("reagent") == "FeSO4")
+    assert failed["ok"] is False and failed["volume_ml"] == cut[0]["volume_ml"] and failed["estimated"]
+    results = summary_of(folder)
+    assert results["dispensed_ml"] == {"FeSO4": pytest.approx(cut[0]["volume_ml"], abs=0.001)}
+    in_beaker = world(folder)["beaker"]["contents"]["FeSO4"]
+    assert 0 < in_beaker <= cut[0]["volume_ml"] * 1.025  # an upper bound: the flow stopped with the board
+    assert events[-1]["event"] == "safe_state"

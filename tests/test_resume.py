@@ -44,7 +44,8 @@ def resume(folder: Path, capsys) -> tuple[int, str]:
         finished = {e["action_id"] for e in events if e["event"] == "action_finished"}
         cut = [e for e in events if e["event"] == "action_started" and e["action_id"] not in finished]
         assert cut and all(e["action_id"] in err for e in cut), err
-        choice = "redo" if all(e["kind"] in ("motion", "relay", "image") for e in cut) else "done"
+        # (a dose cut by the kill: deliver the rest; 'done' records only what it delivered since issue 9)
+        choice = "redo" if all(e["kind"] in ("motion", "relay", "image") for e in cut) else "rest"
         code = main(["resume", str(folder), "--quiet", "--interrupted", choice])
         capsys.readouterr()
     return code, err
@@ -75,8 +76,10 @@ def test_killed_at_a_random_point_then_resumed(tmp_path, capsys, seed):
     state = json.loads((folder / "sim_state.json").read_text())
     naoh_journal = sum(e["volume_ml"] for e in events if e["event"] == "action_finished"
                        and e.get("kind") == "dispense" and e.get("reagent") == "NaOH" and e.get("ok", True))
+    naoh_journal += sum(e["volume_ml"] for e in events if e["event"] == "dispense_cancelled"
+                        and e.get("reagent") == "NaOH")  # what a cut dose delivered before its rest
     flask = next(v for k, v in state["things"].items() if k == "flask")
-    assert flask["contents"]["NaOH"] == pytest.approx(naoh_journal, abs=4.5)  # a dose marked done is a guess
+    assert flask["contents"]["NaOH"] == pytest.approx(naoh_journal, rel=0.025)  # the true flow is within 2 %
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "success" and summary["sessions"] == 2
 

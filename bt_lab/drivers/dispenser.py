@@ -182,6 +182,10 @@ class Dispenser:
         self._deadline: float | None = None
         self._trips_at_start = 0
         self._busy = False
+        #: called as ``on_valve(event, **fields)`` just before an opening is sent (``valve_open``: ``ms``,
+        #: ``up_to_ml``, the dose's volume if this opening runs to its end) and once a closing is known
+        #: (``valve_closed``: ``by`` host|board, ``delivered_ml``), so that a journal can rebuild a dose
+        self.on_valve = None
 
     @property
     def busy(self) -> bool:
@@ -239,8 +243,10 @@ class Dispenser:
                 return False
             self.valves.close_valve(self.channel)
             self._finish(self._dose_ms)
+            self._tell("valve_closed", by="host", delivered_ml=self.last_volume_ml)
             raise DispenseError(f"{self.name}: the valve was still open {now - end:.2f} s after its end; closed it")
         self._finish(self._dose_ms)
+        self._tell("valve_closed", by="board", delivered_ml=self.last_volume_ml)
         if int(status.get("watchdog_trips", 0)) != self._trips_at_start:
             raise DispenseError(
                 f"{self.name}: the firmware watchdog fired during the dose; up to {self.last_volume_ml:.2f} mL "
@@ -257,6 +263,7 @@ class Dispenser:
         finally:
             elapsed_ms = int(round((self.clock.now() - self._current_start) * 1000.0))
             self._finish(self._done_ms + min(max(elapsed_ms, 0), self._current_ms))
+        self._tell("valve_closed", by="host", delivered_ml=self.last_volume_ml)
         return self.last_volume_ml
 
     def refill(self, fill_ml: float) -> None:
@@ -267,7 +274,14 @@ class Dispenser:
             raise ValueError(f"fill must not be negative, got {fill_ml} mL")
         self.fill_ml = float(fill_ml)
 
+    def _tell(self, event: str, **fields) -> None:
+        if self.on_valve is not None:
+            self.on_valve(event, channel=self.channel, **fields)
+
     def _open(self, ms: int) -> None:
+        up_to = self.model.delivered_ml(self._dose_fill, (self._done_ms + ms) / 1000.0)
+        self._tell("valve_open", ms=int(ms), dose_fill_ml=self._dose_fill, open_before_ms=self._done_ms,
+                   up_to_ml=up_to)
         self.valves.open_valve(self.channel, ms)
         self._current_start = self.clock.now()
         self._current_ms = ms

@@ -22,7 +22,7 @@ import numpy as np
 
 from bt_lab.tree.context import Recorder
 
-__all__ = ["JournalRecorder", "read_journal"]
+__all__ = ["JournalRecorder", "read_journal", "well_formed"]
 
 TITRATION_COLUMNS = ["total_dispensed_ml", "measured_pH", "pH_first_derivative", "time_s", "temperature_C"]
 COLOUR_COLUMNS = ["time_s", "vial", "L", "a", "b", "delta_e"]
@@ -102,7 +102,7 @@ class JournalRecorder(Recorder):
         self.events.append(line)
         self._journal.write(json.dumps(line, default=str) + "\n")
         self._journal.flush()
-        if event.startswith("action_") or event == "safe_state":
+        if event.startswith(("action_", "valve_")) or event in ("safe_state", "dispense_cancelled"):
             os.fsync(self._journal.fileno())
 
     def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
@@ -189,9 +189,19 @@ def read_journal(folder) -> list[dict]:
     path = Path(folder) / "journal.jsonl"
     if not path.exists():
         return out
-    for line in path.read_text(encoding="utf-8").splitlines():
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
         try:
-            out.append(json.loads(line))
+            event = json.loads(line)
         except json.JSONDecodeError:
             continue
+        if well_formed(event):  # a line of the wrong shape is skipped like a torn one
+            out.append(event)
     return out
+
+
+def well_formed(event) -> bool:
+    """A journal line as the run writes it: an object with a string ``event`` and a finite ``time``."""
+    if not isinstance(event, dict) or not isinstance(event.get("event"), str):
+        return False
+    t = event.get("time", 0.0)
+    return isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)

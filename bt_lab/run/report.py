@@ -40,6 +40,9 @@ from typing import Any, Iterable
 import numpy as np
 
 from bt_lab.drivers.titration import find_inflections, ph_first_derivative
+from bt_lab.tree.ledger import dispensed as ledger_dispensed
+
+from .journal import well_formed
 
 __all__ = ["RunFolder", "NotARunFolder", "read_run", "summarise_results", "write_report", "main_report",
            "tree_snapshot", "node_outcomes"]
@@ -151,7 +154,7 @@ def read_run(folder) -> RunFolder:
             except json.JSONDecodeError:
                 torn += 1
                 continue
-            if isinstance(event, dict) and "event" in event:
+            if well_formed(event):
                 events.append(event)
             else:
                 torn += 1
@@ -226,21 +229,8 @@ def _r(x, digits=3):
 
 
 def _dispensed(run: RunFolder) -> tuple[dict[str, float], dict[str, int]]:
-    """mL per reagent: delivered volumes of the finished dispenses, plus what cancelled doses delivered,
-    plus the requested volume of a dose killed mid-way that the operator marked done on resuming."""
-    totals: dict[str, float] = {}
-    doses: dict[str, int] = {}
-    marked = [a["finished"] for a in _actions(run) if a.get("marked_done") and a["kind"] == "dispense"]
-    for e in list(run.events) + marked:
-        reagent = e.get("reagent")
-        volume = _float(e.get("volume_ml"))
-        if reagent is None or volume is None:
-            continue
-        if (e.get("event") in ("action_finished", "interrupted_marked_done") and e.get("kind") == "dispense"
-                and e.get("ok")) or e.get("event") == "dispense_cancelled":
-            totals[reagent] = totals.get(reagent, 0.0) + volume
-            doses[reagent] = doses.get(reagent, 0) + 1
-    return totals, doses
+    """mL and doses per reagent: ``tree.ledger.dispensed``, the one function every total comes from."""
+    return ledger_dispensed(run.events)
 
 
 def _images(run: RunFolder) -> list[dict]:

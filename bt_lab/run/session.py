@@ -35,12 +35,16 @@ from bt_lab.robot import Panda
 from bt_lab.tree.builder import build_tree
 from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
+from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
 from .lock import RunFolderLock
 from .journal import JournalRecorder, read_journal, write_clean_journal
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
+
+#: a dose missing less than this (mL) is complete: ``--interrupted rest`` then records it as done
+REST_MIN_ML = 0.01
 
 __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
            "Interrupted", "PreflightFailed"]
@@ -76,11 +80,35 @@ class PreflightFailed(Exception):
 class Interrupted(Exception):
     """A resumed run found actions that started and never finished (exit status 3)."""
 
-    def __init__(self, actions: list[dict]):
+    def __init__(self, actions: list[dict], events: list[dict] | None = None):
         self.actions = actions
-        lines = [f"{a.get('kind')} {a['action_id']} ({_what(a)}) started at t={a.get('time', 0):.1f} s "
-                 "and did not finish" for a in actions]
+        lines = []
+        for a in actions:
+            line = (f"{a.get('kind')} {a['action_id']} ({_what(a)}) started at t={a.get('time', 0):.1f} s "
+                    "and did not finish")
+            if a.get("kind") == "dispense" and events is not None:
+                delivered, estimated = _cut_volume(events, a)
+                asked = ledger.requested_for(events, a["action_id"]) or float(a.get("volume_ml") or 0.0)
+                line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered"
+                         f"{' (estimated: the valve was not confirmed closed)' if estimated else ''}; "
+                         f"'done' records {delivered:.1f} mL, 'rest' delivers the missing "
+                         f"{max(asked - delivered, 0.0):.1f} mL, 'redo' delivers {asked:g} mL again "
+                         f"({delivered + asked:.1f} mL in all)")
+            lines.append(line)
         super().__init__("\n".join(lines))
+
+
+def _cut_volume(events: list[dict], started: dict) -> tuple[float, bool]:
+    """What an interrupted dose delivered so far (all its attempts), and whether that is an estimate."""
+    aid = started["action_id"]
+    delivered = ledger.delivered_for(events, aid)
+    estimated = any(e.get("event") == "dispense_cancelled" and e.get("action_id") == aid and e.get("estimated")
+                    for e in events)
+    rebuilt = ledger.cut_estimate(events, aid)
+    if rebuilt is not None:  # killed with an opening sent: rebuilt from the journaled valve events
+        delivered += rebuilt
+        estimated = True
+    return delivered, estimated
 
 
 def _what(event: dict) -> str:
@@ -429,29 +457,35 @@ class _PauseControl:
 
 def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) -> None:
     """Put the context and the devices back as the journal left them."""
-    marked_done = {e["action_id"] for e in replay.events
-                   if e.get("event") == "interrupted_marked_done" or e.get("marked_done")}
-    for e in replay.events:
+    journal = [e for e in replay.events if not e.get("marked_done")]  # not the in-memory stand-ins
+    totals, _ = ledger.dispensed(journal)
+    ctx.dispensed_ml.update(totals)  # the one function every total comes from (tree.ledger)
+    for e in journal:
         kind = e.get("event")
-        if kind in ("action_finished", "interrupted_marked_done") and e.get("ok", True):
+        if kind == "action_finished" and e.get("ok", True):
             if e.get("kind") == "dispense":
-                reagent = e.get("reagent")
-                ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
-                dispenser = bench.dispensers.get(reagent)
+                dispenser = bench.dispensers.get(e.get("reagent"))
                 if dispenser is not None and e.get("fill_left_ml") is not None:
                     dispenser.fill_ml = float(e["fill_left_ml"])
-                elif dispenser is not None:  # marked done by the operator: the dose left the reservoir
+                elif dispenser is not None:
                     dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
             elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
                 ctx.colours.setdefault(e["vial"], []).append((e.get("time_s", e["time"]), (e["L"], e["a"], e["b"])))
             ctx.last_change = max(ctx.last_change, float(e["time"]))
-        elif kind == "dispense_cancelled" and e.get("action_id") not in marked_done:
-            # (a cut dose the operator called done counts once, as the dose it was meant to be)
-            reagent = e.get("reagent")
-            ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
-            dispenser = bench.dispensers.get(reagent)
-            if dispenser is not None:  # what a cut dose delivered left the reservoir too
+        elif kind == "interrupted_marked_done" and e.get("kind") == "dispense" and "delivered_ml" not in e:
+            dispenser = bench.dispensers.get(e.get("reagent"))  # an older journal: the dose as asked
+            if dispenser is not None and not any(c.get("event") == "dispense_cancelled"
+                                                 and c.get("action_id") == e.get("action_id") for c in journal):
                 dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
+        elif kind == "interrupted_marked_done":
+            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
+        elif kind == "dispense_cancelled":
+            dispenser = bench.dispensers.get(e.get("reagent"))
+            if dispenser is not None and e.get("fill_left_ml") is not None:
+                dispenser.fill_ml = float(e["fill_left_ml"])
+            elif dispenser is not None:  # what a cut dose delivered left the reservoir too
+                dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
+            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
         elif kind == "measurement" and e.get("probe"):
             ctx.readings[e["probe"]] = (float(e.get("time_s", e["time"])), float(e["value"]))
     # Relays as the protocol last set them (the firmware's watchdog switched everything off when the
@@ -501,7 +535,7 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults):
                                    "there is nothing to resume: start a new run")])
     pending = replay.interrupted
     if pending and interrupted is None:
-        raise Interrupted(pending)
+        raise Interrupted(pending, events)
     started = replay.run_started
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
                          speed=speed if speed is not None else started.get("speed"),
@@ -509,17 +543,44 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults):
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
         decisions = []
+        t = replay.last_time
         for a in pending:
-            if interrupted == "done":
-                # as if it had finished: its effects (a relay's state, a dose's volume) are restored with it
-                done = dict(a, event="action_finished", ok=True, marked_done=True)
-                replay.finished[a["action_id"]] = done
-                replay.events.append(done)
-                decisions.append(dict(done, event="interrupted_marked_done", time=replay.last_time))
+            aid = a["action_id"]
+            if a.get("kind") == "dispense":
+                rebuilt = ledger.cut_estimate(events, aid)
+                if rebuilt is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
+                    cut = {"time": t, "event": "dispense_cancelled", "action_id": aid, "reagent": a.get("reagent"),
+                           "volume_ml": round(rebuilt, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
+                           "reason": "the run died during the dose; rebuilt from its valve events"}
+                    decisions.append(cut)
+                    replay.events.append(cut)
+            delivered = ledger.delivered_for(events + decisions, aid)
+            asked = ledger.requested_for(events, aid) or 0.0
+            if interrupted == "rest" and a.get("kind") == "dispense" and asked - delivered < REST_MIN_ML:
+                choice = "done"  # nothing (measurable) is missing
             else:
-                replay.finished.pop(a["action_id"], None)
-                decisions.append({"time": replay.last_time, "event": "interrupted_redo",
-                                  "action_id": a["action_id"], "kind": a.get("kind")})
+                choice = interrupted
+            if choice == "done":
+                # as if it had finished: its effects (a relay's state) are restored with it; a dose counts
+                # what it delivered (its dispense_cancelled), never what it asked for
+                done = dict(a, event="action_finished", ok=True, marked_done=True)
+                replay.finished[aid] = done
+                replay.events.append(done)
+                decision = dict(done, event="interrupted_marked_done", time=t)
+                if a.get("kind") == "dispense":  # counted by its dispense_cancelled, not again here
+                    decision.update(delivered_ml=round(delivered, 6), requested_ml=asked)
+                    decision.pop("volume_ml", None)
+                decisions.append(decision)
+            elif choice == "rest" and a.get("kind") == "dispense":
+                replay.finished.pop(aid, None)
+                replay.rest[aid] = round(asked - delivered, 6)
+                decisions.append({"time": t, "event": "interrupted_rest", "action_id": aid, "kind": "dispense",
+                                  "reagent": a.get("reagent"), "delivered_ml": round(delivered, 6),
+                                  "rest_ml": replay.rest[aid]})
+            else:  # redo (and rest of an action that is not a dose: it is done again)
+                replay.finished.pop(aid, None)
+                replay.rest.pop(aid, None)
+                decisions.append({"time": t, "event": "interrupted_redo", "action_id": aid, "kind": a.get("kind")})
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, events + decisions)
     return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)

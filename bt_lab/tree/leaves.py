@@ -108,7 +108,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
             except Exception as exc:
                 self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
             if self._action_open:
-                self.finish_action(ok=False, reason="interrupted")
+                self.finish_action(ok=False, reason="interrupted", **self.cut_fields())
 
     # -- to implement -------------------------------------------------------------------------------------
     def start(self) -> None:
@@ -122,6 +122,10 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
 
     def next_deadline(self) -> float | None:
         return None
+
+    def cut_fields(self) -> dict:
+        """Fields for the ``action_finished`` of an action cut short (a dose: what it delivered)."""
+        return {}
 
     def waiting_on_wall(self) -> bool:
         """Whether the leaf waits on work that takes real time (a worker thread), not on the clock."""
@@ -150,7 +154,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
                 self.cancel()
             except Exception as exc:
                 self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
-            self.finish_action(ok=False, reason=reason)
+            self.finish_action(ok=False, reason=reason, **self.cut_fields())
         self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
         return Status.FAILURE
 
@@ -231,32 +235,88 @@ class SkillLeaf(BenchLeaf):
 
 class DispenseLeaf(BenchLeaf):
     """Delivers ``volume`` mL of ``reagent``: opens its valve in ``initialise``, SUCCESS once the dose is
-    done and the valve confirmed closed; an interrupted dose closes the valve."""
+    done and the valve confirmed closed; an interrupted dose closes the valve.
+
+    Every opening and closing sent to the valve is journaled (``valve_open``/``valve_closed``, see
+    ``tree.ledger``). A dose cut short journals ``dispense_cancelled`` with what it delivered, marked
+    ``estimated`` when the valve could not be confirmed closed (a lost board). A resumed run told to
+    deliver ``rest`` of a cut dose (``replay.rest``) asks only for the missing volume."""
 
     kind = "dispense"
 
     def start(self) -> None:
         self.reagent = self.spec.params["reagent"]
-        self.volume_ml = float(self.spec.params["volume"])
+        self.requested_ml = float(self.spec.params["volume"])
+        self.volume_ml = self.requested_ml
+        replay = self.ctx.replay
+        rest = getattr(replay, "rest", {}).get(self.action_id) if replay is not None else None
+        if rest is not None:
+            self.volume_ml = float(rest)
         self.dispenser = self.bench.dispensers[self.reagent]
-        self.start_action(reagent=self.reagent, volume_ml=self.volume_ml)
-        self.dispenser.start(self.volume_ml)
+        self._cut: dict | None = None
+        self.start_action(reagent=self.reagent, volume_ml=self.volume_ml, requested_ml=self.requested_ml,
+                          **({"rest_of_cut_dose": True} if rest is not None else {}))
+        aid, recorder = self.action_id, self.ctx.recorder
+
+        self._sent_up_to: float | None = None
+
+        def on_valve(event, **fields):
+            if event == "valve_open":
+                self._sent_up_to = fields.get("up_to_ml")
+            recorder.event(event, action_id=aid, reagent=self.reagent, **fields)
+
+        self.dispenser.on_valve = on_valve
+        try:
+            self.dispenser.start(self.volume_ml)
+        except Exception as exc:
+            if self._sent_up_to is not None and not self.dispenser.busy:
+                # the opening was sent and not confirmed: it may run to its end (the board ends it)
+                self._record_cut(float(self._sent_up_to), estimated=True,
+                                 reason=f"the opening was sent and not confirmed: {_describe(exc)}")
+            raise
 
     def poll(self) -> Status:
-        if not self.dispenser.poll():
+        try:
+            done = self.dispenser.poll()
+        except Exception:
+            if not self.dispenser.busy:  # the dose ended (a watchdog, a stuck valve): what it delivered counts
+                self._record_cut(float(self.dispenser.last_volume_ml), estimated=True)
+            raise
+        if not done:
             return Status.RUNNING
         delivered = float(self.dispenser.last_volume_ml)
         self.ctx.dispensed_ml[self.reagent] = self.ctx.dispensed_ml.get(self.reagent, 0.0) + delivered
+        self.dispenser.on_valve = None
         self.finish_action(reagent=self.reagent, volume_ml=delivered, requested_ml=self.volume_ml,
                            total_ml=self.ctx.dispensed_ml[self.reagent],
                            fill_left_ml=float(self.dispenser.fill_ml))
         return Status.SUCCESS
 
-    def cancel(self) -> None:
-        delivered = self.dispenser.cancel()
+    def _record_cut(self, delivered: float, estimated: bool, reason: str = "") -> None:
+        if self._cut is not None:
+            return
+        self.dispenser.on_valve = None
         self.ctx.dispensed_ml[self.reagent] = self.ctx.dispensed_ml.get(self.reagent, 0.0) + delivered
+        self._cut = {"reagent": self.reagent, "volume_ml": delivered, "requested_ml": self.volume_ml,
+                     "estimated": estimated}
         self.ctx.recorder.event("dispense_cancelled", action_id=self.action_id, reagent=self.reagent,
-                                volume_ml=delivered)
+                                volume_ml=delivered, requested_ml=self.volume_ml, estimated=estimated,
+                                fill_left_ml=float(self.dispenser.fill_ml),
+                                **({"reason": reason} if reason else {}))
+
+    def cancel(self) -> None:
+        if self._cut is not None:
+            return
+        try:
+            delivered = self.dispenser.cancel()
+        except Exception as exc:  # the close could not be sent: the model's figure up to now, estimated
+            self._record_cut(float(self.dispenser.last_volume_ml), estimated=True,
+                             reason=f"the valve could not be confirmed closed: {_describe(exc)}")
+            raise
+        self._record_cut(float(delivered), estimated=False)
+
+    def cut_fields(self) -> dict:
+        return dict(self._cut) if getattr(self, "_cut", None) else {}
 
     def next_deadline(self) -> float | None:
         return self.dispenser.next_deadline()

@@ -28,6 +28,7 @@ class Replay:
     checks: dict[str, str] = field(default_factory=dict)  # repeat-until check id -> status
     measurements: dict[str, dict] = field(default_factory=dict)  # measure action id -> its event
     waits: dict[str, float] = field(default_factory=dict)  # wait id -> its deadline
+    rest: dict[str, float] = field(default_factory=dict)  # dispense action id -> mL still to deliver
     run_started: dict = field(default_factory=dict)
     last_time: float = 0.0
     events: list[dict] = field(default_factory=list)
@@ -36,25 +37,37 @@ class Replay:
     def from_events(cls, events: list[dict]) -> "Replay":
         r = cls(events=list(events))
         for e in events:
-            kind = e.get("event")
-            r.last_time = max(r.last_time, float(e.get("time", 0.0)))
-            if kind == "run_started" and not r.run_started:
-                r.run_started = e
-            elif kind == "action_started":
-                r.started[e["action_id"]] = e
-            elif kind == "action_finished":
-                r.finished[e["action_id"]] = e
-            elif kind == "node_finished":
-                r.nodes[e["node_id"]] = e["status"]
-            elif kind == "check":
-                r.checks[e["check_id"]] = e["status"]
-            elif kind == "measurement" and e.get("action_id"):
-                r.measurements[e["action_id"]] = e
-            elif kind == "wait_started":
-                r.waits[e["wait_id"]] = float(e["deadline"])
-            elif kind == "interrupted_marked_done":
-                r.finished[e["action_id"]] = dict(e, ok=True)
+            try:
+                r._take(e)
+            except (KeyError, TypeError, ValueError):  # a line of the wrong shape: skipped like a torn one
+                continue
         return r
+
+    def _take(self, e: dict) -> None:
+        r = self
+        kind = e.get("event")
+        r.last_time = max(r.last_time, float(e.get("time", 0.0)))
+        if kind == "run_started" and not r.run_started:
+            r.run_started = e
+        elif kind == "action_started":
+            r.started[e["action_id"]] = e
+        elif kind == "action_finished":
+            r.finished[e["action_id"]] = e
+        elif kind == "node_finished":
+            r.nodes[e["node_id"]] = e["status"]
+        elif kind == "check":
+            r.checks[e["check_id"]] = e["status"]
+        elif kind == "measurement" and e.get("action_id"):
+            r.measurements[e["action_id"]] = e
+        elif kind == "wait_started":
+            r.waits[e["wait_id"]] = float(e["deadline"])
+        elif kind == "interrupted_marked_done":
+            r.finished[e["action_id"]] = dict(e, ok=True)
+        elif kind == "interrupted_rest" and e.get("rest_ml") is not None:
+            r.rest[e["action_id"]] = float(e["rest_ml"])
+            r.finished.pop(e["action_id"], None)
+        elif kind == "interrupted_redo":
+            r.rest.pop(e.get("action_id"), None)
 
     @property
     def interrupted(self) -> list[dict]:

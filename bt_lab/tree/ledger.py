@@ -1,0 +1,116 @@
+"""Every millilitre accounted for: the one function that turns a journal into volumes.
+
+The journal says what each dose delivered, in three kinds of event:
+
+- ``action_finished`` of a ``dispense`` with ``ok: true``: ``volume_ml`` is what that dose delivered
+  (the dispenser's flow model over the openings it made);
+- ``dispense_cancelled``: a dose cut short (an abort, a failure, a lost board, a kill found on resuming):
+  ``volume_ml`` delivered before the valve closed, ``estimated: true`` when the valve's state was not
+  confirmed (the close could not be sent, or the process died), then an upper bound: the board ends
+  every opening itself, so an opening that was sent counts in full unless its closing was journaled;
+- ``interrupted_marked_done`` (``resume --interrupted done``): the operator says the cut dose is over. It
+  adds nothing: what it delivered is already counted by its ``dispense_cancelled``. (A journal written
+  before valve events existed has no cut volume: there the marked dose counts as asked.)
+
+``valve_open`` / ``valve_closed`` events record every opening and closing sent to a valve with its clock
+time, the dose's fill at its start and the model's cumulative volume at that point (``up_to_ml``: if this
+opening runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any moment can be
+rebuilt (``cut_estimate``).
+
+``dispensed(events)`` gives the totals per reagent; the run's ``summary.json``, its report, the live
+``RunContext.dispensed_ml`` of a resumed run (hence the titration CSV's volume column) all come from it.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["dispensed", "cut_estimate", "delivered_for", "requested_for"]
+
+
+def _num(x) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def dispensed(events) -> tuple[dict[str, float], dict[str, int]]:
+    """mL per reagent and the number of doses (finished, cut or marked done) per reagent."""
+    totals: dict[str, float] = {}
+    doses: dict[str, int] = {}
+    started: dict[str, dict] = {}
+    cut_ids: set[str] = set()
+    counted_dose: set[str] = set()
+    for e in events:
+        if not isinstance(e, dict):
+            continue
+        name = e.get("event")
+        if name == "action_started" and e.get("kind") == "dispense":
+            started.setdefault(str(e.get("action_id")), e)
+            continue
+        reagent, volume, aid = e.get("reagent"), _num(e.get("volume_ml")), str(e.get("action_id"))
+        if name == "action_finished" and e.get("kind") == "dispense" and e.get("ok"):
+            pass
+        elif name == "dispense_cancelled":
+            cut_ids.add(aid)
+        elif name == "interrupted_marked_done" and e.get("kind") == "dispense":
+            if "delivered_ml" in e or aid in cut_ids:
+                volume = 0.0  # its cut volume is counted already
+            else:  # a journal from before valve events: the dose counts as asked
+                volume = _num(e.get("volume_ml", started.get(aid, {}).get("volume_ml")))
+            reagent = reagent or started.get(aid, {}).get("reagent")
+        else:
+            continue
+        if reagent is None or volume is None:
+            continue
+        if name == "dispense_cancelled" and volume <= 0:
+            continue
+        totals[reagent] = totals.get(reagent, 0.0) + volume
+        if (reagent, aid) not in counted_dose:  # a dose is one dose however many cuts and resumes it took
+            doses[reagent] = doses.get(reagent, 0) + 1
+            counted_dose.add((reagent, aid))
+    return totals, doses
+
+
+def delivered_for(events, action_id: str) -> float:
+    """What the doses of one action delivered so far (finished and cut), mL."""
+    total = 0.0
+    for e in events:
+        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
+            continue
+        if (e.get("event") == "action_finished" and e.get("kind") == "dispense" and e.get("ok")) \
+                or e.get("event") == "dispense_cancelled":
+            total += _num(e.get("volume_ml")) or 0.0
+    return total
+
+
+def requested_for(events, action_id: str) -> float | None:
+    """The volume the protocol asks of a dispense action (its node's volume), mL."""
+    for e in events:
+        if isinstance(e, dict) and e.get("event") == "action_started" and str(e.get("action_id")) == action_id:
+            return _num(e.get("requested_ml", e.get("volume_ml")))
+    return None
+
+
+def cut_estimate(events, action_id: str) -> float | None:
+    """The volume a dose that never finished delivered in its last attempt, rebuilt from its valve
+    events: the last closing's figure, or, when an opening was sent and its closing never journaled,
+    that opening in full (the board ends it itself). None without valve events."""
+    last = None
+    attempt_started = False
+    for e in events:
+        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
+            continue
+        if e.get("event") == "action_started":
+            last, attempt_started = None, True
+        elif e.get("event") in ("valve_open", "valve_closed") and attempt_started:
+            last = e
+        elif e.get("event") in ("dispense_cancelled", "action_finished"):
+            last = None  # that attempt's volume is journaled already
+            attempt_started = False
+    if last is None:
+        return None
+    figure = last.get("delivered_ml") if last.get("event") == "valve_closed" else last.get("up_to_ml")
+    return _num(figure)
