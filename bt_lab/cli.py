@@ -184,6 +184,13 @@ def _dispatch(args, ap, out, err) -> int:
             lab, skills, protocol = prepare(RunOptions(protocol=args.file, lab=args.lab, skills=args.skills))
         except ConfigError as exc:
             return _report(exc, err)
+        from bt_lab.run.volumes import check_volumes
+
+        volumes = check_volumes(protocol, lab)  # the chemistry: fills, reservoirs, what is under each spout
+        for w in volumes.warnings:
+            print(f"warning: {w}", file=err)
+        for p in volumes.problems:
+            print(str(p), file=err)
         panda = Panda(tcp=lab.robot.tcp)
         checks = preflight(protocol, lab, skills, panda, panda.q_ready)
         for c in checks:
@@ -193,7 +200,7 @@ def _dispatch(args, ap, out, err) -> int:
             print(f"{c.where}: {c.name}: cannot plan {c.skill} at {c.object}: {c.plan.failure}: {c.plan.message}",
                   file=err)
         print(f"{len(checks) - len(failed)}/{len(checks)} motions planned from the ready pose", file=out)
-        return 1 if failed else 0
+        return 1 if failed or volumes.problems else 0
 
     if args.command == "show":
         import py_trees

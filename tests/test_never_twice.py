@@ -215,3 +215,68 @@ def test_a_serial_disconnect_during_a_dose_still_journals_its_estimated_volume(t
     in_beaker = world(folder)["beaker"]["contents"]["FeSO4"]
     assert 0 < in_beaker <= cut[0]["volume_ml"] * 1.025  # an upper bound: the flow stopped with the board
     assert events[-1]["event"] == "safe_state"
+
+
+# -- 3, 6. chemistry checked before the first drop; spills reported -------------------------------------
+
+def protocol_variant(tmp_path, name, *replacements):
+    text = (ROOT / "trees" / "magnetite.yaml").read_text()
+    for old, new in replacements:
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_an_overflowing_protocol_is_refused_before_the_first_drop(tmp_path):
+    bad = protocol_variant(tmp_path, "over.yaml", ("volume: 100 mL}", "volume: 200 mL}"),
+                           ("at_most: 100 ", "at_most: 105 "))
+    out = tmp_path / "run"
+    for command in (["run", str(bad), "--out", str(out), "--quiet"], ["plan", str(bad)]):
+        r = subprocess.run(CLI + command, cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert r.returncode in (1, 2) and "Traceback" not in r.stderr
+        assert f"{bad}:30:15:" in r.stderr and "flask (500 mL) would overflow" in r.stderr, r.stderr
+    assert not out.exists()
+
+
+def test_a_reservoir_overdraw_is_refused_at_the_second_dose(tmp_path, capsys):
+    bad = protocol_variant(tmp_path, "twice.yaml", ("    - dispense: {reagent: FeSO4, volume: 100 mL}\n",
+                                                    "    - dispense: {reagent: NaOH, volume: 300 mL}\n"
+                                                    "    - dispense: {reagent: NaOH, volume: 300 mL}\n"))
+    assert main(["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:12:" in err and "150 mL left" in err and f"{bad}:11:" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_dispense_with_nothing_under_the_spout_is_refused(tmp_path, capsys):
+    bad = protocol_variant(tmp_path, "bench.yaml", ("    - predispense: {reagent: FeSO4}\n", ""))
+    assert main(["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:10:" in err and "nothing under the spout" in err
+
+
+def test_the_titration_loop_bound_is_a_warning_not_a_refusal(tmp_path, capsys):
+    assert main(["run", "trees/magnetite.yaml", "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "trees/magnetite.yaml:24:7" in err and "depends on a reading" in err
+
+
+def test_a_spill_at_run_time_fails_the_leaf_and_is_in_the_journal_summary_and_report(tmp_path, capsys):
+    """An overflow the pre-flight cannot see (its check is skipped here, as an old run folder would be):
+    the simulated world's spill is a journal event, fails the leaf and is shown."""
+    over = protocol_variant(tmp_path, "over.yaml", ("volume: 100 mL}", "volume: 200 mL}"),
+                            ("at_most: 100 ", "at_most: 105 "))
+    folder = tmp_path / "run"
+    assert main(["run", str(over), "--out", str(folder), "--quiet", "--no-preflight"]) == 1
+    events = read_journal(folder)
+    spills = [e for e in events if e["event"] == "spill"]
+    assert spills and spills[0]["reason"] == "overflow" and spills[0]["volume_ml"] > 0
+    failed = [e for e in events if e["event"] == "leaf_failed"]
+    assert failed and "spilled" in failed[0]["reason"] and failed[0]["path"] == "root/10/repeat/0"
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["results"]["spills"][0]["reason"] == "overflow"
+    assert "SPILL at" in (folder / "report.html").read_text()
+    state = json.loads((folder / "sim_state.json").read_text())
+    assert len(state["spills"]) == len(spills)

@@ -308,7 +308,8 @@ def summarise_results(folder) -> dict:
     pH readings), ``final_pH``, ``final_temperature_C``, ``dispensed_ml`` and ``doses`` per reagent,
     ``images`` per vial (or per image name when no vial: ``count``, ``final_delta_e``, ``files``),
     ``motions`` (``finished``, ``failed``, ``unfinished``, ``by_skill``, ``time_s``), ``actions`` per kind
-    (``finished``, ``failed``, ``unfinished``), ``failures`` (``time_s``, ``path``, ``reason``) and
+    (``finished``, ``failed``, ``unfinished``), ``failures`` (``time_s``, ``path``, ``reason``), ``spills``
+    (``time_s``, ``path``, ``source``, ``reason``, ``volume_ml``: the simulated world's) and
     ``journal`` (``events``, ``torn_lines``, ``bad_rows``). Never raises on the folder's content; an
     unreadable folder gives ``{"error": ...}``."""
     try:
@@ -375,6 +376,9 @@ def _summarise(run: RunFolder) -> dict:
     }
     results["failures"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
                             "reason": e.get("reason")} for e in run.of("leaf_failed")]
+    results["spills"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
+                          "source": e.get("source"), "reason": e.get("reason"),
+                          "volume_ml": _r(_float(e.get("volume_ml")))} for e in run.of("spill")]
     results["journal"] = {"events": len(run.events), "torn_lines": run.torn_lines, "bad_rows": run.bad_rows}
     return results
 
@@ -1191,6 +1195,9 @@ def _header_html(run: RunFolder, results: dict) -> str:
     if m:
         res.append(f"{m['finished']} motion(s) ({m['time_s']:.1f} s)" + (f", {m['failed']} failed" if m["failed"]
                                                                             else ""))
+    for sp in results.get("spills") or []:
+        res.append(f"SPILL at {sp['time_s']:.1f} s in {sp['path']}: {sp['volume_ml'] or 0:.1f} mL, "
+                   f"{sp['reason']} ({sp['source']})")
     if results.get("failures"):
         last = results["failures"][-1]
         res.append(f"{len(results['failures'])} leaf failure(s); the last at {last['time_s']:.1f} s in {last['path']}")

@@ -39,6 +39,7 @@ from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
 from .lock import RunFolderLock
+from .volumes import refuse_bad_volumes
 from .journal import JournalRecorder, read_journal, write_clean_journal
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
@@ -255,6 +256,7 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
     err = err or sys.stderr
     lab, skills, protocol = prepare(options)
     start = replay.last_time if replay is not None else 0.0
+    volumes = refuse_bad_volumes(protocol, lab) if options.preflight and replay is None else None
     clock = make_clock(options.speed, options.realtime, start=start)
     fresh = folder is None
     if folder is None:
@@ -270,12 +272,12 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
             raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
                                        "this folder already holds a run: continue it with 'bt-lab resume "
                                        f"{folder}', or give --out another folder")])
-        return _run_in(folder, options, lab, skills, protocol, clock, out, err, replay)
+        return _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes)
     finally:
         lock.release()
 
 
-def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay):
+def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes=None):
     recorder = JournalRecorder(folder, clock, resume=replay is not None)
     if replay is None:
         recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
@@ -284,6 +286,11 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay):
         from .report import tree_snapshot
 
         recorder.event("tree", **tree_snapshot(protocol.root))
+        if volumes is not None:  # the chemistry pre-flight (run.volumes): its fills, levels and warnings
+            recorder.event("preflight_volumes", fills_ml=volumes.fills, reservoirs_low_ml=volumes.reservoirs,
+                           warnings=[str(w) for w in volumes.warnings])
+            for w in volumes.warnings:
+                print(f"warning: {w}", file=err)
     else:
         recorder.event("run_resumed", from_time=replay.last_time)
     bench = None

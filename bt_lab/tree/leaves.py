@@ -137,6 +137,8 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         return self.ctx.action_id(self.spec.path, self.loops)
 
     def start_action(self, **fields: Any) -> None:
+        world = getattr(self.bench, "world", None)
+        self._spills_seen = len(getattr(world, "spills", ()) or ())
         self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, **fields)
         self._action_open = True
         self.ctx.last_change = self.ctx.now()
@@ -145,6 +147,22 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         self._action_open = False
         self.ctx.last_change = self.ctx.now()
         self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, **fields)
+
+    def spilled(self) -> str | None:
+        """Journal the spills (an overflow, liquid with nothing under it) a simulated world saw during
+        this action, one ``spill`` event each; returns the failure reason, None when nothing spilled.
+        (A real bench has no such sensor: its ``world`` is absent.)"""
+        spills = list(getattr(getattr(self.bench, "world", None), "spills", ()) or ())
+        new = spills[getattr(self, "_spills_seen", len(spills)):]
+        self._spills_seen = len(spills)
+        for sp in new:
+            self.ctx.recorder.event("spill", action_id=self.action_id, path=self.spec.path, source=sp.source,
+                                    reason=sp.reason, contents_ml={k: round(v, 6) for k, v in sp.contents.items()},
+                                    volume_ml=round(sum(sp.contents.values()), 6), at_s=sp.time_s)
+        if not new:
+            return None
+        total = sum(sum(sp.contents.values()) for sp in new)
+        return f"spilled {total:.1f} mL: " + "; ".join(f"{sp.reason} at {sp.source}" for sp in new[:3])
 
     def fail(self, reason: str) -> Status:
         self.reason = reason
@@ -219,7 +237,8 @@ class SkillLeaf(BenchLeaf):
         if state == "done":
             self.finish_action(skill=self.skill_name, object=self.object,
                                q_end=np.asarray(self.bench.robot.q()).round(6).tolist())
-            return Status.SUCCESS
+            spill = self.spilled()
+            return Status.SUCCESS if spill is None else self.fail(f"{self.skill_name} at {self.object}: {spill}")
         return self.fail(f"{self.skill_name} at {self.object}: the arm reported {getattr(status, 'reason', state)}")
 
     def cancel(self) -> None:
@@ -290,7 +309,8 @@ class DispenseLeaf(BenchLeaf):
         self.finish_action(reagent=self.reagent, volume_ml=delivered, requested_ml=self.volume_ml,
                            total_ml=self.ctx.dispensed_ml[self.reagent],
                            fill_left_ml=float(self.dispenser.fill_ml))
-        return Status.SUCCESS
+        spill = self.spilled()  # the dose left the reservoir (it counts), but not where it should go
+        return Status.SUCCESS if spill is None else self.fail(f"dispense {self.reagent}: {spill}")
 
     def _record_cut(self, delivered: float, estimated: bool, reason: str = "") -> None:
         if self._cut is not None:
