@@ -56,6 +56,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="how to treat an action that started and did not finish (a dispense killed "
                              "halfway): count it as done (a dose: what it delivered), do it again, or "
                              "(a dose) deliver only the rest")
+    resume.add_argument("--accept-changes", action="store_true",
+                        help="go on although the tree, its files or the lab changed since the run started "
+                             "(nodes are matched by their path and parameters)")
     resume.add_argument("--speed", metavar="FACTOR", type=_positive, help="as for run")
     resume.add_argument("--quiet", action="store_true")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
@@ -155,7 +158,8 @@ def _dispatch(args, ap, out, err) -> int:
                 outcome, folder = run_protocol(options, out=out, err=err)
             else:
                 outcome, folder = resume_run(args.dir, interrupted=args.interrupted, out=out, err=err,
-                                             speed=args.speed, quiet=args.quiet, faults=faults)
+                                             speed=args.speed, quiet=args.quiet, faults=faults,
+                                             accept_changes=args.accept_changes)
         except ConfigError as exc:
             return _report(exc, err)
         except PreflightFailed as exc:

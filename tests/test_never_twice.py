@@ -280,3 +280,82 @@ def test_a_spill_at_run_time_fails_the_leaf_and_is_in_the_journal_summary_and_re
     assert "SPILL at" in (folder / "report.html").read_text()
     state = json.loads((folder / "sim_state.json").read_text())
     assert len(state["spills"]) == len(spills)
+
+
+# -- 2. the tree is fingerprinted -------------------------------------------------------------------------
+
+def killed_in_titration(tmp_path, rounds=3):
+    protocol = tmp_path / "magnetite.yaml"
+    protocol.write_text((ROOT / "trees" / "magnetite.yaml").read_text())
+    folder = tmp_path / "run"
+    proc = start("run", str(protocol), "--out", str(folder), "--speed", "600", "--quiet")
+    try:
+        wait_for(folder, lambda ev: sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH"
+                                        for e in ev) >= rounds)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return protocol, folder
+
+
+def naoh_rounds(events):
+    return [e["action_id"].split("#")[1] for e in events
+            if e["event"] == "action_finished" and e.get("reagent") == "NaOH" and e["ok"]]
+
+
+def test_resume_refuses_a_changed_tree_and_accept_changes_matches_nodes_by_identity(tmp_path, capsys):
+    protocol, folder = killed_in_titration(tmp_path)
+    text = protocol.read_text()
+    protocol.write_text(text.replace("  sequence:\n    - pick:", "  sequence:\n    - wait: 1 s\n    - pick:", 1))
+    before = (folder / "journal.jsonl").read_text()
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest"]) == 2
+    err = capsys.readouterr().err
+    assert "the expanded tree" in err and f"{protocol}:9:7: + root/0 wait" in err and "--accept-changes" in err
+    assert (folder / "journal.jsonl").read_text() == before  # nothing written
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest", "--accept-changes",
+                 "--speed", FAST]) == 0
+    events = read_journal(folder)
+    assert events[-1]["event"] == "safe_state"
+    feso4 = [e for e in events if e["event"] == "action_finished" and e.get("reagent") == "FeSO4" and e["ok"]]
+    assert len(feso4) == 1  # not dispensed again at the shifted position
+    motions = [e.get("skill") for e in events if e["event"] == "action_finished" and e.get("kind") == "motion"]
+    assert motions.count("postdispense") == 1 and motions.count("pour") == 1
+    rounds = naoh_rounds(events)
+    assert len(rounds) == len(set(rounds)) and rounds[0] == "r0"  # the loop kept its rounds (no restart)
+    resumed = next(e for e in events if e["event"] == "run_resumed")
+    assert any("root/0 wait" in c for c in resumed["accepted_changes"])
+    total, rows = csv_total(folder)
+    assert summary_of(folder)["dispensed_ml"]["NaOH"] == pytest.approx(total, abs=0.01)
+
+
+def test_a_changed_volume_mid_titration_is_refused_then_applied_to_the_rounds_to_come(tmp_path, capsys):
+    protocol, folder = killed_in_titration(tmp_path)
+    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}", "{reagent: NaOH, volume: 8 mL}"))
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest"]) == 2
+    assert "8.0" in capsys.readouterr().err
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--accept-changes",
+                 "--speed", FAST]) == 0
+    events = read_journal(folder)
+    doses = [round(e["volume_ml"]) for e in events if e["event"] == "action_finished" and e.get("reagent") == "NaOH"
+             and e["ok"]]
+    assert doses[:3] == [4, 4, 4] and set(doses[3:]) == {8}
+    rounds = naoh_rounds(events)
+    assert len(rounds) == len(set(rounds))  # no round done twice, the count went on
+
+
+def test_a_changed_lab_file_is_refused_too(tmp_path, capsys):
+    lab = tmp_path / "lab.yaml"
+    lab.write_text((ROOT / "devices" / "sim_lab.yaml").read_text())
+    folder = tmp_path / "run"
+    proc = start("run", "trees/magnetite.yaml", "--lab", str(lab), "--out", str(folder), "--speed", "600", "--quiet")
+    wait_for(folder, lambda ev: any(e["event"] == "action_finished" and e.get("reagent") == "FeSO4" for e in ev))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    lab.write_text(lab.read_text().replace("watchdog: 2 s", "watchdog: 3 s"))
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "redo"]) == 2
+    assert f"lab file {lab.resolve()} changed" in capsys.readouterr().err

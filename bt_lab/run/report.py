@@ -407,13 +407,16 @@ class TreeNode:
 
 def tree_snapshot(root_spec) -> dict:
     """The fields of the ``tree`` event: ``nodes``, the expanded protocol tree depth first, each with
-    ``path``, ``parent`` (None for the root), ``type``, ``kind``, ``name`` and ``role``.
+    ``path``, ``parent`` (None for the root), ``type``, ``kind``, ``name``, ``role`` and ``params`` (its own
+    parameters: the stable identity of ``run.fingerprint``).
     ``root_spec`` is a ``tree.loader.NodeSpec``."""
     nodes: list[dict] = []
 
     def visit(spec, parent, role):
+        from .fingerprint import node_params
+
         nodes.append({"path": spec.path, "parent": parent, "type": spec.type, "kind": spec.kind,
-                      "name": spec.name, "role": role})
+                      "name": spec.name, "role": role, "params": node_params(spec)})
         for key, value in spec.params.items():
             if hasattr(value, "walk") and hasattr(value, "path"):
                 visit(value, spec.path, key)

@@ -38,6 +38,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
+from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
 from .lock import RunFolderLock
 from .volumes import refuse_bad_volumes
 from .journal import JournalRecorder, read_journal, write_clean_journal
@@ -280,19 +281,29 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
 def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes=None):
     recorder = JournalRecorder(folder, clock, resume=replay is not None)
     if replay is None:
-        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
-                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
-                       realtime=options.realtime, seed=options.seed, skills=str(skills.path))
         from .report import tree_snapshot
 
-        recorder.event("tree", **tree_snapshot(protocol.root))
+        snapshot = tree_snapshot(protocol.root)
+        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
+                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
+                       realtime=options.realtime, seed=options.seed, skills=str(skills.path),
+                       fingerprint=fingerprint(protocol, lab, snapshot))
+        recorder.event("tree", **snapshot)
         if volumes is not None:  # the chemistry pre-flight (run.volumes): its fills, levels and warnings
             recorder.event("preflight_volumes", fills_ml=volumes.fills, reservoirs_low_ml=volumes.reservoirs,
                            warnings=[str(w) for w in volumes.warnings])
             for w in volumes.warnings:
                 print(f"warning: {w}", file=err)
     else:
-        recorder.event("run_resumed", from_time=replay.last_time)
+        changes = getattr(replay, "accepted_changes", None)
+        if changes:  # --accept-changes: the new tree and its fingerprint start a new era of node ids
+            from .report import tree_snapshot
+
+            snapshot = tree_snapshot(protocol.root)
+            recorder.event("run_resumed", from_time=replay.last_time, accepted_changes=changes,
+                           fingerprint=fingerprint(protocol, lab, snapshot))  # (the tree event is written)
+        else:
+            recorder.event("run_resumed", from_time=replay.last_time)
     bench = None
     outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
     progress = viz = None
@@ -511,8 +522,46 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
         world.restore_from_journal(replay.events)
 
 
+def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: bool) -> dict | None:
+    """Compare the tree, its files and the lab with the fingerprint of the run's last session. A change
+    raises ConfigError (a short diff, located at the new nodes) unless ``accept``; then returns the new
+    tree's nodes and the changes. None when nothing changed (or an older journal has no fingerprint)."""
+    recorded = started.get("fingerprint")
+    for e in events:
+        if e.get("event") == "run_resumed" and isinstance(e.get("fingerprint"), dict):
+            recorded = e["fingerprint"]
+    if not isinstance(recorded, dict):
+        return None
+    options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), skills=started.get("skills"))
+    lab, _skills, protocol = prepare(options)
+    from .report import tree_snapshot
+
+    snapshot = tree_snapshot(protocol.root)
+    now = fingerprint(protocol, lab, snapshot)
+    parts = changed_parts(recorded, now)
+    if not parts:
+        return None
+    old_nodes = next((e["nodes"] for e in reversed(events) if e.get("event") == "tree"
+                      and isinstance(e.get("nodes"), list)), [])
+    diff = tree_diff(old_nodes, snapshot["nodes"])
+    if accept:
+        return {"nodes": snapshot["nodes"], "changes": parts + [text for _, text in diff]}
+    where = {n.path: n for n in protocol.root.walk()}
+    problems = [Problem(str(folder / "journal.jsonl"), 1, 1,
+                        "the run's files changed since it started (" + "; ".join(parts) + "): resume refuses "
+                        "to go on with another protocol; undo the change, or pass --accept-changes to match "
+                        "the nodes by their identity (path and parameters)")]
+    for node, text in diff:
+        spec = where.get(node["path"]) if node is not None else None
+        if spec is not None:
+            problems.append(Problem(spec.source.path, spec.source.line, spec.source.col, text))
+        else:
+            problems.append(Problem(started["protocol"], 1, 1, text))
+    raise ConfigError(problems)
+
+
 def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
-               faults=()) -> tuple[RunOutcome, Path]:
+               faults=(), accept_changes: bool = False) -> tuple[RunOutcome, Path]:
     """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
     finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again. A run that
     ended (success or failure) is not resumed; an aborted one is."""
@@ -521,18 +570,27 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
     lock = RunFolderLock(folder).acquire()  # before the journal is read: one process per run folder
     try:
-        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults)
+        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes)
     finally:
         lock.release()
 
 
-def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults):
+def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes=False):
     events = read_journal(folder)
     if not events:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
     replay = Replay.from_events(events)
     if not replay.run_started:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "the journal has no run_started event")])
+    raw = events
+    accepted = _check_fingerprint(folder, events, replay.run_started, accept_changes)
+    head: list[dict] = []
+    if accepted:
+        events = translate_events(events, accepted["nodes"])  # matched by stable identity, not position
+        replay = Replay.from_events(events)
+        replay.accepted_changes = accepted["changes"]
+        # the new tree opens a new era of node ids in the journal, before any decision about them
+        head = [{"time": replay.last_time, "event": "tree", "nodes": accepted["nodes"]}]
     ended = [e for e in events if e.get("event") == "run_finished"]
     last_start = max(i for i, e in enumerate(events) if e.get("event") in ("run_started", "run_resumed"))
     if ended and events.index(ended[-1]) > last_start and ended[-1].get("status") in ("success", "failed"):
@@ -589,7 +647,9 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults):
                 replay.rest.pop(aid, None)
                 decisions.append({"time": t, "event": "interrupted_redo", "action_id": aid, "kind": a.get("kind")})
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
-        write_clean_journal(folder, events + decisions)
+        write_clean_journal(folder, raw + head + decisions)
+    elif head:
+        write_clean_journal(folder, raw + head)
     return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)
 
 
