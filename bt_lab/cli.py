@@ -24,6 +24,31 @@ def _positive(text: str) -> float:
     return value
 
 
+#: --speed's range: the simulated clock at 1/100 to a million times real time
+SPEED_RANGE = (0.01, 1e6)
+
+
+def _speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    lo, hi = SPEED_RANGE
+    if not (lo <= value <= hi):  # also refuses inf and nan
+        raise argparse.ArgumentTypeError(f"must be from {lo:g} to {hi:g} (times real time), got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value < 2 ** 32:
+        raise argparse.ArgumentTypeError(f"must be from 0 to {2 ** 32 - 1}, got {text}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="bt-lab",
@@ -37,16 +62,18 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--lab", metavar="LAB", help="lab file (default: devices/sim_lab.yaml)")
     run.add_argument("--out", metavar="DIR", help="run folder (default: a new folder under runs/)")
     clock = run.add_mutually_exclusive_group()
-    clock.add_argument("--speed", metavar="FACTOR", type=_positive,
+    clock.add_argument("--speed", metavar="FACTOR", type=_speed,
                        help="run the simulated clock at FACTOR times real time instead of jumping")
     clock.add_argument("--realtime", action="store_true", help="use the wall clock (real hardware)")
     run.add_argument("--step", action="store_true", help="tick once per key press and show every node's status")
     run.add_argument("--skills", metavar="DIR", help="skill library (default: skills/)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
-    run.add_argument("--seed", type=int, default=0, help="seed of the simulated lab's noise")
+    run.add_argument("--seed", type=_seed, default=0, help="seed of the simulated lab's noise (0 to 2^32-1)")
     run.add_argument("--fault", metavar="NAME@TIME", action="append", default=[],
                      help="inject a fault in the simulated lab at a run-clock time: serial-disconnect, "
                           "ph-dropout, camera-fail or robot-stop, e.g. ph-dropout@20min (repeatable)")
+    run.add_argument("--include-path", metavar="DIR", action="append", default=[],
+                     help="a folder the protocol's includes may also read from (repeatable)")
     run.add_argument("--viz", action="store_true", help="show the run live in meshcat (127.0.0.1 only)")
     run.add_argument("--no-preflight", action="store_true", help=argparse.SUPPRESS)
 
@@ -56,10 +83,11 @@ def _parser() -> argparse.ArgumentParser:
                         help="how to treat an action that started and did not finish (a dispense killed "
                              "halfway): count it as done (a dose: what it delivered), do it again, or "
                              "(a dose) deliver only the rest")
+    resume.add_argument("--include-path", metavar="DIR", action="append", default=[], help="as for run")
     resume.add_argument("--accept-changes", action="store_true",
                         help="go on although the tree, its files or the lab changed since the run started "
                              "(nodes are matched by their path and parameters)")
-    resume.add_argument("--speed", metavar="FACTOR", type=_positive, help="as for run")
+    resume.add_argument("--speed", metavar="FACTOR", type=_speed, help="as for run")
     resume.add_argument("--quiet", action="store_true")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
 
@@ -141,6 +169,9 @@ def _dispatch(args, ap, out, err) -> int:
     from bt_lab.config.located import ConfigError
 
     if args.command in ("run", "resume"):
+        from bt_lab.tree.loader import add_include_paths
+
+        add_include_paths(args.include_path)
         from bt_lab.run.session import (Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run,
                                         run_protocol)
 

@@ -261,6 +261,11 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Loading
 
+#: the watchdog the firmware accepts (WDOG 100..60000 ms, devices/arduino), in s
+WATCHDOG_RANGE_S = (0.1, 60.0)
+#: a dispenser's calibrated flow, mL/s: below, a dose would take days; above, a dose is under 1 ms
+FLOW_RANGE_ML_PER_S = (0.001, 100.0)
+
 TOP_KEYS = ("lab", "backend", "robot", "objects", "arduino", "dispensers", "relays", "probes",
             "camera", "vials")
 
@@ -419,7 +424,12 @@ class _LabReader:
         baud = self.r.integer(m.get("baud"), "arduino baud", minimum=300) if "baud" in m \
             else 115200
         watchdog = self.r.quantity(m.get("watchdog"), "arduino watchdog", "duration",
-                                   positive=True) if "watchdog" in m else 2.0
+                                   minimum=WATCHDOG_RANGE_S[0], maximum=WATCHDOG_RANGE_S[1],
+                                   positive=True) if "watchdog" in m else 2.0  # the firmware's WDOG range
+        if not real and port not in (INVALID, "sim"):  # a sim lab talks to the emulator only
+            self.problems.add(m.get("port"), f"arduino port {port!r}: backend: sim uses the in-process "
+                                             "emulator and would ignore it; say port: sim, or backend: real")
+            port = INVALID
         return Arduino(port, baud, watchdog)
 
     def dispensers(self, node, objects):
@@ -477,7 +487,8 @@ class _LabReader:
                            required=("flow", "at_volume"))
         if m is INVALID:
             return INVALID
-        flow = self.r.quantity(m.get("flow"), f"{what} calibration flow", "flow", positive=True)
+        flow = self.r.quantity(m.get("flow"), f"{what} calibration flow", "flow", positive=True,
+                               minimum=FLOW_RANGE_ML_PER_S[0], maximum=FLOW_RANGE_ML_PER_S[1])
         at = self.r.quantity(m.get("at_volume"), f"{what} calibration at_volume", "volume",
                              minimum=0)
         if flow is INVALID or at is INVALID or "flow" not in m or "at_volume" not in m:
@@ -525,6 +536,10 @@ class _LabReader:
             kind = self.r.choice(knode, f"{what} kind", PROBE_KINDS)
             driver = self.r.choice(m.get("driver"), f"{what} driver", PROBE_DRIVERS) \
                 if "driver" in m else ("godirect" if real else "sim")
+            if real and driver == "sim":  # a simulated probe has no simulated flask to read on a real bench
+                self.problems.add(m.get("driver"), f"{what}: driver: sim needs backend: sim (a real lab reads "
+                                                   "its probes: driver: godirect)")
+                driver = INVALID
             vessel = INVALID
             vnode = m.get("vessel")
             if vnode is not None:

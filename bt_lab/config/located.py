@@ -28,6 +28,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import stat
 import re
 from dataclasses import dataclass, field
 from typing import Iterable, Iterator, Union
@@ -337,11 +338,17 @@ def read_text(path: str, problems: Problems, where: Mark | None = None) -> str |
         if os.path.isdir(path):
             problems.add(at, f"'{path}' is a directory, not a YAML file")
             return None
-        size = os.path.getsize(path)
-        if size > MAX_FILE_BYTES:
-            problems.add(Mark(path), f"file is too large ({size} bytes; at most {MAX_FILE_BYTES})")
-            return None
-        with open(path, "rb") as f:
+        # opened without blocking, then checked: a FIFO or a device would hang the read
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as f:
+            st = os.fstat(f.fileno())
+            if not stat.S_ISREG(st.st_mode):
+                problems.add(at, f"'{path}' is not a regular file (a FIFO, a socket or a device); "
+                                 "expected a YAML text file")
+                return None
+            if st.st_size > MAX_FILE_BYTES:
+                problems.add(Mark(path), f"file is too large ({st.st_size} bytes; at most {MAX_FILE_BYTES})")
+                return None
             data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         problems.add(at, f"file not found: '{path}'")
@@ -550,7 +557,8 @@ class _Builder:
                         node = YSeq(frame.items, frame.mark)
                     if frame.anchor:
                         self.anchors[frame.anchor] = (node, frame.height, frame.size)
-                    if not self._add(stack, node, frame.height, frame.size):
+                    # its values were counted as they came; the container itself is one more
+                    if not self._add(stack, node, frame.height, frame.size, new_values=1):
                         return None
                     if not stack:
                         root = node
@@ -640,11 +648,12 @@ class _Builder:
         return YRefused(mark)
 
     def _add(self, stack: list[_Open], node: YNode, height: int, size: int,
-             alias_mark: Mark | None = None) -> bool:
-        self.total += size
+             alias_mark: Mark | None = None, new_values: int | None = None) -> bool:
+        self.total += size if new_values is None else new_values  # an alias adds all it expands to
         if self.total > MAX_NODES:
             self.problems.add(alias_mark or node.mark,
-                              f"file expands to more than {MAX_NODES} values (too many aliases?)")
+                              f"file expands to more than {MAX_NODES} values"
+                              + (" (too many aliases?)" if self.anchors else ""))
             return False
         if len(stack) + height > MAX_DEPTH:
             self.problems.add(alias_mark or node.mark, f"nesting deeper than {MAX_DEPTH} levels")

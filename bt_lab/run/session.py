@@ -165,11 +165,25 @@ def prepare(options: RunOptions):
     return lab, skills, protocol
 
 
+def safe_folder_name(name: str, most: int = 80) -> str:
+    """A protocol's name as one safe path component: letters, digits, ``._-`` (no ``/``, no ``..``)."""
+    import re
+
+    text = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._-")[:most]
+    return text or "protocol"
+
+
 def _run_folder(options: RunOptions, protocol_name: str) -> Path:
     if options.out:
-        return Path(options.out)
+        folder = Path(options.out)
+        too_long = [part for part in folder.parts if len(part.encode()) > 255]
+        if too_long:
+            raise ConfigError([Problem(str(folder)[:80] + "...", 1, 1,
+                                       f"--out: a folder name of {len(too_long[0].encode())} bytes is longer "
+                                       "than the file system allows (255)")])
+        return folder
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{stamp}-{protocol_name.replace(' ', '_')}"
+    return Path("runs") / f"{stamp}-{safe_folder_name(protocol_name)}"
 
 
 class _Signals:
@@ -183,6 +197,8 @@ class _Signals:
         self._old = {}
 
     def __enter__(self):
+        if self._old:  # already installed (before the journal was opened)
+            return self
         handlers = {signal.SIGINT: self._int, signal.SIGTERM: self._term, signal.SIGUSR1: self._usr1}
         for sig, handler in handlers.items():
             try:
@@ -265,7 +281,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError([Problem(str(folder), 1, 1, f"cannot make the run folder: {exc.strerror or exc}")]) from None
+        raise ConfigError([Problem(str(folder)[:200], 1, 1,
+                                   f"cannot make the run folder: {exc.strerror or exc}")]) from None
     if lock is None:
         lock = RunFolderLock(folder).acquire()  # before anything is written into the folder
     try:
@@ -279,7 +296,14 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
 
 
 def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes=None):
-    recorder = JournalRecorder(folder, clock, resume=replay is not None)
+    # the handlers go in before the journal is opened: a signal at any moment after it still ends with
+    # safe_state (it only sets a flag, which the runner reads as soon as it starts)
+    signals = _Signals().__enter__()
+    try:
+        recorder = JournalRecorder(folder, clock, resume=replay is not None)
+    except BaseException:
+        signals.__exit__(None, None, None)
+        raise
     if replay is None:
         from .report import tree_snapshot
 
@@ -309,8 +333,10 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
     progress = viz = None
     wall_start = time.monotonic()
     refused: list[Problem] = []
-    with _Signals() as signals:
+    with signals:
         try:
+            if signals.abort:
+                raise KeyboardInterrupt  # stopped before anything was opened
             bench = open_bench(lab, clock, seed=options.seed)
             world = getattr(bench, "world", None)
             if world is not None and hasattr(world, "persist_to"):  # the simulated world outlives a kill

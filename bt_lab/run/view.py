@@ -893,6 +893,10 @@ class _ZmqWindow:
         self.socket.close(0)
 
 
+#: the run's pid, handed to the view's server process so that it exits when the run is gone
+PARENT_ENV = "BT_LAB_VIEW_PARENT"
+
+
 def _serve_loopback() -> int:
     """The live view's server process: meshcat's ZMQ/websocket bridge with its web server on 127.0.0.1.
 
@@ -913,6 +917,19 @@ def _serve_loopback() -> int:
                 (r"/", zmqserver.WebSocketHandler, {"bridge": self}),
             ])
 
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run's Ctrl-C (a pause) is not for the view
+    parent = int(os.environ.get(PARENT_ENV, "0") or 0)
+
+    def watch_parent() -> None:  # the run died (whatever killed it): so does its view
+        while True:
+            time.sleep(0.5)
+            if parent and os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=watch_parent, name="parent watch", daemon=True).start()
     bridge = LoopbackBridge(host="127.0.0.1")
     print(f"zmq_url={bridge.zmq_url}", flush=True)
     print(f"web_url={bridge.web_url}", flush=True)
@@ -984,9 +1001,12 @@ class LiveView:
         root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self._log = tempfile.TemporaryFile()
+        # in the run's process group (a kill of the group takes it along), and it watches its parent:
+        # when the run dies, even by kill -9, the server exits (_serve_loopback)
+        env[PARENT_ENV] = str(os.getpid())
         self._proc = subprocess.Popen([sys.executable, "-u", "-m", "bt_lab.run.view", "--serve"],
                                       stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log,
-                                      env=env, start_new_session=True)
+                                      env=env)
         self.server_pid = self._proc.pid
         deadline = self.wall() + self.start_timeout_s
         lines: dict[str, str] = {}

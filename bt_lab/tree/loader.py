@@ -266,6 +266,21 @@ def validate_files(paths: Sequence[str], lab_path: str | None = None,
 # The loader
 
 
+#: extra folders includes may read from: os.pathsep-separated (``bt-lab ... --include-path DIR`` sets it)
+INCLUDE_PATH_ENV = "BT_LAB_INCLUDE_PATH"
+
+
+def add_include_paths(folders) -> None:
+    """Let includes read from ``folders`` too (for this process and the ones it starts)."""
+    if folders:
+        old = [p for p in os.environ.get(INCLUDE_PATH_ENV, "").split(os.pathsep) if p]
+        os.environ[INCLUDE_PATH_ENV] = os.pathsep.join(old + [os.path.abspath(f) for f in folders])
+
+
+def include_roots() -> list[str]:
+    return [os.path.realpath(p) for p in os.environ.get(INCLUDE_PATH_ENV, "").split(os.pathsep) if p]
+
+
 class _Loader:
     def __init__(self, problems: Problems, lab: Lab | None, skills):
         self.problems = problems
@@ -279,6 +294,7 @@ class _Loader:
         self.files: list[str] = []
         self.loaded: set[str] = set()
         self.count = 0
+        self.roots: list[str] = []  # folders an include may read from (the protocol's, --include-path)
 
     # -- files --------------------------------------------------------------------------------
 
@@ -287,6 +303,7 @@ class _Loader:
                              at=Mark(path))
         self.files.append(path)
         self.loaded.add(os.path.abspath(path))
+        self.roots = [os.path.realpath(os.path.dirname(os.path.abspath(path)))] + include_roots()
         if top is INVALID:
             return None
         name = self.r.string(top.get("protocol"), "protocol") if "protocol" in top else \
@@ -321,6 +338,11 @@ class _Loader:
             target = rel if os.path.isabs(rel) else os.path.normpath(
                 os.path.join(os.path.dirname(path), rel))
             key = os.path.abspath(target)
+            real = os.path.realpath(target)
+            if not any(real == r or real.startswith(r.rstrip(os.sep) + os.sep) for r in self.roots):
+                self.problems.add(entry, f"include '{rel}' leaves the protocol's folder; an include must be "
+                                         "under it (or under a folder named with --include-path); not read")
+                continue
             if key in stack:
                 chain = " -> ".join(os.path.basename(s) for s in stack + (key,))
                 self.problems.add(entry, f"include cycle: {chain}")
@@ -689,14 +711,14 @@ class _Loader:
                     self.check_skill(node, name)
                 return name
             if typ in registry.QUANTITY_TYPES:
-                return r.quantity(node, what, typ, minimum=p.minimum, positive=p.positive)
+                return r.quantity(node, what, typ, minimum=p.minimum, maximum=p.maximum, positive=p.positive)
             if typ == "ph":
                 return r.ph(node, what)
             if typ == "number":
-                return r.number(node, what, minimum=p.minimum, positive=p.positive)
+                return r.number(node, what, minimum=p.minimum, maximum=p.maximum, positive=p.positive)
             if typ == "int":
-                return r.integer(node, what, minimum=None if p.minimum is None
-                                 else int(p.minimum))
+                return r.integer(node, what, minimum=None if p.minimum is None else int(p.minimum),
+                                 maximum=None if p.maximum is None else int(p.maximum))
             if typ == "bool":
                 return r.boolean(node, what)
             if typ == "string":
@@ -948,12 +970,15 @@ def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None) -
         description="Check protocol files (and lab files) and report every problem.")
     parser.add_argument("files", nargs="+", metavar="FILE", help="protocol or lab files")
     parser.add_argument("--lab", metavar="LAB", help="check names against this lab file")
+    parser.add_argument("--include-path", metavar="DIR", action="append", default=[],
+                        help="a folder includes may also read from (besides the protocol's own)")
     parser.add_argument("--skills", metavar="DIR", help="check skill names against this library "
                                                          "(default: skills/)")
     try:
         args = parser.parse_intermixed_args(list(argv) if argv is not None else None)
     except SystemExit as e:
         return 0 if e.code in (0, None) else 2
+    add_include_paths(args.include_path)
     try:
         from bt_lab.learning.library import SkillLibrary
 

@@ -33,6 +33,12 @@ KINDS = ("composite", "decorator", "action", "condition", "skill")
 
 NAME_TYPES = ("object", "reagent", "relay", "probe", "camera", "vial")
 QUANTITY_TYPES = {"volume": "mL", "duration": "s", "temperature": "degC"}
+
+#: Sane bounds that validate checks (a value past them is a typo, or a run that never ends)
+MAX_ROUNDS = 100_000          # times / at_most of a loop
+MAX_DURATION_S = 30 * 86400   # a wait, timeout, pause or elapsed time: 30 days
+MAX_VOLUME_ML = 10_000.0      # one dose: 10 L
+TEMPERATURE_RANGE_C = (-273.15, 1000.0)
 PARAM_TYPES = NAME_TYPES + ("skill",) + tuple(QUANTITY_TYPES) + (
     "ph", "number", "int", "bool", "string", "name", "switch", "choice", "condition", "child",
     "children")
@@ -46,7 +52,8 @@ class Param:
 
     ``unit`` is the unit the loaded value is in (quantities only). ``positive`` / ``minimum``
     bound numbers and quantities. ``probe_kind`` restricts a probe parameter to 'ph' or
-    'temperature' probes; ``default_from`` says how a missing value is filled when a lab is
+    'temperature' probes (``maximum`` bounds from above: counts, durations, volumes have sane
+    limits, ``MAX_ROUNDS``, ``MAX_DURATION_S``, ``MAX_VOLUME_ML``); ``default_from`` says how a missing value is filled when a lab is
     known ('lab-camera', 'lab-probe', 'node-type').
     """
 
@@ -60,6 +67,7 @@ class Param:
     minimum: float | None = None
     probe_kind: str | None = None
     default_from: str | None = None
+    maximum: float | None = None
 
     @property
     def unit(self) -> str | None:
@@ -172,8 +180,8 @@ register(NodeType(
     "retry", "decorator",
     "Runs the child up to `times` times until it succeeds, `pause` apart. SUCCESS when an attempt "
     "succeeds; FAILURE when all attempts failed.",
-    (Param("times", "int", required=True, minimum=1, doc="attempts in all (at least 1)"),
-     Param("pause", "duration", minimum=0, default=0.0,
+    (Param("times", "int", required=True, minimum=1, maximum=MAX_ROUNDS, doc="attempts in all (at least 1)"),
+     Param("pause", "duration", minimum=0, default=0.0, maximum=MAX_DURATION_S,
            doc="how long to wait after a failed attempt before the next (default: none)"), _DO),
     example="retry:\n  times: 5\n  pause: 30 s\n  do:\n    measure: {probe: ph}\n"))
 
@@ -181,7 +189,7 @@ register(NodeType(
     "timeout", "decorator",
     "Runs the child; if it is still running after `duration`, stops it and fails. Reads the "
     "run's clock, so a simulated run jumps ahead.",
-    (Param("duration", "duration", required=True, positive=True,
+    (Param("duration", "duration", required=True, positive=True, maximum=MAX_DURATION_S,
            doc="how long the child may run"), _DO),
     example="timeout:\n  duration: 2 h\n  do:\n    wait:\n      until: {temperature_at_least: 45 degC}\n"))
 
@@ -190,9 +198,9 @@ register(NodeType(
     "Runs the child again and again: `times` times, or until the condition `until` holds (checked "
     "before each round, so nothing runs if it already holds). FAILURE when the child fails or "
     "when `at_most` rounds ran without the condition holding.",
-    (Param("times", "int", minimum=1, doc="number of rounds"),
+    (Param("times", "int", minimum=1, maximum=MAX_ROUNDS, doc="number of rounds"),
      Param("until", "condition", doc="stop (SUCCESS) when this condition holds"),
-     Param("at_most", "int", minimum=1, doc="with until: a safety limit on rounds"),
+     Param("at_most", "int", minimum=1, maximum=MAX_ROUNDS, doc="with until: a safety limit on rounds"),
      _DO),
     one_of=(("times", "until"),), only_with=(("at_most", "until"),),
     example="repeat:\n  until: {ph_at_least: 12}\n  at_most: 60\n  do:\n"
@@ -219,7 +227,8 @@ register(NodeType(
     "Opens a dispenser's valve long enough to deliver `volume` of `reagent` (from the reservoir's "
     "calibrated, fill-dependent flow).",
     (Param("reagent", "reagent", required=True, doc="a dispenser of the lab, by reagent"),
-     Param("volume", "volume", required=True, positive=True, doc="volume to deliver (mL)")),
+     Param("volume", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
+           doc="volume to deliver (mL)")),
     example="dispense: {reagent: KAuCl4, volume: 4 mL}\n"))
 
 register(NodeType(
@@ -243,7 +252,7 @@ register(NodeType(
     "wait", "action",
     "Waits for `duration`, or until the condition `until` holds. RUNNING while waiting; a "
     "simulated run jumps the clock.",
-    (Param("duration", "duration", minimum=0, doc="how long to wait"),
+    (Param("duration", "duration", minimum=0, maximum=MAX_DURATION_S, doc="how long to wait"),
      Param("until", "condition", doc="wait until this condition holds")),
     shorthand="duration", one_of=(("duration", "until"),),
     example="wait: 30 s\n"))
@@ -261,7 +270,8 @@ register(NodeType(
 register(NodeType(
     "elapsed", "condition",
     "SUCCESS when at least `at_least` has passed since the run started, else FAILURE.",
-    (Param("at_least", "duration", required=True, minimum=0, doc="time since the run started"),),
+    (Param("at_least", "duration", required=True, minimum=0, maximum=MAX_DURATION_S,
+           doc="time since the run started"),),
     shorthand="at_least",
     example="elapsed: {at_least: 1 h}\n"))
 
@@ -274,7 +284,10 @@ for _name, _kind, _type, _cmp, _ex in (
     register(NodeType(
         _name, "condition",
         f"Reads a {_what} probe: SUCCESS when the {_what} is {_cmp} `value`, else FAILURE.",
-        (Param("value", _type, required=True, doc=f"the threshold {_what}"
+        (Param("value", _type, required=True,
+               minimum=TEMPERATURE_RANGE_C[0] if _type == "temperature" else None,
+               maximum=TEMPERATURE_RANGE_C[1] if _type == "temperature" else None,
+               doc=f"the threshold {_what}"
                + (" (degC)" if _type == "temperature" else " (a bare number, 0 to 14)")),
          Param("probe", "probe", probe_kind=_kind, default_from="lab-probe",
                doc=f"a {_what} probe of the lab; default: the lab's only {_what} probe")),

@@ -60,6 +60,8 @@ def _value_schema(p: Param, lab, skills) -> dict:
         s = {"type": "integer"}
         if p.minimum is not None:
             s["minimum"] = int(p.minimum)
+        if p.maximum is not None:
+            s["maximum"] = int(p.maximum)
         return s
     if t == "bool":
         return {"type": "boolean"}

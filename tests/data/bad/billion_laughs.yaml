@@ -9,4 +9,4 @@ g: &g [*f, *f, *f, *f, *f, *f, *f, *f, *f, *f]
 tree: *g
 
 # Expected problems (line:col message), checked by tests/test_protocol_loader.py:
-# expect: 6:32 file expands to more than 100000 values (too many aliases?)
+# expect: 6:36 file expands to more than 100000 values (too many aliases?)
