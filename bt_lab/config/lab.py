@@ -572,6 +572,10 @@ class _LabReader:
         name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
         driver = self.r.choice(m.get("driver"), "camera driver", CAMERA_DRIVERS) \
             if "driver" in m else ("realsense" if real else "sim")
+        if real and driver == "sim":  # the simulated camera renders a simulated world a real lab has not
+            self.problems.add(m.get("driver"), "camera: driver: sim needs backend: sim (a real lab uses "
+                                               "opencv or realsense)")
+            driver = INVALID
         device = 0
         if "device" in m:
             dnode = m.get("device")
