@@ -24,8 +24,10 @@ def _positive(text: str) -> float:
     return value
 
 
-#: --speed's range: the simulated clock at 1/100 to a million times real time
-SPEED_RANGE = (0.01, 1e6)
+#: --speed's range: the simulated clock at 1/100 to 1000 times real time. Faster, a few ms of the wall
+#: clock's scheduling jitter are more run-clock seconds than a probe's 30 s timeout (the default clock,
+#: without --speed, jumps from deadline to deadline and is the fast way)
+SPEED_RANGE = (0.01, 1000.0)
 
 
 def _speed(text: str) -> float:

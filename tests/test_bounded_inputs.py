@@ -26,11 +26,11 @@ def bt_lab(*args, cwd=ROOT, timeout=60):
     return subprocess.run(CLI + list(args), cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("speed", ["inf", "nan", "1e-300", "0.001", "1e7", "-3"])
+@pytest.mark.parametrize("speed", ["inf", "nan", "1e-300", "0.001", "1e4", "-3"])
 def test_speed_must_be_finite_and_in_range(tmp_path, speed):
     r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"), "--speed", speed, "--quiet")
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "0.01 to 1e+06" in r.stderr
+    assert "0.01 to 1000" in r.stderr
     assert not (tmp_path / "run").exists()
 
 

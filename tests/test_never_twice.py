@@ -16,7 +16,7 @@ from bt_lab.cli import main
 from bt_lab.run.journal import read_journal
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = "100000"  # a resume at this speed takes a second or two of wall time
+FAST = "1000"  # the fastest --speed: a resume takes a few seconds of wall time
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
 
 
@@ -359,3 +359,36 @@ def test_a_changed_lab_file_is_refused_too(tmp_path, capsys):
     capsys.readouterr()
     assert main(["resume", str(folder), "--quiet", "--interrupted", "redo"]) == 2
     assert f"lab file {lab.resolve()} changed" in capsys.readouterr().err
+
+
+def test_the_issues_case_a_wait_inserted_then_redo_redoes_the_motion_not_a_dispense(tmp_path, capsys):
+    """Killed during the postdispense motion just after the FeSO4 dose, '- wait: 1 s' added as the
+    first step, then resume --accept-changes --interrupted redo: the motion is redone, FeSO4 is not."""
+    protocol = tmp_path / "magnetite.yaml"
+    protocol.write_text((ROOT / "trees" / "magnetite.yaml").read_text())
+    folder = tmp_path / "run"
+    proc = start("run", str(protocol), "--out", str(folder), "--speed", "20", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "action_started" and e.get("skill") == "postdispense"
+                                        for e in ev), timeout_s=120)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    events = read_journal(folder)
+    if any(e["event"] == "action_finished" and e.get("skill") == "postdispense" for e in events):
+        pytest.skip("the motion finished before the kill")
+    protocol.write_text(protocol.read_text().replace("  sequence:\n    - pick:", "  sequence:\n    - wait: 1 s\n"
+                                                                                  "    - pick:", 1))
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "redo", "--accept-changes",
+                 "--speed", FAST]) == 0
+    events = read_journal(folder)
+    feso4 = [e for e in events if e["event"] == "action_started" and e.get("reagent") == "FeSO4"]
+    assert len(feso4) == 1
+    redone = [e for e in events if e["event"] == "action_started" and e.get("skill") == "postdispense"]
+    assert len(redone) == 2 and redone[1]["path"] == "root/4"  # its new place, after the inserted wait
+    rounds = naoh_rounds(events)
+    assert len(rounds) == len(set(rounds)) and len(rounds) <= 100
+    assert json.loads((folder / "summary.json").read_text())["results"]["spills"] == []

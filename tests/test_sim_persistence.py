@@ -366,7 +366,7 @@ def test_a_magnetite_run_killed_in_its_titration_loop_resumes_and_finishes(tmp_p
     killed = tmp_path / "killed"
     with open(tmp_path / "killed.err", "wb") as err:
         proc = subprocess.Popen([sys.executable, "-c", CLI, "run", str(MAGNETITE), "--out", str(killed),
-                                 "--speed", "3000", "--quiet"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+                                 "--speed", "1000", "--quiet"], cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
     request.addfinalizer(lambda: _stop(proc))
     journal = killed / "journal.jsonl"
     deadline = time.monotonic() + 60.0

@@ -65,7 +65,12 @@ class Soak:
             proc.send_signal(sig)
         self.finish(proc)
 
-    def resume_to_the_end(self, speed="100000") -> int:
+    def resume_to_the_end(self, speed="1000") -> int:
+        code = self._resume_to_the_end(speed)
+        assert code in (0, 1), (code, self.stderr[-1])
+        return code
+
+    def _resume_to_the_end(self, speed) -> int:
         for _ in range(6):
             proc = self.resume("--speed", speed)
             code = self.finish(proc)
@@ -111,9 +116,10 @@ def scenario(soak: Soak, kind: str) -> None:
         assert codes == [0, 2], codes
     elif kind == "concurrent-resume":
         soak.kill_after(soak.run("--speed", "600"), rng.randint(5, 60))
-        procs = [soak.resume("--speed", "100000", "--interrupted", "rest") for _ in range(2)]
+        ended = read_journal(soak.folder)[-1]["event"] == "safe_state"  # it finished before the kill
+        procs = [soak.resume("--speed", "1000", "--interrupted", "rest") for _ in range(2)]
         codes = sorted(soak.finish(p) for p in procs)
-        assert 2 in codes and codes != [2, 2], codes
+        assert codes == [2, 2] if ended else (2 in codes and codes != [2, 2]), codes
         if 3 in codes:  # (rest applies to doses; a cut motion asks again)
             soak.resume_to_the_end()
 
@@ -142,12 +148,16 @@ def check_invariants(soak: Soak) -> dict:
     world = json.loads((folder / "sim_state.json").read_text())
     estimated = {e.get("reagent") for e in events if e["event"] == "dispense_cancelled" and e.get("estimated")
                  and "valve could not be confirmed" in str(e.get("reason", ""))}
+    unsure: dict[str, float] = {}  # an opening sent and not confirmed when the run died: it may not have run
+    for e in events:
+        if e["event"] == "dispense_cancelled":
+            unsure[e.get("reagent")] = unsure.get(e.get("reagent"), 0.0) + float(e.get("unconfirmed_ml", 0.0))
     for reagent, reservoir in world["reservoirs"].items():
         journal = totals.get(reagent, 0.0)
         if reagent in estimated:  # the valve's closing was not confirmed: the journal's is an upper bound
             assert reservoir["delivered_ml"] <= journal + 0.01
         else:
-            assert reservoir["delivered_ml"] == pytest.approx(journal, abs=0.01), reagent
+            assert journal - unsure.get(reagent, 0.0) - 0.01 <= reservoir["delivered_ml"] <= journal + 0.01, reagent
     return {"events": len(events), "totals": totals, "sessions": summary.get("journal")}
 
 

@@ -183,8 +183,9 @@ class Dispenser:
         self._trips_at_start = 0
         self._busy = False
         #: called as ``on_valve(event, **fields)`` just before an opening is sent (``valve_open``: ``ms``,
-        #: ``up_to_ml``, the dose's volume if this opening runs to its end) and once a closing is known
-        #: (``valve_closed``: ``by`` host|board, ``delivered_ml``), so that a journal can rebuild a dose
+        #: ``before_ml`` and ``up_to_ml``, the dose's volume before it and if it runs to its end), once the
+        #: board confirmed it (``valve_opened``) and once a closing is known (``valve_closed``: ``by``
+        #: host|board, ``delivered_ml``), so that a journal can rebuild a dose
         self.on_valve = None
 
     @property
@@ -280,9 +281,11 @@ class Dispenser:
 
     def _open(self, ms: int) -> None:
         up_to = self.model.delivered_ml(self._dose_fill, (self._done_ms + ms) / 1000.0)
+        before = self.model.delivered_ml(self._dose_fill, self._done_ms / 1000.0)
         self._tell("valve_open", ms=int(ms), dose_fill_ml=self._dose_fill, open_before_ms=self._done_ms,
-                   up_to_ml=up_to)
+                   before_ml=before, up_to_ml=up_to)
         self.valves.open_valve(self.channel, ms)
+        self._tell("valve_opened", ms=int(ms))  # the board confirmed it: the opening is certain
         self._current_start = self.clock.now()
         self._current_ms = ms
         self._deadline = self._current_start + ms / 1000.0

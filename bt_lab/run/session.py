@@ -91,8 +91,11 @@ class Interrupted(Exception):
             if a.get("kind") == "dispense" and events is not None:
                 delivered, estimated = _cut_volume(events, a)
                 asked = ledger.requested_for(events, a["action_id"]) or float(a.get("volume_ml") or 0.0)
-                line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered"
-                         f"{' (estimated: the valve was not confirmed closed)' if estimated else ''}; "
+                bounds = ledger.cut_bounds(events, a["action_id"])
+                unsure = f" (at least {delivered - bounds[1] + bounds[0]:.1f}: the last opening was sent and " \
+                         "not confirmed)" if bounds is not None and bounds[1] - bounds[0] > 0.05 else ""
+                line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered{unsure}"
+                         f"{' (estimated: the valve was not confirmed closed)' if estimated and not unsure else ''}; "
                          f"'done' records {delivered:.1f} mL, 'rest' delivers the missing "
                          f"{max(asked - delivered, 0.0):.1f} mL, 'redo' delivers {asked:g} mL again "
                          f"({delivered + asked:.1f} mL in all)")
@@ -106,9 +109,9 @@ def _cut_volume(events: list[dict], started: dict) -> tuple[float, bool]:
     delivered = ledger.delivered_for(events, aid)
     estimated = any(e.get("event") == "dispense_cancelled" and e.get("action_id") == aid and e.get("estimated")
                     for e in events)
-    rebuilt = ledger.cut_estimate(events, aid)
-    if rebuilt is not None:  # killed with an opening sent: rebuilt from the journaled valve events
-        delivered += rebuilt
+    bounds = ledger.cut_bounds(events, aid)
+    if bounds is not None:  # killed with an opening sent: rebuilt from the journaled valve events
+        delivered += bounds[1]
         estimated = True
     return delivered, estimated
 
@@ -638,10 +641,12 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
         for a in pending:
             aid = a["action_id"]
             if a.get("kind") == "dispense":
-                rebuilt = ledger.cut_estimate(events, aid)
-                if rebuilt is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
+                bounds = ledger.cut_bounds(events, aid)
+                if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
+                    least, rebuilt = bounds
                     cut = {"time": t, "event": "dispense_cancelled", "action_id": aid, "reagent": a.get("reagent"),
                            "volume_ml": round(rebuilt, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
+                           "unconfirmed_ml": round(rebuilt - least, 6),
                            "reason": "the run died during the dose; rebuilt from its valve events"}
                     decisions.append(cut)
                     replay.events.append(cut)

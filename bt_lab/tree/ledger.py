@@ -12,10 +12,11 @@ The journal says what each dose delivered, in three kinds of event:
   adds nothing: what it delivered is already counted by its ``dispense_cancelled``. (A journal written
   before valve events existed has no cut volume: there the marked dose counts as asked.)
 
-``valve_open`` / ``valve_closed`` events record every opening and closing sent to a valve with its clock
-time, the dose's fill at its start and the model's cumulative volume at that point (``up_to_ml``: if this
-opening runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any moment can be
-rebuilt (``cut_estimate``).
+``valve_open`` / ``valve_opened`` / ``valve_closed`` events record every opening sent to a valve (before it
+is sent), the board's confirmation of it, and every closing, with their clock times, the dose's fill at
+its start and the model's cumulative volume (``before_ml``/``up_to_ml``: before this opening and if it
+runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any moment can be rebuilt
+(``cut_bounds``: exact but for an opening sent and not confirmed, which gives a range).
 
 ``dispensed(events)`` gives the totals per reagent; the run's ``summary.json``, its report, the live
 ``RunContext.dispensed_ml`` of a resumed run (hence the titration CSV's volume column) all come from it.
@@ -25,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["dispensed", "cut_estimate", "delivered_for", "requested_for"]
+__all__ = ["dispensed", "cut_bounds", "cut_estimate", "delivered_for", "requested_for"]
 
 
 def _num(x) -> float | None:
@@ -94,23 +95,43 @@ def requested_for(events, action_id: str) -> float | None:
     return None
 
 
-def cut_estimate(events, action_id: str) -> float | None:
-    """The volume a dose that never finished delivered in its last attempt, rebuilt from its valve
-    events: the last closing's figure, or, when an opening was sent and its closing never journaled,
-    that opening in full (the board ends it itself). None without valve events."""
-    last = None
-    attempt_started = False
+def cut_bounds(events, action_id: str) -> tuple[float, float] | None:
+    """What a dose that never finished delivered in its last attempt, as (least, most) mL, rebuilt from
+    its valve events: the last closing's figure; an opening the board confirmed (``valve_opened``) counts
+    in full (the board ends it itself); an opening that was sent and not confirmed (the run died in
+    between) may or may not have happened: least without it, most with it. None without valve events."""
+    last_open = None
+    closed = None
+    confirmed = False
+    attempt = False
     for e in events:
         if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
             continue
-        if e.get("event") == "action_started":
-            last, attempt_started = None, True
-        elif e.get("event") in ("valve_open", "valve_closed") and attempt_started:
-            last = e
-        elif e.get("event") in ("dispense_cancelled", "action_finished"):
-            last = None  # that attempt's volume is journaled already
-            attempt_started = False
-    if last is None:
+        name = e.get("event")
+        if name == "action_started":
+            last_open, closed, confirmed, attempt = None, None, False, True
+        elif not attempt:
+            continue
+        elif name == "valve_open":
+            last_open, closed, confirmed = e, None, False
+        elif name == "valve_opened":
+            confirmed = True
+        elif name == "valve_closed":
+            closed = _num(e.get("delivered_ml"))
+        elif name in ("dispense_cancelled", "action_finished"):
+            last_open, closed, attempt = None, None, False  # that attempt's volume is journaled already
+    if closed is not None:
+        return closed, closed
+    if last_open is None:
         return None
-    figure = last.get("delivered_ml") if last.get("event") == "valve_closed" else last.get("up_to_ml")
-    return _num(figure)
+    most = _num(last_open.get("up_to_ml"))
+    if most is None:
+        return None
+    least = most if confirmed else (_num(last_open.get("before_ml")) or 0.0)
+    return least, most
+
+
+def cut_estimate(events, action_id: str) -> float | None:
+    """The most a dose that never finished can have delivered in its last attempt (``cut_bounds``)."""
+    bounds = cut_bounds(events, action_id)
+    return None if bounds is None else bounds[1]
