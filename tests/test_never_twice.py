@@ -392,3 +392,31 @@ def test_the_issues_case_a_wait_inserted_then_redo_redoes_the_motion_not_a_dispe
     rounds = naoh_rounds(events)
     assert len(rounds) == len(set(rounds)) and len(rounds) <= 100
     assert json.loads((folder / "summary.json").read_text())["results"]["spills"] == []
+
+
+def test_a_dose_with_nothing_under_the_spout_at_run_time_is_a_spill_that_fails_the_leaf(tmp_path, capsys):
+    bench = protocol_variant(tmp_path, "bench.yaml", ("    - predispense: {reagent: FeSO4}\n", ""))
+    folder = tmp_path / "run"
+    assert main(["run", str(bench), "--out", str(folder), "--quiet", "--no-preflight"]) == 1
+    events = read_journal(folder)
+    spill = [e for e in events if e["event"] == "spill"]
+    assert spill and all(e["reason"] == "nothing under the spout" and e["path"] == "root/1" for e in spill)
+    assert sum(e["volume_ml"] for e in spill) == pytest.approx(100.0, rel=0.025)  # one a valve opening
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "failed" and "spilled" in summary["reason"]
+    assert summary["results"]["dispensed_ml"]["FeSO4"] == pytest.approx(100.0, abs=0.01)  # it left the reservoir
+
+
+def test_summary_json_is_strict_json_even_with_a_non_finite_figure(tmp_path):
+    """(--speed inf once put Infinity and NaN into summary.json; a clock figure that is not finite is null.)"""
+    from types import SimpleNamespace
+
+    from bt_lab.run.runner import RunOutcome
+    from bt_lab.run.session import _write_summary
+
+    folder = tmp_path / "run"
+    assert main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--quiet"]) == 0
+    _write_summary(folder, SimpleNamespace(name="p"), RunOutcome("aborted", "x", 0, 0.0, float("inf")), 0.0)
+    text = (folder / "summary.json").read_text()
+    summary = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in summary.json"))
+    assert summary["durations"]["run_clock_s"] is None

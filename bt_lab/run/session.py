@@ -457,7 +457,7 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
         "sessions": sum(e.get("event") in ("run_started", "run_resumed") for e in read_journal(folder)),
         "results": results,
     }
-    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     try:
         from .report import write_report
 
@@ -466,6 +466,17 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
         pass
     except Exception as exc:
         (folder / "report_error.txt").write_text(f"{type(exc).__name__}: {exc}\n", encoding="utf-8")
+
+
+def _finite(value):
+    """``value`` with every non-finite float as None: summary.json is strict JSON (no NaN, no Infinity)."""
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 class _PauseControl:
