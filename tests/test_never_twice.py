@@ -367,7 +367,7 @@ def test_the_issues_case_a_wait_inserted_then_redo_redoes_the_motion_not_a_dispe
     protocol = tmp_path / "magnetite.yaml"
     protocol.write_text((ROOT / "trees" / "magnetite.yaml").read_text())
     folder = tmp_path / "run"
-    proc = start("run", str(protocol), "--out", str(folder), "--speed", "20", "--quiet")
+    proc = start("run", str(protocol), "--out", str(folder), "--speed", "10", "--quiet")
     try:
         wait_for(folder, lambda ev: any(e["event"] == "action_started" and e.get("skill") == "postdispense"
                                         for e in ev), timeout_s=120)
@@ -420,3 +420,14 @@ def test_summary_json_is_strict_json_even_with_a_non_finite_figure(tmp_path):
     text = (folder / "summary.json").read_text()
     summary = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in summary.json"))
     assert summary["durations"]["run_clock_s"] is None
+
+
+def test_the_capacity_comes_from_the_labware_model(tmp_path, capsys):
+    lab = tmp_path / "lab.yaml"
+    text = (ROOT / "devices" / "sim_lab.yaml").read_text()
+    assert "flask:            {kind: flask, at: flask}" in text
+    lab.write_text(text.replace("flask:            {kind: flask, at: flask}",
+                                "flask:            {kind: flask, at: flask, capacity: 400 mL}"))
+    assert main(["run", "trees/magnetite.yaml", "--lab", str(lab), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the flask (400 mL) would overflow" in err and "in round 76 of 100" in err

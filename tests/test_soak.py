@@ -6,7 +6,8 @@ resumes of magnetite, each checked against the invariants:
   reservoirs' true outflow) agree on every volume to 0.01 mL (the dispensers here are perfectly
   calibrated, so that the world's true flow is the model's: with the default +-2 % calibration error a
   real bench has, the world differs by that error; a dose cut by a lost board is an estimated upper
-  bound: the world may have less);
+  bound: the world may have less; an opening sent and never confirmed when the run died is named
+  ``unconfirmed_ml`` and not counted: the world may have it);
 - the journal's last line is ``safe_state``;
 - no traceback.
 
@@ -148,7 +149,7 @@ def check_invariants(soak: Soak) -> dict:
     world = json.loads((folder / "sim_state.json").read_text())
     estimated = {e.get("reagent") for e in events if e["event"] == "dispense_cancelled" and e.get("estimated")
                  and "valve could not be confirmed" in str(e.get("reason", ""))}
-    unsure: dict[str, float] = {}  # an opening sent and not confirmed when the run died: it may not have run
+    unsure: dict[str, float] = {}  # an opening sent and never confirmed when the run died: it may have run
     for e in events:
         if e["event"] == "dispense_cancelled":
             unsure[e.get("reagent")] = unsure.get(e.get("reagent"), 0.0) + float(e.get("unconfirmed_ml", 0.0))
@@ -157,7 +158,7 @@ def check_invariants(soak: Soak) -> dict:
         if reagent in estimated:  # the valve's closing was not confirmed: the journal's is an upper bound
             assert reservoir["delivered_ml"] <= journal + 0.01
         else:
-            assert journal - unsure.get(reagent, 0.0) - 0.01 <= reservoir["delivered_ml"] <= journal + 0.01, reagent
+            assert journal - 0.01 <= reservoir["delivered_ml"] <= journal + unsure.get(reagent, 0.0) + 0.01, reagent
     return {"events": len(events), "totals": totals, "sessions": summary.get("journal")}
 
 

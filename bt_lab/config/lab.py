@@ -26,6 +26,8 @@ from typing import Mapping
 import numpy as np
 
 from bt_lab.config.fields import INVALID, Reader, suggest
+from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, implied_labware,
+                                   read_labware, moved_labware)
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
 
 BACKENDS = ("sim", "real")
@@ -135,6 +137,15 @@ class Camera:
     height: int
     intrinsics: Intrinsics
     mark: Mark
+    #: the RealSense serial to open (the ``serial`` key, else a text ``device``); None: any camera
+    serial: str | None = None
+    #: frames dropped on opening while the automatic controls settle
+    warmup_frames: int = 30
+    #: a number (the driver's units; white balance in kelvin), "lock" (fixed at the warm-up's end) or "auto"
+    exposure: float | str = "lock"
+    white_balance: float | str = "lock"
+    #: grey levels (of 255) a frame's brightness may move from the first frame's before a warning
+    brightness_drift: float = 8.0
 
 
 @dataclass(frozen=True)
@@ -156,6 +167,8 @@ class Arduino:
     port: str
     baud: int
     watchdog_s: float
+    #: seconds to wait after opening the port before the handshake (a classic Uno resets on open)
+    boot_wait_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -183,6 +196,10 @@ class Lab:
     probes: Mapping[str, Probe]
     camera: Camera | None
     vials: Mapping[str, Vial]
+    #: what each thing on the bench is (``bt_lab.config.labware``), by name
+    labware: Mapping[str, Labware] = dataclasses.field(default_factory=dict)
+    #: z of the bench top (m, base frame)
+    bench_height_m: float = DEFAULT_BENCH_HEIGHT_M
 
     def pose(self, name: str) -> np.ndarray:
         """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
@@ -218,7 +235,9 @@ class Lab:
                 raise ValueError(f"pose of '{name}' must be 4x4, got {pose.shape}")
             objects[name] = dataclasses.replace(objects[name], pose=_frozen(pose),
                                                 rpy=rpy_from_rotation(pose[:3, :3]))
-        return dataclasses.replace(self, objects=objects)
+        labware = {n: moved_labware(w, objects[w.at].pose) if w.at in poses else w
+                   for n, w in self.labware.items()}
+        return dataclasses.replace(self, objects=objects, labware=labware)
 
 
 # --------------------------------------------------------------------------------------------
@@ -266,8 +285,8 @@ WATCHDOG_RANGE_S = (0.1, 60.0)
 #: a dispenser's calibrated flow, mL/s: below, a dose would take days; above, a dose is under 1 ms
 FLOW_RANGE_ML_PER_S = (0.001, 100.0)
 
-TOP_KEYS = ("lab", "backend", "robot", "objects", "arduino", "dispensers", "relays", "probes",
-            "camera", "vials")
+TOP_KEYS = ("lab", "backend", "robot", "bench_height", "objects", "labware", "arduino", "dispensers",
+            "relays", "probes", "camera", "vials")
 
 
 def load_lab(path: str) -> Lab:
@@ -334,11 +353,20 @@ class _LabReader:
         camera = self.camera(top.get("camera"), real) if "camera" in top else None
         vials = self.vials(top.get("vials"), camera)
         probes = self.probes(top.get("probes"), real, objects, vials)
+        bench = self.bench_height(top.get("bench_height")) if "bench_height" in top \
+            else DEFAULT_BENCH_HEIGHT_M
+        if "labware" in top:
+            labware = read_labware(top.get("labware"), objects, self.problems, self.r, self.pose)
+        else:
+            labware = implied_labware(objects, vials)
+        if len(self.problems) > self.before:
+            return None
+        check_labware(labware, bench, self.problems, implied="labware" not in top)
         if len(self.problems) > self.before:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,
                    arduino=arduino, dispensers=dispensers, relays=relays, probes=probes,
-                   camera=camera, vials=vials)
+                   camera=camera, vials=vials, labware=labware, bench_height_m=bench)
 
     # -- sections ----------------------------------------------------------------------------
 
@@ -383,27 +411,43 @@ class _LabReader:
                                required=("position",), at=key.mark)
             if m is INVALID:
                 continue
-            position = self.r.numbers(m.get("position"), f"{what} position (metres)", 3)
-            rpy = (0.0, 0.0, 0.0)
-            yaw = INVALID
-            if "yaw" in m:
-                yaw = self.r.quantity(m.get("yaw"), f"{what} yaw", "angle")
-                if yaw is not INVALID:
-                    rpy = (0.0, 0.0, yaw)
-            if "rpy" in m:
-                angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
-                if angles is not INVALID:
-                    if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
-                        self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
-                                          "give either yaw or rpy")
-                    rpy = tuple(angles)
+            pose, rpy = self.pose_and_rpy(m, what)
             note = self.r.string(m.get("note"), f"{what} note", allow_empty=True) \
                 if "note" in m else ""
-            if position is INVALID:
+            if pose is INVALID:
                 continue
-            objects[name] = LabObject(name, pose_from(position, rpy), tuple(rpy), key.mark,
-                                      note or "")
+            objects[name] = LabObject(name, pose, tuple(rpy), key.mark, note or "")
         return objects
+
+    def pose_and_rpy(self, m, what):
+        """``position`` (metres) and ``yaw`` or ``rpy`` of mapping ``m``: (4x4 pose or INVALID, rpy)."""
+        position = self.r.numbers(m.get("position"), f"{what} position (metres)", 3)
+        rpy = (0.0, 0.0, 0.0)
+        yaw = INVALID
+        if "yaw" in m:
+            yaw = self.r.quantity(m.get("yaw"), f"{what} yaw", "angle")
+            if yaw is not INVALID:
+                rpy = (0.0, 0.0, yaw)
+        if "rpy" in m:
+            angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
+            if angles is not INVALID:
+                if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
+                    self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
+                                      "give either yaw or rpy")
+                rpy = tuple(angles)
+        if position is INVALID:
+            return INVALID, rpy
+        return pose_from(position, rpy), rpy
+
+    def pose(self, m, what):
+        return self.pose_and_rpy(m, what)[0]
+
+    def bench_height(self, node):
+        if isinstance(node, YScalar) and isinstance(node.value, str):
+            v = self.r.quantity(node, "bench_height", "length")
+        else:
+            v = self.r.number(node, "bench_height (metres)")
+        return DEFAULT_BENCH_HEIGHT_M if v is INVALID else v
 
     def arduino(self, node, real, top):
         if node is None:
@@ -411,7 +455,7 @@ class _LabReader:
                 self.problems.add(top.key_node("backend") or top.mark,
                                   "a real lab needs an 'arduino' section with its port")
             return Arduino("sim", 115200, 2.0)
-        m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog"))
+        m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog", "boot_wait"))
         if m is INVALID:
             return None
         if "port" in m:
@@ -430,7 +474,11 @@ class _LabReader:
             self.problems.add(m.get("port"), f"arduino port {port!r}: backend: sim uses the in-process "
                                              "emulator and would ignore it; say port: sim, or backend: real")
             port = INVALID
-        return Arduino(port, baud, watchdog)
+        boot_wait = self.r.quantity(m.get("boot_wait"), "arduino boot_wait", "duration", minimum=0.0,
+                                    maximum=30.0) if "boot_wait" in m else (0.0 if port == "sim" else 2.0)
+        if INVALID in (port, baud, watchdog, boot_wait):
+            return Arduino(port, baud, watchdog)
+        return Arduino(port, baud, watchdog, boot_wait)
 
     def dispensers(self, node, objects):
         out: dict[str, Dispenser] = {}
@@ -551,13 +599,18 @@ class _LabReader:
                     vessel = INVALID
             device = None
             if "godirect" in m:
-                g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device",))
+                g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device", "serial"))
                 if g is not INVALID:
                     if driver != "godirect":
                         self.problems.add(m.key_node("godirect"),
                                           f"{what}: 'godirect' settings need driver: godirect")
+                    if "device" in g and "serial" in g:
+                        self.problems.add(g.key_node("serial"), f"{what} godirect: give the device's "
+                                                                "name or its serial, not both")
                     if "device" in g:
                         device = self.r.string(g.get("device"), f"{what} godirect device")
+                    elif "serial" in g:
+                        device = self.r.string(g.get("serial"), f"{what} godirect serial")
             if INVALID in (kind, driver, vessel, device) or "kind" not in m:
                 continue
             out[name] = Probe(name, kind, driver, vessel, device, key.mark)
@@ -565,8 +618,9 @@ class _LabReader:
 
     def camera(self, node, real):
         what = "camera"
-        m = self.r.mapping(node, what, ("name", "driver", "device", "width", "height",
-                                        "intrinsics"), required=("intrinsics",))
+        m = self.r.mapping(node, what, ("name", "driver", "device", "width", "height", "intrinsics",
+                                        "serial", "warmup_frames", "exposure", "white_balance",
+                                        "brightness_drift"), required=("intrinsics",))
         if m is INVALID:
             return INVALID
         name = self.r.name(m.get("name"), "camera name") if "name" in m else "camera"
@@ -603,9 +657,35 @@ class _LabReader:
                     for k in ("fx", "fy", "cx", "cy") if k in im}
             if len(vals) == 4 and INVALID not in vals.values():
                 intr = Intrinsics(**vals)
-        if INVALID in (name, driver, device, width, height, intr):
+        serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
+            else (device if isinstance(device, str) else None)
+        if "serial" in m and driver not in (INVALID, "realsense"):
+            self.problems.add(m.key_node("serial"), f"camera serial is for driver: realsense (this one is {driver})")
+        warmup = self.r.integer(m.get("warmup_frames"), "camera warmup_frames", minimum=0, maximum=10_000) \
+            if "warmup_frames" in m else 30
+        exposure = self.camera_control(m, "exposure")
+        white_balance = self.camera_control(m, "white_balance")
+        drift = self.r.number(m.get("brightness_drift"), "camera brightness_drift (grey levels of 255)",
+                              positive=True, maximum=255.0) if "brightness_drift" in m else 8.0
+        if INVALID in (name, driver, device, width, height, intr, serial, warmup, exposure, white_balance, drift):
             return INVALID
-        return Camera(name, driver, device, width, height, intr, m.mark)
+        return Camera(name, driver, device, width, height, intr, m.mark, serial=serial, warmup_frames=warmup,
+                      exposure=exposure, white_balance=white_balance, brightness_drift=drift)
+
+    def camera_control(self, m, key):
+        """A camera control: a number >= 0 (exposure in the driver's units, white balance in kelvin),
+        'lock' (fixed at the end of the warm-up, the default) or 'auto'."""
+        if key not in m:
+            return "lock"
+        node = m.get(key)
+        if isinstance(node, YScalar) and isinstance(node.value, str):
+            word = node.value.strip().lower()
+            if word in ("lock", "auto"):
+                return word
+            self.problems.add(node, f"camera {key} must be a number, 'lock' or 'auto'; got "
+                                    f"'{node.value}'{suggest(word, ('lock', 'auto'))}")
+            return INVALID
+        return self.r.number(node, f"camera {key} (a number, 'lock' or 'auto')", minimum=0.0)
 
     def vials(self, node, camera):
         out: dict[str, Vial] = {}

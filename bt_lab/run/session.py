@@ -92,8 +92,8 @@ class Interrupted(Exception):
                 delivered, estimated = _cut_volume(events, a)
                 asked = ledger.requested_for(events, a["action_id"]) or float(a.get("volume_ml") or 0.0)
                 bounds = ledger.cut_bounds(events, a["action_id"])
-                unsure = f" (at least {delivered - bounds[1] + bounds[0]:.1f}: the last opening was sent and " \
-                         "not confirmed)" if bounds is not None and bounds[1] - bounds[0] > 0.05 else ""
+                unsure = f" (up to {delivered + bounds[1] - bounds[0]:.1f}: the last opening was sent and " \
+                         "never confirmed)" if bounds is not None and bounds[1] - bounds[0] > 0.05 else ""
                 line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered{unsure}"
                          f"{' (estimated: the valve was not confirmed closed)' if estimated and not unsure else ''}; "
                          f"'done' records {delivered:.1f} mL, 'rest' delivers the missing "
@@ -111,7 +111,7 @@ def _cut_volume(events: list[dict], started: dict) -> tuple[float, bool]:
                     for e in events)
     bounds = ledger.cut_bounds(events, aid)
     if bounds is not None:  # killed with an opening sent: rebuilt from the journaled valve events
-        delivered += bounds[1]
+        delivered += bounds[0]
         estimated = True
     return delivered, estimated
 
@@ -341,6 +341,8 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if signals.abort:
                 raise KeyboardInterrupt  # stopped before anything was opened
             bench = open_bench(lab, clock, seed=options.seed)
+            from .devices_check import record_device_settings  # camera's locked settings, probes' devices
+            record_device_settings(bench, recorder)
             world = getattr(bench, "world", None)
             if world is not None and hasattr(world, "persist_to"):  # the simulated world outlives a kill
                 saved_world = folder / "sim_state.json"
@@ -654,10 +656,10 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
             if a.get("kind") == "dispense":
                 bounds = ledger.cut_bounds(events, aid)
                 if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
-                    least, rebuilt = bounds
+                    least, most = bounds  # an opening sent and never confirmed is not counted, but named
                     cut = {"time": t, "event": "dispense_cancelled", "action_id": aid, "reagent": a.get("reagent"),
-                           "volume_ml": round(rebuilt, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
-                           "unconfirmed_ml": round(rebuilt - least, 6),
+                           "volume_ml": round(least, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
+                           "unconfirmed_ml": round(most - least, 6),
                            "reason": "the run died during the dose; rebuilt from its valve events"}
                     decisions.append(cut)
                     replay.events.append(cut)

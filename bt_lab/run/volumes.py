@@ -6,7 +6,7 @@ fill and each reservoir's level. Loops run their largest possible number of roun
 and ``retry: {times}`` that many, ``repeat: {until, at_most}`` ``at_most`` rounds. It refuses, located at
 the node (path:line:col), a protocol that can
 
-- overflow a vessel (its capacity: ``vessel_capacity_ml``),
+- overflow a vessel (its capacity: ``vessel_capacity_ml``, from the lab's labware model),
 - draw a reservoir below empty (the lab file's ``reservoir: {volume}``),
 - dispense with nothing under the spout (no held vessel brought under it by ``predispense``, and no
   standing container under the outlet in the lab's geometry),
@@ -38,17 +38,28 @@ MAX_STEPS = 200_000
 EPS_ML = 1e-6
 
 
-def _is_fixed_container(name: str) -> bool:
+def _labware(lab) -> dict:
+    return getattr(lab, "labware", None) or {}
+
+
+def _is_fixed_container(lab, name: str) -> bool:
+    item = _labware(lab).get(name)
+    if item is not None:
+        return item.is_vessel and not item.movable
     return name == "flask" or name.endswith("_flask")
 
 
 def vessel_capacity_ml(lab, name: str) -> float | None:
     """The capacity (mL) of the container ``name`` (a fixed one such as ``flask`` or a movable thing such
     as ``beaker`` or ``vial_a``); None when it holds no liquid (a lid). The ONE place capacities are read:
-    today from the vessel kind the simulated world gives the name (``sim.world.VESSELS``)."""
-    from bt_lab.sim.world import VESSELS  # the vessel kinds (issue 11 moves them to the labware model)
+    the lab's labware model (``lab.labware``, ``bt_lab.config.labware``), else the vessel kind its name
+    implies (``VESSELS``)."""
+    item = _labware(lab).get(name)
+    if item is not None:
+        return float(item.capacity_ml) if item.capacity_ml else None
+    from bt_lab.config.labware import VESSELS
 
-    if _is_fixed_container(name):
+    if _is_fixed_container(lab, name):
         kind = "flask"
     elif name in getattr(lab, "vials", {}):
         kind = "vial"
@@ -88,10 +99,15 @@ class _Walk:
         self.level = {r: float(d.reservoir.volume_ml) for r, d in lab.dispensers.items()}
         self.out.reservoirs = dict(self.level)
         objects = lab.objects
-        self.movables = sorted({n[: -len("_pick")] for n in objects if n.endswith("_pick") and len(n) > 5}
-                               | {v for v in getattr(lab, "vials", {}) if f"{v}_stand" in objects},
-                               key=len, reverse=True)
-        self.at = {m: (f"{m}_pick" if f"{m}_pick" in objects else f"{m}_stand") for m in self.movables}
+        labware = _labware(lab)
+        if labware:  # the labware model says what is movable and where it stands
+            self.movables = sorted((n for n, it in labware.items() if it.movable), key=len, reverse=True)
+            self.at = {m: labware[m].at for m in self.movables}
+        else:
+            self.movables = sorted({n[: -len("_pick")] for n in objects if n.endswith("_pick") and len(n) > 5}
+                                   | {v for v in getattr(lab, "vials", {}) if f"{v}_stand" in objects},
+                                   key=len, reverse=True)
+            self.at = {m: (f"{m}_pick" if f"{m}_pick" in objects else f"{m}_stand") for m in self.movables}
         self.reported: set[tuple[str, str]] = set()
         self.steps = 0
         self.round_note = ""
@@ -144,12 +160,22 @@ class _Walk:
             return None
         spout = self.lab.objects[d.at].pose[:3, 3]
         best, best_z = None, -math.inf
-        standing = [(n, n) for n in self.lab.objects if _is_fixed_container(n)]
+        labware = _labware(self.lab)
+        names = set(self.lab.objects) | set(labware)
+        standing = [(n, n) for n in names if _is_fixed_container(self.lab, n)]
         standing += [(m, self.at[m]) for m in self.movables if m != self.held and self.at.get(m)]
         for name, place in standing:
-            if vessel_capacity_ml(self.lab, name) is None or place not in self.lab.objects:
+            if vessel_capacity_ml(self.lab, name) is None:
                 continue
-            mouth = self.lab.objects[place].pose[:3, 3]
+            item = labware.get(name)
+            if place in self.lab.objects:
+                mouth = self.lab.objects[place].pose[:3, 3].copy()
+            elif item is not None and place == name:
+                mouth = item.pose[:3, 3].copy()
+            else:
+                continue
+            if item is not None and item.movable:
+                mouth[2] += float(item.mouth_height_m or 0.0)  # a movable vessel's frame is at its base
             drop = float(spout[2] - mouth[2])
             if float(np.hypot(*(spout[:2] - mouth[:2]))) <= SPOUT_REACH_M and -SPOUT_ABOVE_M <= drop <= SPOUT_DROP_M:
                 if mouth[2] > best_z:
@@ -226,7 +252,7 @@ class _Walk:
             contents = self.contents.pop(self.held, {})
             if sum(contents.values()) <= EPS_ML:
                 return
-            target = obj if obj in self.lab.objects and _is_fixed_container(obj) else self.thing_of(obj)
+            target = obj if _is_fixed_container(self.lab, obj) else self.thing_of(obj)
             if target is None or vessel_capacity_ml(self.lab, target) is None:
                 self.problem(spec, "spill", f"pours {sum(contents.values()):g} mL with no container at {obj}")
                 return

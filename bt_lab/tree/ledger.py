@@ -6,8 +6,10 @@ The journal says what each dose delivered, in three kinds of event:
   (the dispenser's flow model over the openings it made);
 - ``dispense_cancelled``: a dose cut short (an abort, a failure, a lost board, a kill found on resuming):
   ``volume_ml`` delivered before the valve closed, ``estimated: true`` when the valve's state was not
-  confirmed (the close could not be sent, or the process died), then an upper bound: the board ends
-  every opening itself, so an opening that was sent counts in full unless its closing was journaled;
+  confirmed: a close that could not be sent (a lost board) counts the model's figure up to then, an
+  upper bound; a dose the process died in counts every opening the board confirmed in full (the board
+  ends an opening itself) and names in ``unconfirmed_ml`` an opening that was sent and never confirmed
+  (it may or may not have flowed);
 - ``interrupted_marked_done`` (``resume --interrupted done``): the operator says the cut dose is over. It
   adds nothing: what it delivered is already counted by its ``dispense_cancelled``. (A journal written
   before valve events existed has no cut volume: there the marked dose counts as asked.)
@@ -132,6 +134,6 @@ def cut_bounds(events, action_id: str) -> tuple[float, float] | None:
 
 
 def cut_estimate(events, action_id: str) -> float | None:
-    """The most a dose that never finished can have delivered in its last attempt (``cut_bounds``)."""
+    """What a dose that never finished surely delivered in its last attempt (``cut_bounds``' least)."""
     bounds = cut_bounds(events, action_id)
-    return None if bounds is None else bounds[1]
+    return None if bounds is None else bounds[0]
