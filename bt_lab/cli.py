@@ -143,7 +143,11 @@ def main(argv=None) -> int:
     if argv and argv[0] in ("validate", "schema"):
         from bt_lab.tree.loader import main_schema, main_validate
 
-        return (main_validate if argv[0] == "validate" else main_schema)(argv[1:])
+        if argv[0] == "schema":
+            return main_schema(argv[1:])
+        from bt_lab.run.volumes import validate_volumes  # with --lab, the chemistry too
+
+        return main_validate(argv[1:], more_checks=validate_volumes)
     if argv and argv[0] == "report":
         from bt_lab.run.report import main_report
 

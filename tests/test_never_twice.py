@@ -233,7 +233,8 @@ def test_an_overflowing_protocol_is_refused_before_the_first_drop(tmp_path):
     bad = protocol_variant(tmp_path, "over.yaml", ("volume: 100 mL}", "volume: 200 mL}"),
                            ("at_most: 100 ", "at_most: 105 "))
     out = tmp_path / "run"
-    for command in (["run", str(bad), "--out", str(out), "--quiet"], ["plan", str(bad)]):
+    for command in (["run", str(bad), "--out", str(out), "--quiet"], ["plan", str(bad)],
+                    ["validate", str(bad), "--lab", "devices/sim_lab.yaml"]):
         r = subprocess.run(CLI + command, cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert r.returncode in (1, 2) and "Traceback" not in r.stderr
         assert f"{bad}:30:15:" in r.stderr and "flask (500 mL) would overflow" in r.stderr, r.stderr

@@ -31,7 +31,8 @@ import numpy as np
 
 from bt_lab.config.located import Problem
 
-__all__ = ["VolumeCheck", "check_volumes", "refuse_bad_volumes", "vessel_capacity_ml", "MAX_STEPS"]
+__all__ = ["VolumeCheck", "check_volumes", "refuse_bad_volumes", "validate_volumes", "vessel_capacity_ml",
+           "MAX_STEPS"]
 
 #: leaf visits the check makes at most (nested loops of many rounds): beyond, it warns and stops
 MAX_STEPS = 200_000
@@ -304,3 +305,29 @@ def refuse_bad_volumes(protocol, lab) -> VolumeCheck:
     if check.problems:
         raise ConfigError(check.problems)
     return check
+
+
+def validate_volumes(files, lab_path, err) -> list[Problem]:
+    """``bt-lab validate FILE... --lab LAB``, its chemistry part (called once the files load): the volume
+    check of every protocol file against the lab; returns the problems, prints the warnings on ``err``.
+    Without a lab there is nothing to check against: no problems."""
+    from bt_lab.config.lab import load_lab
+    from bt_lab.config.located import ConfigError, Problems, load_yaml
+    from bt_lab.tree.loader import file_kind, load_protocol
+
+    if not lab_path:
+        return []
+    problems: list[Problem] = []
+    try:
+        lab = load_lab(lab_path)
+        for path in files:
+            root = load_yaml(path, Problems())
+            if root is None or file_kind(root) == "lab":
+                continue
+            check = check_volumes(load_protocol(path, lab=lab), lab)
+            for w in check.warnings:
+                print(f"warning: {w}", file=err)
+            problems += check.problems
+    except ConfigError as exc:  # (the loader passed these files: not expected)
+        problems += list(exc.problems)
+    return problems

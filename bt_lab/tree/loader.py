@@ -960,9 +960,10 @@ def protocol_schema(lab: Lab | None = None, skills=None) -> dict:
     return build(lab=lab, skills=skills)
 
 
-def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None) -> int:
+def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None, more_checks=None) -> int:
     """``bt-lab validate FILE... [--lab LAB]``: exit 0 when valid, 2 when not; each problem on
-    stderr as ``path:line:col: message``; never a traceback."""
+    stderr as ``path:line:col: message``; never a traceback. ``more_checks(files, lab_path, stderr)``
+    (from a higher layer: the chemistry pre-flight) gives more problems once the files load."""
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
     parser = argparse.ArgumentParser(
@@ -983,6 +984,8 @@ def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None) -
         from bt_lab.learning.library import SkillLibrary
 
         problems = validate_files(args.files, args.lab, skills=SkillLibrary(args.skills).names() or None)
+        if not problems and more_checks is not None:
+            problems = list(more_checks(args.files, args.lab, stderr))
     except Exception as e:  # last resort: validate_files already guards each file
         problems = [Problem(args.files[0], 1, 1, f"internal error: {type(e).__name__}: {e}")]
     for p in problems:
