@@ -67,12 +67,29 @@ def test_a_resume_while_the_run_goes_on_is_refused_and_writes_nothing(tmp_path):
     assert len(rows) - 1 == sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH" for e in events)
 
 
+#: bt-lab on a slow file system: opening the journal takes a second (so that two processes started
+#: together are both past any check of the folder before either has written into it)
+SLOW_DISK = [sys.executable, "-c",
+             "import sys, time\n"
+             "from bt_lab.run import journal\n"
+             "original = journal.JournalRecorder.__init__\n"
+             "def slow(self, *a, **k):\n"
+             "    time.sleep(1.0)\n"
+             "    original(self, *a, **k)\n"
+             "journal.JournalRecorder.__init__ = slow\n"
+             "from bt_lab.cli import main\n"
+             "sys.exit(main())\n"]
+
+
 def test_two_runs_started_together_into_one_folder_one_of_them_runs(tmp_path):
     folder = tmp_path / "D"
-    procs = [start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "600", "--quiet")
-             for _ in range(2)]
-    codes = sorted(p.wait(timeout=120) for p in procs)
-    assert codes == [0, 2]
+    procs = [subprocess.Popen(SLOW_DISK + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "600",
+                                           "--quiet"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], outs
+    assert any("this run folder is in use by process" in err for _, err in outs)
     events = read_journal(folder)
     assert [e["event"] for e in events].count("run_started") == 1 and finished_once(events)
     header = (folder / "data" / "titration.csv").read_text().count("total_dispensed_ml")
