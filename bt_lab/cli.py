@@ -14,16 +14,6 @@ from bt_lab import __version__
 __all__ = ["main"]
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be more than 0, got {text}")
-    return value
-
-
 #: --speed's range: the simulated clock at 1/100 to 1000 times real time. Faster, a few ms of the wall
 #: clock's scheduling jitter are more run-clock seconds than a probe's 30 s timeout (the default clock,
 #: without --speed, jumps from deadline to deadline and is the fast way)

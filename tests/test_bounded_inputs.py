@@ -2,7 +2,6 @@
 watchdog range), files that must be regular and includes that must stay home, safe run folder names,
 journal lines of the wrong shape, the live view's server dying with its run, and a signal at any moment."""
 
-import json
 import os
 import signal
 import subprocess

@@ -29,6 +29,7 @@ class Replay:
     measurements: dict[str, dict] = field(default_factory=dict)  # measure action id -> its event
     waits: dict[str, float] = field(default_factory=dict)  # wait id -> its deadline
     rest: dict[str, float] = field(default_factory=dict)  # dispense action id -> mL still to deliver
+    accepted_changes: list[str] = field(default_factory=list)  # resume --accept-changes: what changed
     run_started: dict = field(default_factory=dict)
     last_time: float = 0.0
     events: list[dict] = field(default_factory=list)
