@@ -150,12 +150,15 @@ def sigterm_during_feso4(folder):
         wait_for(folder, lambda ev: any(e["event"] == "valve_open" and e.get("reagent") == "FeSO4" for e in ev))
         time.sleep(0.2)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=60) == 1
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 1
     finally:
         if proc.poll() is None:
             proc.kill()
     cut = [e for e in read_journal(folder) if e["event"] == "dispense_cancelled"]
     assert len(cut) == 1 and 0 < cut[0]["volume_ml"] < 100 and cut[0]["estimated"] is False
+    # the exit message says what the cut dose delivered
+    assert f"root/2 cut: {cut[0]['volume_ml']:.1f} of 100 mL FeSO4 delivered" in out, out
     return cut[0]
 
 

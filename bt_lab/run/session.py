@@ -168,6 +168,14 @@ def prepare(options: RunOptions):
     return lab, skills, protocol
 
 
+def _cut_doses(events: list[dict]) -> str:
+    """What the doses an abort cut delivered (this session's ``dispense_cancelled``), for the reason."""
+    cuts = [f"; {e.get('action_id')} cut: {float(e.get('volume_ml') or 0):.1f} of {e.get('requested_ml', '?'):g} "
+            f"mL {e.get('reagent')} delivered" for e in events if e.get("event") == "dispense_cancelled"
+            and isinstance(e.get("requested_ml"), (int, float))]
+    return "".join(cuts)
+
+
 def safe_folder_name(name: str, most: int = 80) -> str:
     """A protocol's name as one safe path component: letters, digits, ``._-`` (no ``/``, no ``..``)."""
     import re
@@ -388,8 +396,8 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
                 clock.release()
             outcome = _step(runner, root, out) if options.step else runner.run()
             if signals.abort:
-                outcome = RunOutcome("aborted", f"stopped by {signals.abort}", runner.ticks, outcome.started,
-                                     clock.now())
+                outcome = RunOutcome("aborted", f"stopped by {signals.abort}" + _cut_doses(recorder.events),
+                                     runner.ticks, outcome.started, clock.now())
         except PreflightFailed:
             raise
         except KeyboardInterrupt:
