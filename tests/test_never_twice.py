@@ -452,3 +452,29 @@ def test_the_capacity_comes_from_the_labware_model(tmp_path, capsys):
     assert main(["run", "trees/magnetite.yaml", "--lab", str(lab), "--out", str(tmp_path / "run"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "the flask (400 mL) would overflow" in err and "in round 76 of 100" in err
+
+
+def test_after_a_cut_titrant_dose_marked_done_the_titration_row_counts_the_titrant(tmp_path, capsys):
+    """(Found by the soak.) Killed during the first NaOH dose, marked done: the next pH row's volume is
+    the NaOH total (what the cut dose delivered), not the FeSO4 dispensed before it."""
+    folder = tmp_path / "run"
+    proc = start("run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "100", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "valve_opened" and e.get("reagent") == "NaOH" for e in ev),
+                 timeout_s=120)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    events = read_journal(folder)
+    if any(e["event"] == "action_finished" and e.get("reagent") == "NaOH" for e in events):
+        pytest.skip("the first NaOH dose finished before the kill")
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--speed", FAST]) == 0
+    events = read_journal(folder)
+    cut = next(e for e in events if e["event"] == "dispense_cancelled")
+    first_row = next(e for e in events if e["event"] == "measurement" and "total_dispensed_ml" in e)
+    assert first_row["titrant"] == "NaOH"
+    assert first_row["total_dispensed_ml"] == pytest.approx(cut["volume_ml"], abs=1e-3)
+    total, rows = csv_total(folder)
+    assert summary_of(folder)["dispensed_ml"]["NaOH"] == pytest.approx(total, abs=0.01)

@@ -26,6 +26,7 @@ import pytest
 
 from bt_lab.run.journal import read_journal
 from bt_lab.tree.ledger import dispensed
+from bt_lab.tree.replay import Replay
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the bt-lab command with the simulated dispensers perfectly calibrated (a setting of the simulator)
@@ -66,6 +67,16 @@ class Soak:
             proc.send_signal(sig)
         self.finish(proc)
 
+    def decision(self) -> list[str]:
+        """What an operator who looked at the bench says about the actions the journal shows cut: a cut
+        dose is done, the rest, or redone (seeded); a cut motion or relay switch is redone."""
+        cut = Replay.from_events(read_journal(self.folder)).interrupted
+        if not cut:
+            return []
+        choice = self.rng.choice(["done", "rest", "redo"]) if all(e.get("kind") == "dispense" for e in cut) \
+            else "redo"
+        return ["--interrupted", choice]
+
     def resume_to_the_end(self, speed="1000") -> int:
         code = self._resume_to_the_end(speed)
         assert code in (0, 1), (code, self.stderr[-1])
@@ -77,12 +88,7 @@ class Soak:
             code = self.finish(proc)
             if code != 3:
                 return code
-            events = read_journal(self.folder)
-            ended = {e["action_id"] for e in events if e["event"] == "action_finished" and e.get("ok")}
-            cut = [e for e in events if e["event"] == "action_started" and e["action_id"] not in ended]
-            choice = self.rng.choice(["done", "rest", "redo"]) if any(e["kind"] == "dispense" for e in cut) \
-                else "redo"
-            code = self.finish(self.resume("--speed", speed, "--interrupted", choice))
+            code = self.finish(self.resume("--speed", speed, *self.decision()))
             if code != 3:
                 return code
         raise AssertionError("resume kept asking")
@@ -98,7 +104,7 @@ def scenario(soak: Soak, kind: str) -> None:
         soak.kill_after(soak.run("--speed", "600"), first)
         for n in range(rng.randint(1, 2)):
             first += rng.randint(2, 15)
-            proc = soak.resume("--speed", "600", "--interrupted", rng.choice(["done", "rest", "redo"]))
+            proc = soak.resume("--speed", "600", *soak.decision())
             soak.kill_after(proc, first)
         soak.resume_to_the_end()
     elif kind == "sigterm":

@@ -73,6 +73,8 @@ class JournalRecorder(Recorder):
                 titration.append([e["total_dispensed_ml"], e["value"], e.get("pH_first_derivative", ""),
                                   e.get("time_s", e["time"]), e.get("temperature_C", "")])
                 self._titration_rows.append((float(e["total_dispensed_ml"]), float(e["value"])))
+            elif e.get("event") == "dispense_cancelled" and (e.get("volume_ml") or 0) > 0:
+                self._last_reagent = e.get("reagent")  # a cut dose (marked done, or its rest to come) counts
             elif e.get("event") == "action_finished" and e.get("ok", True):
                 if e.get("kind") == "dispense":
                     self._last_reagent = e.get("reagent")
@@ -104,6 +106,8 @@ class JournalRecorder(Recorder):
         self._journal.flush()
         if event.startswith(("action_", "valve_")) or event in ("safe_state", "dispense_cancelled"):
             os.fsync(self._journal.fileno())
+        if event == "dispense_cancelled" and (fields.get("volume_ml") or 0) > 0:
+            self._last_reagent = fields.get("reagent")  # what a cut dose delivered is titrant too
 
     def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
         super().action_finished(action_id, kind, ok=ok, **fields)
