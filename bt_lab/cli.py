@@ -14,13 +14,30 @@ from bt_lab import __version__
 __all__ = ["main"]
 
 
-def _positive(text: str) -> float:
+#: --speed's range: the simulated clock at 1/100 to 1000 times real time. Faster, a few ms of the wall
+#: clock's scheduling jitter are more run-clock seconds than a probe's 30 s timeout (the default clock,
+#: without --speed, jumps from deadline to deadline and is the fast way)
+SPEED_RANGE = (0.01, 1000.0)
+
+
+def _speed(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be more than 0, got {text}")
+    lo, hi = SPEED_RANGE
+    if not (lo <= value <= hi):  # also refuses inf and nan
+        raise argparse.ArgumentTypeError(f"must be from {lo:g} to {hi:g} (times real time), got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value < 2 ** 32:
+        raise argparse.ArgumentTypeError(f"must be from 0 to {2 ** 32 - 1}, got {text}")
     return value
 
 
@@ -37,25 +54,32 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--lab", metavar="LAB", help="lab file (default: devices/sim_lab.yaml)")
     run.add_argument("--out", metavar="DIR", help="run folder (default: a new folder under runs/)")
     clock = run.add_mutually_exclusive_group()
-    clock.add_argument("--speed", metavar="FACTOR", type=_positive,
+    clock.add_argument("--speed", metavar="FACTOR", type=_speed,
                        help="run the simulated clock at FACTOR times real time instead of jumping")
     clock.add_argument("--realtime", action="store_true", help="use the wall clock (real hardware)")
     run.add_argument("--step", action="store_true", help="tick once per key press and show every node's status")
     run.add_argument("--skills", metavar="DIR", help="skill library (default: skills/)")
     run.add_argument("--quiet", action="store_true", help="no progress output")
-    run.add_argument("--seed", type=int, default=0, help="seed of the simulated lab's noise")
+    run.add_argument("--seed", type=_seed, default=0, help="seed of the simulated lab's noise (0 to 2^32-1)")
     run.add_argument("--fault", metavar="NAME@TIME", action="append", default=[],
                      help="inject a fault in the simulated lab at a run-clock time: serial-disconnect, "
                           "ph-dropout, camera-fail or robot-stop, e.g. ph-dropout@20min (repeatable)")
+    run.add_argument("--include-path", metavar="DIR", action="append", default=[],
+                     help="a folder the protocol's includes may also read from (repeatable)")
     run.add_argument("--viz", action="store_true", help="show the run live in meshcat (127.0.0.1 only)")
     run.add_argument("--no-preflight", action="store_true", help=argparse.SUPPRESS)
 
     resume = sub.add_parser("resume", help="continue a run that was killed, without repeating what finished")
     resume.add_argument("dir", metavar="DIR", help="the run folder")
-    resume.add_argument("--interrupted", choices=("done", "redo"),
+    resume.add_argument("--interrupted", choices=("done", "redo", "rest"),
                         help="how to treat an action that started and did not finish (a dispense killed "
-                             "halfway): count it as done, or do it again")
-    resume.add_argument("--speed", metavar="FACTOR", type=_positive, help="as for run")
+                             "halfway): count it as done (a dose: what it delivered), do it again, or "
+                             "(a dose) deliver only the rest")
+    resume.add_argument("--include-path", metavar="DIR", action="append", default=[], help="as for run")
+    resume.add_argument("--accept-changes", action="store_true",
+                        help="go on although the tree, its files or the lab changed since the run started "
+                             "(nodes are matched by their path and parameters)")
+    resume.add_argument("--speed", metavar="FACTOR", type=_speed, help="as for run")
     resume.add_argument("--quiet", action="store_true")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
 
@@ -109,7 +133,11 @@ def main(argv=None) -> int:
     if argv and argv[0] in ("validate", "schema"):
         from bt_lab.tree.loader import main_schema, main_validate
 
-        return (main_validate if argv[0] == "validate" else main_schema)(argv[1:])
+        if argv[0] == "schema":
+            return main_schema(argv[1:])
+        from bt_lab.run.volumes import validate_volumes  # with --lab, the chemistry too
+
+        return main_validate(argv[1:], more_checks=validate_volumes)
     if argv and argv[0] == "report":
         from bt_lab.run.report import main_report
 
@@ -142,6 +170,9 @@ def _dispatch(args, ap, out, err) -> int:
     from bt_lab.config.located import ConfigError
 
     if args.command in ("run", "resume"):
+        from bt_lab.tree.loader import add_include_paths
+
+        add_include_paths(args.include_path)
         from bt_lab.run.session import (Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run,
                                         run_protocol)
 
@@ -159,7 +190,8 @@ def _dispatch(args, ap, out, err) -> int:
                 outcome, folder = run_protocol(options, out=out, err=err)
             else:
                 outcome, folder = resume_run(args.dir, interrupted=args.interrupted, out=out, err=err,
-                                             speed=args.speed, quiet=args.quiet, faults=faults)
+                                             speed=args.speed, quiet=args.quiet, faults=faults,
+                                             accept_changes=args.accept_changes)
         except ConfigError as exc:
             return _report(exc, err)
         except PreflightFailed as exc:
@@ -169,7 +201,10 @@ def _dispatch(args, ap, out, err) -> int:
             return 2
         except Interrupted as exc:
             print(str(exc), file=err)
-            print("check the bench, then: bt-lab resume DIR --interrupted done   (it happened)\n"
+            print("check the bench, then: bt-lab resume DIR --interrupted done   (it happened; a dose counts "
+                  "what it delivered)\n"
+                  "                   or: bt-lab resume DIR --interrupted rest   (a dose: deliver what is "
+                  "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
         print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
@@ -185,6 +220,13 @@ def _dispatch(args, ap, out, err) -> int:
             lab, skills, protocol = prepare(RunOptions(protocol=args.file, lab=args.lab, skills=args.skills))
         except ConfigError as exc:
             return _report(exc, err)
+        from bt_lab.run.volumes import check_volumes
+
+        volumes = check_volumes(protocol, lab)  # the chemistry: fills, reservoirs, what is under each spout
+        for w in volumes.warnings:
+            print(f"warning: {w}", file=err)
+        for p in volumes.problems:
+            print(str(p), file=err)
         panda = Panda(tcp=lab.robot.tcp)
         checks = preflight(protocol, lab, skills, panda, panda.q_ready)
         for c in checks:
@@ -194,7 +236,7 @@ def _dispatch(args, ap, out, err) -> int:
             print(f"{c.where}: {c.name}: {c.problem}", file=err)
         print(f"{len(checks) - len(failed)}/{len(checks)} motions planned from the ready pose and "
               "collision-free", file=out)
-        return 1 if failed else 0
+        return 1 if failed or volumes.problems else 0
 
     if args.command == "show":
         import py_trees

@@ -189,7 +189,8 @@ def test_real_devices_keys_and_their_defaults():
     real = load_lab(REAL_LAB)
     assert real.arduino.boot_wait_s == 2.0  # a classic Uno's bootloader
     assert real.camera.serial == "819112070701"  # the RealSense serial, from its text device
-    text = MINIMAL + CAMERA.format(driver="realsense") + """\
+    # (backend: real: since issue 9 a port other than 'sim' under backend: sim is refused, not ignored)
+    text = "backend: real\n" + MINIMAL + CAMERA.format(driver="realsense") + """\
   serial: "819112070702"
   warmup_frames: 5
   exposure: 180

@@ -40,6 +40,9 @@ from typing import Any, Iterable
 import numpy as np
 
 from bt_lab.drivers.titration import find_inflections, ph_first_derivative
+from bt_lab.tree.ledger import dispensed as ledger_dispensed
+
+from .journal import well_formed
 
 __all__ = ["RunFolder", "NotARunFolder", "read_run", "summarise_results", "write_report", "main_report",
            "tree_snapshot", "node_outcomes"]
@@ -151,7 +154,7 @@ def read_run(folder) -> RunFolder:
             except json.JSONDecodeError:
                 torn += 1
                 continue
-            if isinstance(event, dict) and "event" in event:
+            if well_formed(event):
                 events.append(event)
             else:
                 torn += 1
@@ -226,21 +229,8 @@ def _r(x, digits=3):
 
 
 def _dispensed(run: RunFolder) -> tuple[dict[str, float], dict[str, int]]:
-    """mL per reagent: delivered volumes of the finished dispenses, plus what cancelled doses delivered,
-    plus the requested volume of a dose killed mid-way that the operator marked done on resuming."""
-    totals: dict[str, float] = {}
-    doses: dict[str, int] = {}
-    marked = [a["finished"] for a in _actions(run) if a.get("marked_done") and a["kind"] == "dispense"]
-    for e in list(run.events) + marked:
-        reagent = e.get("reagent")
-        volume = _float(e.get("volume_ml"))
-        if reagent is None or volume is None:
-            continue
-        if (e.get("event") in ("action_finished", "interrupted_marked_done") and e.get("kind") == "dispense"
-                and e.get("ok")) or e.get("event") == "dispense_cancelled":
-            totals[reagent] = totals.get(reagent, 0.0) + volume
-            doses[reagent] = doses.get(reagent, 0) + 1
-    return totals, doses
+    """mL and doses per reagent: ``tree.ledger.dispensed``, the one function every total comes from."""
+    return ledger_dispensed(run.events)
 
 
 def _images(run: RunFolder) -> list[dict]:
@@ -318,7 +308,8 @@ def summarise_results(folder) -> dict:
     pH readings), ``final_pH``, ``final_temperature_C``, ``dispensed_ml`` and ``doses`` per reagent,
     ``images`` per vial (or per image name when no vial: ``count``, ``final_delta_e``, ``files``),
     ``motions`` (``finished``, ``failed``, ``unfinished``, ``by_skill``, ``time_s``), ``actions`` per kind
-    (``finished``, ``failed``, ``unfinished``), ``failures`` (``time_s``, ``path``, ``reason``) and
+    (``finished``, ``failed``, ``unfinished``), ``failures`` (``time_s``, ``path``, ``reason``), ``spills``
+    (``time_s``, ``path``, ``source``, ``reason``, ``volume_ml``: the simulated world's) and
     ``journal`` (``events``, ``torn_lines``, ``bad_rows``). Never raises on the folder's content; an
     unreadable folder gives ``{"error": ...}``."""
     try:
@@ -385,6 +376,9 @@ def _summarise(run: RunFolder) -> dict:
     }
     results["failures"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
                             "reason": e.get("reason")} for e in run.of("leaf_failed")]
+    results["spills"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
+                          "source": e.get("source"), "reason": e.get("reason"),
+                          "volume_ml": _r(_float(e.get("volume_ml")))} for e in run.of("spill")]
     results["journal"] = {"events": len(run.events), "torn_lines": run.torn_lines, "bad_rows": run.bad_rows}
     return results
 
@@ -413,13 +407,16 @@ class TreeNode:
 
 def tree_snapshot(root_spec) -> dict:
     """The fields of the ``tree`` event: ``nodes``, the expanded protocol tree depth first, each with
-    ``path``, ``parent`` (None for the root), ``type``, ``kind``, ``name`` and ``role``.
+    ``path``, ``parent`` (None for the root), ``type``, ``kind``, ``name``, ``role`` and ``params`` (its own
+    parameters: the stable identity of ``run.fingerprint``).
     ``root_spec`` is a ``tree.loader.NodeSpec``."""
     nodes: list[dict] = []
 
     def visit(spec, parent, role):
+        from .fingerprint import node_params
+
         nodes.append({"path": spec.path, "parent": parent, "type": spec.type, "kind": spec.kind,
-                      "name": spec.name, "role": role})
+                      "name": spec.name, "role": role, "params": node_params(spec)})
         for key, value in spec.params.items():
             if hasattr(value, "walk") and hasattr(value, "path"):
                 visit(value, spec.path, key)
@@ -1201,6 +1198,9 @@ def _header_html(run: RunFolder, results: dict) -> str:
     if m:
         res.append(f"{m['finished']} motion(s) ({m['time_s']:.1f} s)" + (f", {m['failed']} failed" if m["failed"]
                                                                             else ""))
+    for sp in results.get("spills") or []:
+        res.append(f"SPILL at {sp['time_s']:.1f} s in {sp['path']}: {sp['volume_ml'] or 0:.1f} mL, "
+                   f"{sp['reason']} ({sp['source']})")
     if results.get("failures"):
         last = results["failures"][-1]
         res.append(f"{len(results['failures'])} leaf failure(s); the last at {last['time_s']:.1f} s in {last['path']}")

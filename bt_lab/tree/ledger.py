@@ -1,0 +1,139 @@
+"""Every millilitre accounted for: the one function that turns a journal into volumes.
+
+The journal says what each dose delivered, in three kinds of event:
+
+- ``action_finished`` of a ``dispense`` with ``ok: true``: ``volume_ml`` is what that dose delivered
+  (the dispenser's flow model over the openings it made);
+- ``dispense_cancelled``: a dose cut short (an abort, a failure, a lost board, a kill found on resuming):
+  ``volume_ml`` delivered before the valve closed, ``estimated: true`` when the valve's state was not
+  confirmed: a close that could not be sent (a lost board) counts the model's figure up to then, an
+  upper bound; a dose the process died in counts every opening the board confirmed in full (the board
+  ends an opening itself) and names in ``unconfirmed_ml`` an opening that was sent and never confirmed
+  (it may or may not have flowed);
+- ``interrupted_marked_done`` (``resume --interrupted done``): the operator says the cut dose is over. It
+  adds nothing: what it delivered is already counted by its ``dispense_cancelled``. (A journal written
+  before valve events existed has no cut volume: there the marked dose counts as asked.)
+
+``valve_open`` / ``valve_opened`` / ``valve_closed`` events record every opening sent to a valve (before it
+is sent), the board's confirmation of it, and every closing, with their clock times, the dose's fill at
+its start and the model's cumulative volume (``before_ml``/``up_to_ml``: before this opening and if it
+runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any moment can be rebuilt
+(``cut_bounds``: exact but for an opening sent and not confirmed, which gives a range).
+
+``dispensed(events)`` gives the totals per reagent; the run's ``summary.json``, its report, the live
+``RunContext.dispensed_ml`` of a resumed run (hence the titration CSV's volume column) all come from it.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["dispensed", "cut_bounds", "cut_estimate", "delivered_for", "requested_for"]
+
+
+def _num(x) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def dispensed(events) -> tuple[dict[str, float], dict[str, int]]:
+    """mL per reagent and the number of doses (finished, cut or marked done) per reagent."""
+    totals: dict[str, float] = {}
+    doses: dict[str, int] = {}
+    started: dict[str, dict] = {}
+    cut_ids: set[str] = set()
+    counted_dose: set[str] = set()
+    for e in events:
+        if not isinstance(e, dict):
+            continue
+        name = e.get("event")
+        if name == "action_started" and e.get("kind") == "dispense":
+            started.setdefault(str(e.get("action_id")), e)
+            continue
+        reagent, volume, aid = e.get("reagent"), _num(e.get("volume_ml")), str(e.get("action_id"))
+        if name == "action_finished" and e.get("kind") == "dispense" and e.get("ok"):
+            pass
+        elif name == "dispense_cancelled":
+            cut_ids.add(aid)
+        elif name == "interrupted_marked_done" and e.get("kind") == "dispense":
+            if "delivered_ml" in e or aid in cut_ids:
+                volume = 0.0  # its cut volume is counted already
+            else:  # a journal from before valve events: the dose counts as asked
+                volume = _num(e.get("volume_ml", started.get(aid, {}).get("volume_ml")))
+            reagent = reagent or started.get(aid, {}).get("reagent")
+        else:
+            continue
+        if reagent is None or volume is None:
+            continue
+        if name == "dispense_cancelled" and volume <= 0:
+            continue
+        totals[reagent] = totals.get(reagent, 0.0) + volume
+        if (reagent, aid) not in counted_dose:  # a dose is one dose however many cuts and resumes it took
+            doses[reagent] = doses.get(reagent, 0) + 1
+            counted_dose.add((reagent, aid))
+    return totals, doses
+
+
+def delivered_for(events, action_id: str) -> float:
+    """What the doses of one action delivered so far (finished and cut), mL."""
+    total = 0.0
+    for e in events:
+        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
+            continue
+        if (e.get("event") == "action_finished" and e.get("kind") == "dispense" and e.get("ok")) \
+                or e.get("event") == "dispense_cancelled":
+            total += _num(e.get("volume_ml")) or 0.0
+    return total
+
+
+def requested_for(events, action_id: str) -> float | None:
+    """The volume the protocol asks of a dispense action (its node's volume), mL."""
+    for e in events:
+        if isinstance(e, dict) and e.get("event") == "action_started" and str(e.get("action_id")) == action_id:
+            return _num(e.get("requested_ml", e.get("volume_ml")))
+    return None
+
+
+def cut_bounds(events, action_id: str) -> tuple[float, float] | None:
+    """What a dose that never finished delivered in its last attempt, as (least, most) mL, rebuilt from
+    its valve events: the last closing's figure; an opening the board confirmed (``valve_opened``) counts
+    in full (the board ends it itself); an opening that was sent and not confirmed (the run died in
+    between) may or may not have happened: least without it, most with it. None without valve events."""
+    last_open = None
+    closed = None
+    confirmed = False
+    attempt = False
+    for e in events:
+        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
+            continue
+        name = e.get("event")
+        if name == "action_started":
+            last_open, closed, confirmed, attempt = None, None, False, True
+        elif not attempt:
+            continue
+        elif name == "valve_open":
+            last_open, closed, confirmed = e, None, False
+        elif name == "valve_opened":
+            confirmed = True
+        elif name == "valve_closed":
+            closed = _num(e.get("delivered_ml"))
+        elif name in ("dispense_cancelled", "action_finished"):
+            last_open, closed, attempt = None, None, False  # that attempt's volume is journaled already
+    if closed is not None:
+        return closed, closed
+    if last_open is None:
+        return None
+    most = _num(last_open.get("up_to_ml"))
+    if most is None:
+        return None
+    least = most if confirmed else (_num(last_open.get("before_ml")) or 0.0)
+    return least, most
+
+
+def cut_estimate(events, action_id: str) -> float | None:
+    """What a dose that never finished surely delivered in its last attempt (``cut_bounds``' least)."""
+    bounds = cut_bounds(events, action_id)
+    return None if bounds is None else bounds[0]
