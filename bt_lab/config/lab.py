@@ -26,8 +26,8 @@ from typing import Mapping
 import numpy as np
 
 from bt_lab.config.fields import INVALID, Reader, suggest
-from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, implied_labware,
-                                   read_labware, moved_labware)
+from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, check_vessel_names,
+                                   implied_labware, read_labware, moved_labware)
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
 
 BACKENDS = ("sim", "real")
@@ -295,6 +295,11 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Loading
 
+#: the watchdog the firmware accepts (WDOG 100..60000 ms, devices/arduino), in s
+WATCHDOG_RANGE_S = (0.1, 60.0)
+#: a dispenser's calibrated flow, mL/s: below, a dose would take days; above, a dose is under 1 ms
+FLOW_RANGE_ML_PER_S = (0.001, 100.0)
+
 TOP_KEYS = ("lab", "backend", "robot", "bench_height", "objects", "labware", "arduino", "dispensers",
             "relays", "probes", "camera", "vials")
 
@@ -372,6 +377,8 @@ class _LabReader:
         if len(self.problems) > self.before:
             return None
         check_labware(labware, bench, self.problems, implied="labware" not in top)
+        if "labware" in top:
+            check_vessel_names(labware, vials, probes, self.problems, dispensers)
         if len(self.problems) > self.before:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,
@@ -481,7 +488,12 @@ class _LabReader:
         baud = self.r.integer(m.get("baud"), "arduino baud", minimum=300) if "baud" in m \
             else 115200
         watchdog = self.r.quantity(m.get("watchdog"), "arduino watchdog", "duration",
-                                   positive=True) if "watchdog" in m else 2.0
+                                   minimum=WATCHDOG_RANGE_S[0], maximum=WATCHDOG_RANGE_S[1],
+                                   positive=True) if "watchdog" in m else 2.0  # the firmware's WDOG range
+        if not real and port not in (INVALID, "sim"):  # a sim lab talks to the emulator only
+            self.problems.add(m.get("port"), f"arduino port {port!r}: backend: sim uses the in-process "
+                                             "emulator and would ignore it; say port: sim, or backend: real")
+            port = INVALID
         boot_wait = self.r.quantity(m.get("boot_wait"), "arduino boot_wait", "duration", minimum=0.0,
                                     maximum=30.0) if "boot_wait" in m else (0.0 if port == "sim" else 2.0)
         if INVALID in (port, baud, watchdog, boot_wait):
@@ -543,7 +555,8 @@ class _LabReader:
                            required=("flow", "at_volume"))
         if m is INVALID:
             return INVALID
-        flow = self.r.quantity(m.get("flow"), f"{what} calibration flow", "flow", positive=True)
+        flow = self.r.quantity(m.get("flow"), f"{what} calibration flow", "flow", positive=True,
+                               minimum=FLOW_RANGE_ML_PER_S[0], maximum=FLOW_RANGE_ML_PER_S[1])
         at = self.r.quantity(m.get("at_volume"), f"{what} calibration at_volume", "volume",
                              minimum=0)
         if flow is INVALID or at is INVALID or "flow" not in m or "at_volume" not in m:

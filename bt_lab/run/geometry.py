@@ -7,7 +7,8 @@ arm or what it holds moves more than 5 mm between two checks), phase by phase be
 
 - **close**: the item whose grasp point is nearest the tool point (within ``GRASP_REACH_M``) is grasped;
   a movable one is attached to the tool, with whatever stands on it (a lid goes with its vial); the
-  gripper's opening becomes the item's grasp width (0 when it closes on nothing).
+  gripper's opening becomes the item's grasp width. A close on nothing refuses the motion: what the hand
+  would carry there is not in the lab file's labware, so nothing it carries could be checked.
 - **open**: what the hand holds is let go; the grasped item stands at the leaf's object pose when it is
   within ``PLACE_SNAP_M`` of it (a place leaves it at the place pose), else where it was released.
 
@@ -33,8 +34,8 @@ from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
 from bt_lab.robot.timelaw import TrajectoryError, trajectory
 
-__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "geometry_fields", "GRASP_REACH_M",
-           "PLACE_SNAP_M", "motion_trajectory", "phase_samples"]
+__all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "protocol_guard", "resume_guard",
+           "geometry_fields", "GRASP_REACH_M", "PLACE_SNAP_M", "motion_trajectory", "phase_samples"]
 
 GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its grasp point this close
 PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
@@ -51,10 +52,27 @@ class GeometryResult:
     geometry: MotionGeometry | None
     scene_before: Scene
     note: str = ""
+    #: a refusal that is not a collision: the gripper closes on nothing ("" when none)
+    grasp_problem: str = ""
+    #: the scene after the motion (None: as before it)
+    scene_after: Scene | None = None
 
     @property
     def ok(self) -> bool:
-        return self.geometry is None or self.geometry.ok
+        return (self.geometry is None or self.geometry.ok) and not self.grasp_problem
+
+    @property
+    def failure(self) -> str | None:
+        """``collision``, ``grasp`` (closes on nothing) or None."""
+        if self.geometry is not None and not self.geometry.ok:
+            return "collision"
+        return "grasp" if self.grasp_problem else None
+
+    def refusal(self) -> str:
+        """Why the motion is refused, after "<skill> at <object> " ("" when it is not)."""
+        if self.geometry is not None and not self.geometry.ok:
+            return "collides: " + self.geometry.first.describe()
+        return self.grasp_problem
 
     def clearance_text(self) -> str:
         g = self.geometry
@@ -62,6 +80,8 @@ class GeometryResult:
             return f"geometry not checked ({self.note})" if self.note else ""
         if g.collisions:
             return "COLLISION " + g.first.describe()
+        if self.grasp_problem:
+            return "NO GRASP: " + self.grasp_problem
         if g.clearance is None:
             return "clearance: nothing near"
         c = g.clearance
@@ -158,10 +178,11 @@ def phase_samples(traj, row0: int, row1: int, per_knot: int = 4, step_s: float =
 
 
 def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, obj: str | None,
-                    ) -> tuple[MotionGeometry, Scene]:
+                    problems: list | None = None) -> tuple[MotionGeometry, Scene]:
     """Check one planned motion (``plan.joint_path`` with ``plan.events``) for the leaf's object ``obj``
     from ``scene``; returns the check and the scene after the motion. What is checked is the motion's
-    ``Trajectory`` (its samples and times, the arm standing still for each gripper action), not the rows."""
+    ``Trajectory`` (its samples and times, the arm standing still for each gripper action), not the rows.
+    A gripper close on nothing is appended to ``problems`` (when given) as a sentence."""
     path = np.atleast_2d(np.asarray(plan.joint_path, dtype=float))
     events = sorted((int(r), a) for r, a in getattr(plan, "events", []))
     try:
@@ -176,11 +197,19 @@ def motion_geometry(checker: CollisionChecker, scene: Scene, panda, plan, lab, o
     involved: set[str] = set()
     preview = scene.copy()
     for row, action in events:
-        _event(preview, panda, path[row], action, place_pose, involved)
+        nothing = _event(preview, panda, path[row], action, place_pose, involved)
+        if nothing and problems is not None:
+            when = (traj.time_at_row(row) if traj is not None else float("nan")) \
+                + GRIPPER_TIME_S * sum(1 for r, _ in events if r < row)  # the arm reaches the row
+            problems.append(f"closes on nothing at {when:.2f} s into the motion: {nothing}; "
+                            "declare what it picks in the lab file's labware")
     allowed = set()
     for name in involved:
-        for finger in FINGERS + (HAND,):  # the hand too: see bt_lab.robot.collision
-            allowed.add((finger, name))
+        # a carried item: all of it (the hand too: see bt_lab.robot.collision); an item grasped and not
+        # carried (a stir plate): only its knob, not the housing under it
+        touched = name if scene.labware[name].movable else f"{name}#knob"
+        for finger in FINGERS + (HAND,):
+            allowed.add((finger, touched))
         for s in (scene, preview):
             if name in s.poses and name not in s.attached:
                 allowed |= {(name, sup) for sup in _supports(s, name)}
@@ -222,19 +251,28 @@ def _merge(a: MotionGeometry, b: MotionGeometry, offset: int) -> MotionGeometry:
     return MotionGeometry(clearance, collisions, a.samples + b.samples, a.exact_pairs + b.exact_pairs)
 
 
-def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> None:
+def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> str:
+    """Run a gripper event on ``scene``; returns why a close grasps nothing ("" otherwise)."""
     tool = panda.fk(q)
     if action == "close":
         best, best_d = None, GRASP_REACH_M
+        nearest, nearest_d = None, math.inf
         for name, item in scene.labware.items():
             if item.grasp_width_m is None or name in scene.attached:
                 continue
             d = float(np.linalg.norm(_grasp_point(item, scene.poses[name]) - tool[:3, 3]))
             if d <= best_d:
                 best, best_d = name, d
+            if d < nearest_d:
+                nearest, nearest_d = name, d
         if best is None:
             scene.width_m = 0.0
-            return
+            why = f"no labware item's grasp point is within {GRASP_REACH_M * 1e3:.0f} mm of the tool point"
+            if scene.attached:
+                why += f" (the hand still holds {', '.join(scene.attached)})"
+            elif nearest is not None:
+                why += f" (the nearest is {nearest}'s, {nearest_d * 1e3:.0f} mm away)"
+            return why
         involved.add(best)
         item = scene.labware[best]
         scene.width_m = float(item.grasp_width_m)
@@ -246,7 +284,7 @@ def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> No
     elif action == "open":
         scene.width_m = OPEN_WIDTH_M
         if not scene.attached:
-            return
+            return ""
         held = list(scene.attached)
         main = held[0]
         involved.add(main)
@@ -261,6 +299,7 @@ def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> No
             if scene.labware[under].is_vessel or scene.labware[under].movable:
                 scene.on[main] = under
                 break
+    return ""
 
 
 def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) -> list[GeometryResult]:
@@ -275,8 +314,9 @@ def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) 
         if c.plan is None or not c.plan.success:
             result = GeometryResult(None, before, "the motion was not planned")
         else:
-            g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object)
-            result = GeometryResult(g, before)
+            problems: list[str] = []
+            g, scene = motion_geometry(checker, scene, panda, c.plan, lab, c.object, problems)
+            result = GeometryResult(g, before, grasp_problem="; ".join(problems), scene_after=scene.copy())
         c.geometry = result
         out.append(result)
     return out
@@ -296,27 +336,85 @@ def geometry_fields(check) -> dict:
         c = g.first
         out.update(collision={"bodies": [c.body_a, c.body_b], "time_s": round(c.time_s, 3),
                               "depth_m": round(c.depth_m, 6)})
+    if result.grasp_problem:
+        out.update(grasp_problem=result.grasp_problem)
     return out
+
+
+def _path_key(path: str) -> tuple:
+    return tuple(int(p) if p.isdigit() else p for p in path.split("/")[1:])
 
 
 class GeometryGuard:
     """The run-time check of a motion a leaf re-plans from where the arm is: the same check, from the scene
     pre-flight expected before that leaf. ``guard(path, plan, obj)`` is None when the motion is clear, else
-    the reason."""
+    the reason ("collides: ...", "closes on nothing ...").
 
-    def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None):
+    A leaf pre-flight did not walk (a later child of a selector: pre-flight walks the first) is checked from
+    the scene expected when its branch starts: after the last walked leaf before it in the tree, leaving
+    out the leaves of the selector's earlier children (they failed). ``selectors``: the selectors' paths."""
+
+    def __init__(self, lab, panda, checks=(), checker: CollisionChecker | None = None, scenes=None,
+                 selectors=()):
         self.lab, self.panda = lab, panda
         self.checker = checker
         #: the scene pre-flight expects before each leaf, by leaf path
         self.scenes = dict(scenes or {})
         self.scenes.update({c.path: c.geometry.scene_before for c in checks
                             if getattr(c, "geometry", None) is not None})
+        #: (path key, scene after) of each walked leaf, in the walk's order
+        self.walked = [(_path_key(c.path), c.geometry.scene_after or c.geometry.scene_before) for c in checks
+                       if getattr(c, "geometry", None) is not None]
+        self.selectors = {_path_key(p) for p in selectors}
+
+    def scene_for(self, path: str) -> Scene:
+        """The scene the check of leaf ``path``'s motion starts from."""
+        scene = self.scenes.get(path)
+        if scene is not None:
+            return scene
+        key = _path_key(path)
+        for walked, after in reversed(self.walked):
+            if walked >= key:
+                continue
+            common = 0
+            while common < min(len(walked), len(key)) and walked[common] == key[common]:
+                common += 1
+            if key[:common] in self.selectors:
+                continue  # in an earlier child of a selector that leaf's branch follows
+            return after
+        return Scene.of_lab(self.lab, OPEN_WIDTH_M)
 
     def __call__(self, path: str, plan, obj: str | None) -> str | None:
-        scene = self.scenes.get(path)
-        if scene is None:
-            return None
+        scene = self.scene_for(path)
         if self.checker is None:
             self.checker = CollisionChecker(self.panda, camera=self.lab.camera is not None)
-        g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj)
-        return None if g.ok else g.first.describe()
+        problems: list[str] = []
+        g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj, problems)
+        if not g.ok:
+            return "collides: " + g.first.describe()
+        return problems[0] if problems else None
+
+
+def resume_guard(protocol, lab, skills, panda, q_now) -> GeometryGuard:
+    """The run-time check for a resumed run. A resume skips pre-flight (what finished is not planned
+    again), so every leaf still to run re-plans from where the arm is; this walks the protocol's motions
+    forward once more (planned from ``q_now``: the scene before each leaf depends only on where the
+    gripper closes and opens, at the skills' guiding poses) so that each of those re-planned motions is
+    checked from the scene expected before its leaf, against the lab file as it is now."""
+    from .preflight import preflight
+
+    return protocol_guard(protocol, lab, panda, preflight(protocol, lab, skills, panda, q_now))
+
+
+def protocol_guard(protocol, lab, panda, checks) -> GeometryGuard:
+    """The ``GeometryGuard`` of a run of ``protocol`` from pre-flight's ``checks``."""
+    selectors = []
+
+    def walk(spec):
+        if spec.kind != "skill" and spec.type == "selector":
+            selectors.append(spec.path)
+        for child in spec.children or ():
+            walk(child)
+
+    walk(protocol.root)
+    return GeometryGuard(lab, panda, checks, selectors=selectors)

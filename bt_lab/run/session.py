@@ -35,12 +35,19 @@ from bt_lab.robot import Panda
 from bt_lab.tree.builder import build_tree
 from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
+from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
+from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
+from .lock import RunFolderLock
+from .volumes import refuse_bad_volumes
 from .journal import JournalRecorder, read_journal, write_clean_journal
-from .geometry import GeometryGuard, geometry_fields
+from .geometry import geometry_fields, protocol_guard, resume_guard
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
+
+#: a dose missing less than this (mL) is complete: ``--interrupted rest`` then records it as done
+REST_MIN_ML = 0.01
 
 __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
            "Interrupted", "PreflightFailed"]
@@ -76,11 +83,38 @@ class PreflightFailed(Exception):
 class Interrupted(Exception):
     """A resumed run found actions that started and never finished (exit status 3)."""
 
-    def __init__(self, actions: list[dict]):
+    def __init__(self, actions: list[dict], events: list[dict] | None = None):
         self.actions = actions
-        lines = [f"{a.get('kind')} {a['action_id']} ({_what(a)}) started at t={a.get('time', 0):.1f} s "
-                 "and did not finish" for a in actions]
+        lines = []
+        for a in actions:
+            line = (f"{a.get('kind')} {a['action_id']} ({_what(a)}) started at t={a.get('time', 0):.1f} s "
+                    "and did not finish")
+            if a.get("kind") == "dispense" and events is not None:
+                delivered, estimated = _cut_volume(events, a)
+                asked = ledger.requested_for(events, a["action_id"]) or float(a.get("volume_ml") or 0.0)
+                bounds = ledger.cut_bounds(events, a["action_id"])
+                unsure = f" (up to {delivered + bounds[1] - bounds[0]:.1f}: the last opening was sent and " \
+                         "never confirmed)" if bounds is not None and bounds[1] - bounds[0] > 0.05 else ""
+                line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered{unsure}"
+                         f"{' (estimated: the valve was not confirmed closed)' if estimated and not unsure else ''}; "
+                         f"'done' records {delivered:.1f} mL, 'rest' delivers the missing "
+                         f"{max(asked - delivered, 0.0):.1f} mL, 'redo' delivers {asked:g} mL again "
+                         f"({delivered + asked:.1f} mL in all)")
+            lines.append(line)
         super().__init__("\n".join(lines))
+
+
+def _cut_volume(events: list[dict], started: dict) -> tuple[float, bool]:
+    """What an interrupted dose delivered so far (all its attempts), and whether that is an estimate."""
+    aid = started["action_id"]
+    delivered = ledger.delivered_for(events, aid)
+    estimated = any(e.get("event") == "dispense_cancelled" and e.get("action_id") == aid and e.get("estimated")
+                    for e in events)
+    bounds = ledger.cut_bounds(events, aid)
+    if bounds is not None:  # killed with an opening sent: rebuilt from the journaled valve events
+        delivered += bounds[0]
+        estimated = True
+    return delivered, estimated
 
 
 def _what(event: dict) -> str:
@@ -135,11 +169,33 @@ def prepare(options: RunOptions):
     return lab, skills, protocol
 
 
+def _cut_doses(events: list[dict]) -> str:
+    """What the doses an abort cut delivered (this session's ``dispense_cancelled``), for the reason."""
+    cuts = [f"; {e.get('action_id')} cut: {float(e.get('volume_ml') or 0):.1f} of {e.get('requested_ml', '?'):g} "
+            f"mL {e.get('reagent')} delivered" for e in events if e.get("event") == "dispense_cancelled"
+            and isinstance(e.get("requested_ml"), (int, float))]
+    return "".join(cuts)
+
+
+def safe_folder_name(name: str, most: int = 80) -> str:
+    """A protocol's name as one safe path component: letters, digits, ``._-`` (no ``/``, no ``..``)."""
+    import re
+
+    text = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._-")[:most]
+    return text or "protocol"
+
+
 def _run_folder(options: RunOptions, protocol_name: str) -> Path:
     if options.out:
-        return Path(options.out)
+        folder = Path(options.out)
+        too_long = [part for part in folder.parts if len(part.encode()) > 255]
+        if too_long:
+            raise ConfigError([Problem(str(folder)[:80] + "...", 1, 1,
+                                       f"--out: a folder name of {len(too_long[0].encode())} bytes is longer "
+                                       "than the file system allows (255)")])
+        return folder
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{stamp}-{protocol_name.replace(' ', '_')}"
+    return Path("runs") / f"{stamp}-{safe_folder_name(protocol_name)}"
 
 
 class _Signals:
@@ -153,6 +209,8 @@ class _Signals:
         self._old = {}
 
     def __enter__(self):
+        if self._old:  # already installed (before the journal was opened)
+            return self
         handlers = {signal.SIGINT: self._int, signal.SIGTERM: self._term, signal.SIGUSR1: self._usr1}
         for sig, handler in handlers.items():
             try:
@@ -208,7 +266,7 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     for c in checks:
         recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
                        rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
-                       failure=c.plan.failure if not c.planned else ("collision" if not c.ok else None),
+                       failure=c.failure,
                        message="" if c.ok else (c.plan.message if not c.planned else c.problem),
                        **geometry_fields(c))
         if c.ok:
@@ -216,46 +274,83 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
         else:
             path, line, col = c.where.rsplit(":", 2)
             problems.append(Problem(path, int(line), int(col), f"{c.name}: {c.problem}"))
-    ctx.geometry_guard = GeometryGuard(lab, panda, checks)
+    ctx.geometry_guard = protocol_guard(protocol, lab, panda, checks)
     return problems
 
 
 def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None = None,
-                 folder: Path | None = None) -> tuple[RunOutcome, Path]:
-    """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input and
-    PreflightFailed when a motion cannot be planned (the folder then holds the journal of it)."""
+                 folder: Path | None = None, lock: RunFolderLock | None = None) -> tuple[RunOutcome, Path]:
+    """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input (and for
+    a run folder another process holds: ``run.lock``) and PreflightFailed when a motion cannot be planned
+    (the folder then holds the journal of it). ``lock``: the folder's lock, already held (a resume)."""
     out = out or sys.stdout
     err = err or sys.stderr
     lab, skills, protocol = prepare(options)
     start = replay.last_time if replay is not None else 0.0
+    volumes = refuse_bad_volumes(protocol, lab) if options.preflight and replay is None else None
     clock = make_clock(options.speed, options.realtime, start=start)
+    fresh = folder is None
     if folder is None:
         folder = _run_folder(options, protocol.name)
-        if (folder / "journal.jsonl").exists():
-            raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
-                                       "this folder already holds a run: continue it with 'bt-lab resume "
-                                       f"{folder}', or give --out another folder")])
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError([Problem(str(folder), 1, 1, f"cannot make the run folder: {exc.strerror or exc}")]) from None
-    recorder = JournalRecorder(folder, clock, resume=replay is not None)
+        raise ConfigError([Problem(str(folder)[:200], 1, 1,
+                                   f"cannot make the run folder: {exc.strerror or exc}")]) from None
+    if lock is None:
+        lock = RunFolderLock(folder).acquire()  # before anything is written into the folder
+    try:
+        if fresh and (folder / "journal.jsonl").exists():
+            raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
+                                       "this folder already holds a run: continue it with 'bt-lab resume "
+                                       f"{folder}', or give --out another folder")])
+        return _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes)
+    finally:
+        lock.release()
+
+
+def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, volumes=None):
+    # the handlers go in before the journal is opened: a signal at any moment after it still ends with
+    # safe_state (it only sets a flag, which the runner reads as soon as it starts)
+    signals = _Signals().__enter__()
+    try:
+        recorder = JournalRecorder(folder, clock, resume=replay is not None)
+    except BaseException:
+        signals.__exit__(None, None, None)
+        raise
     if replay is None:
-        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
-                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
-                       realtime=options.realtime, seed=options.seed, skills=str(skills.path))
         from .report import tree_snapshot
 
-        recorder.event("tree", **tree_snapshot(protocol.root))
+        snapshot = tree_snapshot(protocol.root)
+        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
+                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
+                       realtime=options.realtime, seed=options.seed, skills=str(skills.path),
+                       fingerprint=fingerprint(protocol, lab, snapshot))
+        recorder.event("tree", **snapshot)
+        if volumes is not None:  # the chemistry pre-flight (run.volumes): its fills, levels and warnings
+            recorder.event("preflight_volumes", fills_ml=volumes.fills, reservoirs_low_ml=volumes.reservoirs,
+                           warnings=[str(w) for w in volumes.warnings])
+            for w in volumes.warnings:
+                print(f"warning: {w}", file=err)
     else:
-        recorder.event("run_resumed", from_time=replay.last_time)
+        changes = getattr(replay, "accepted_changes", None)
+        if changes:  # --accept-changes: the new tree and its fingerprint start a new era of node ids
+            from .report import tree_snapshot
+
+            snapshot = tree_snapshot(protocol.root)
+            recorder.event("run_resumed", from_time=replay.last_time, accepted_changes=changes,
+                           fingerprint=fingerprint(protocol, lab, snapshot))  # (the tree event is written)
+        else:
+            recorder.event("run_resumed", from_time=replay.last_time)
     bench = None
     outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
     progress = viz = None
     wall_start = time.monotonic()
     refused: list[Problem] = []
-    with _Signals() as signals:
+    with signals:
         try:
+            if signals.abort:
+                raise KeyboardInterrupt  # stopped before anything was opened
             bench = open_bench(lab, clock, seed=options.seed)
             from .devices_check import record_device_settings  # camera's locked settings, probes' devices
             record_device_settings(bench, recorder)
@@ -283,6 +378,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                     outcome = RunOutcome("failed", "pre-flight: " + "; ".join(p.message for p in refused), 0,
                                          clock.now(), clock.now())
                     raise PreflightFailed(refused, folder)
+            elif replay is not None:  # every leaf still to run re-plans: check each against today's bench
+                ctx.geometry_guard = resume_guard(protocol, lab, skills, panda, bench.robot.q())
             if lab.robot.backend != "sim" and replay is None:  # a real arm stands wherever it was left
                 from .start_pose import bring_to_start, start_move_guard  # after pre-flight: a refusal moves nothing
 
@@ -311,8 +408,8 @@ def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None 
                 clock.release()
             outcome = _step(runner, root, out) if options.step else runner.run()
             if signals.abort:
-                outcome = RunOutcome("aborted", f"stopped by {signals.abort}", runner.ticks, outcome.started,
-                                     clock.now())
+                outcome = RunOutcome("aborted", f"stopped by {signals.abort}" + _cut_doses(recorder.events),
+                                     runner.ticks, outcome.started, clock.now())
         except PreflightFailed:
             raise
         except KeyboardInterrupt:
@@ -382,7 +479,7 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
         "sessions": sum(e.get("event") in ("run_started", "run_resumed") for e in read_journal(folder)),
         "results": results,
     }
-    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    path.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     try:
         from .report import write_report
 
@@ -391,6 +488,17 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
         pass
     except Exception as exc:
         (folder / "report_error.txt").write_text(f"{type(exc).__name__}: {exc}\n", encoding="utf-8")
+
+
+def _finite(value):
+    """``value`` with every non-finite float as None: summary.json is strict JSON (no NaN, no Infinity)."""
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
 
 
 class _PauseControl:
@@ -432,29 +540,35 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
     from .devices_check import restore_camera_reference
 
     restore_camera_reference(bench, replay.events)  # drift from the run's first image, not this session's
-    marked_done = {e["action_id"] for e in replay.events
-                   if e.get("event") == "interrupted_marked_done" or e.get("marked_done")}
-    for e in replay.events:
+    journal = [e for e in replay.events if not e.get("marked_done")]  # not the in-memory stand-ins
+    totals, _ = ledger.dispensed(journal)
+    ctx.dispensed_ml.update(totals)  # the one function every total comes from (tree.ledger)
+    for e in journal:
         kind = e.get("event")
-        if kind in ("action_finished", "interrupted_marked_done") and e.get("ok", True):
+        if kind == "action_finished" and e.get("ok", True):
             if e.get("kind") == "dispense":
-                reagent = e.get("reagent")
-                ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
-                dispenser = bench.dispensers.get(reagent)
+                dispenser = bench.dispensers.get(e.get("reagent"))
                 if dispenser is not None and e.get("fill_left_ml") is not None:
                     dispenser.fill_ml = float(e["fill_left_ml"])
-                elif dispenser is not None:  # marked done by the operator: the dose left the reservoir
+                elif dispenser is not None:
                     dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
             elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
                 ctx.colours.setdefault(e["vial"], []).append((e.get("time_s", e["time"]), (e["L"], e["a"], e["b"])))
             ctx.last_change = max(ctx.last_change, float(e["time"]))
-        elif kind == "dispense_cancelled" and e.get("action_id") not in marked_done:
-            # (a cut dose the operator called done counts once, as the dose it was meant to be)
-            reagent = e.get("reagent")
-            ctx.dispensed_ml[reagent] = ctx.dispensed_ml.get(reagent, 0.0) + float(e.get("volume_ml", 0.0))
-            dispenser = bench.dispensers.get(reagent)
-            if dispenser is not None:  # what a cut dose delivered left the reservoir too
+        elif kind == "interrupted_marked_done" and e.get("kind") == "dispense" and "delivered_ml" not in e:
+            dispenser = bench.dispensers.get(e.get("reagent"))  # an older journal: the dose as asked
+            if dispenser is not None and not any(c.get("event") == "dispense_cancelled"
+                                                 and c.get("action_id") == e.get("action_id") for c in journal):
                 dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
+        elif kind == "interrupted_marked_done":
+            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
+        elif kind == "dispense_cancelled":
+            dispenser = bench.dispensers.get(e.get("reagent"))
+            if dispenser is not None and e.get("fill_left_ml") is not None:
+                dispenser.fill_ml = float(e["fill_left_ml"])
+            elif dispenser is not None:  # what a cut dose delivered left the reservoir too
+                dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
+            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
         elif kind == "measurement" and e.get("probe"):
             ctx.readings[e["probe"]] = (float(e.get("time_s", e["time"])), float(e["value"]))
     # Relays as the protocol last set them (the firmware's watchdog switched everything off when the
@@ -473,18 +587,75 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
         world.restore_from_journal(replay.events)
 
 
+def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: bool) -> dict | None:
+    """Compare the tree, its files and the lab with the fingerprint of the run's last session. A change
+    raises ConfigError (a short diff, located at the new nodes) unless ``accept``; then returns the new
+    tree's nodes and the changes. None when nothing changed (or an older journal has no fingerprint)."""
+    recorded = started.get("fingerprint")
+    for e in events:
+        if e.get("event") == "run_resumed" and isinstance(e.get("fingerprint"), dict):
+            recorded = e["fingerprint"]
+    if not isinstance(recorded, dict):
+        return None
+    options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), skills=started.get("skills"))
+    lab, _skills, protocol = prepare(options)
+    from .report import tree_snapshot
+
+    snapshot = tree_snapshot(protocol.root)
+    now = fingerprint(protocol, lab, snapshot)
+    parts = changed_parts(recorded, now)
+    if not parts:
+        return None
+    old_nodes = next((e["nodes"] for e in reversed(events) if e.get("event") == "tree"
+                      and isinstance(e.get("nodes"), list)), [])
+    diff = tree_diff(old_nodes, snapshot["nodes"])
+    if accept:
+        return {"nodes": snapshot["nodes"], "changes": parts + [text for _, text in diff]}
+    where = {n.path: n for n in protocol.root.walk()}
+    problems = [Problem(str(folder / "journal.jsonl"), 1, 1,
+                        "the run's files changed since it started (" + "; ".join(parts) + "): resume refuses "
+                        "to go on with another protocol; undo the change, or pass --accept-changes to match "
+                        "the nodes by their identity (path and parameters)")]
+    for node, text in diff:
+        spec = where.get(node["path"]) if node is not None else None
+        if spec is not None:
+            problems.append(Problem(spec.source.path, spec.source.line, spec.source.col, text))
+        else:
+            problems.append(Problem(started["protocol"], 1, 1, text))
+    raise ConfigError(problems)
+
+
 def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
-               faults=()) -> tuple[RunOutcome, Path]:
+               faults=(), accept_changes: bool = False) -> tuple[RunOutcome, Path]:
     """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
     finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again. A run that
     ended (success or failure) is not resumed; an aborted one is."""
     folder = Path(folder)
+    if not (folder / "journal.jsonl").is_file():
+        raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
+    lock = RunFolderLock(folder).acquire()  # before the journal is read: one process per run folder
+    try:
+        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes)
+    finally:
+        lock.release()
+
+
+def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes=False):
     events = read_journal(folder)
     if not events:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
     replay = Replay.from_events(events)
     if not replay.run_started:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "the journal has no run_started event")])
+    raw = events
+    accepted = _check_fingerprint(folder, events, replay.run_started, accept_changes)
+    head: list[dict] = []
+    if accepted:
+        events = translate_events(events, accepted["nodes"])  # matched by stable identity, not position
+        replay = Replay.from_events(events)
+        replay.accepted_changes = accepted["changes"]
+        # the new tree opens a new era of node ids in the journal, before any decision about them
+        head = [{"time": replay.last_time, "event": "tree", "nodes": accepted["nodes"]}]
     ended = [e for e in events if e.get("event") == "run_finished"]
     last_start = max(i for i, e in enumerate(events) if e.get("event") in ("run_started", "run_resumed"))
     if ended and events.index(ended[-1]) > last_start and ended[-1].get("status") in ("success", "failed"):
@@ -494,7 +665,7 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
                                    "there is nothing to resume: start a new run")])
     pending = replay.interrupted
     if pending and interrupted is None:
-        raise Interrupted(pending)
+        raise Interrupted(pending, events)
     started = replay.run_started
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
                          speed=speed if speed is not None else started.get("speed"),
@@ -502,20 +673,51 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
         decisions = []
+        t = replay.last_time
         for a in pending:
-            if interrupted == "done":
-                # as if it had finished: its effects (a relay's state, a dose's volume) are restored with it
-                done = dict(a, event="action_finished", ok=True, marked_done=True)
-                replay.finished[a["action_id"]] = done
-                replay.events.append(done)
-                decisions.append(dict(done, event="interrupted_marked_done", time=replay.last_time))
+            aid = a["action_id"]
+            if a.get("kind") == "dispense":
+                bounds = ledger.cut_bounds(events, aid)
+                if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
+                    least, most = bounds  # an opening sent and never confirmed is not counted, but named
+                    cut = {"time": t, "event": "dispense_cancelled", "action_id": aid, "reagent": a.get("reagent"),
+                           "volume_ml": round(least, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
+                           "unconfirmed_ml": round(most - least, 6),
+                           "reason": "the run died during the dose; rebuilt from its valve events"}
+                    decisions.append(cut)
+                    replay.events.append(cut)
+            delivered = ledger.delivered_for(events + decisions, aid)
+            asked = ledger.requested_for(events, aid) or 0.0
+            if interrupted == "rest" and a.get("kind") == "dispense" and asked - delivered < REST_MIN_ML:
+                choice = "done"  # nothing (measurable) is missing
             else:
-                replay.finished.pop(a["action_id"], None)
-                decisions.append({"time": replay.last_time, "event": "interrupted_redo",
-                                  "action_id": a["action_id"], "kind": a.get("kind")})
+                choice = interrupted
+            if choice == "done":
+                # as if it had finished: its effects (a relay's state) are restored with it; a dose counts
+                # what it delivered (its dispense_cancelled), never what it asked for
+                done = dict(a, event="action_finished", ok=True, marked_done=True)
+                replay.finished[aid] = done
+                replay.events.append(done)
+                decision = dict(done, event="interrupted_marked_done", time=t)
+                if a.get("kind") == "dispense":  # counted by its dispense_cancelled, not again here
+                    decision.update(delivered_ml=round(delivered, 6), requested_ml=asked)
+                    decision.pop("volume_ml", None)
+                decisions.append(decision)
+            elif choice == "rest" and a.get("kind") == "dispense":
+                replay.finished.pop(aid, None)
+                replay.rest[aid] = round(asked - delivered, 6)
+                decisions.append({"time": t, "event": "interrupted_rest", "action_id": aid, "kind": "dispense",
+                                  "reagent": a.get("reagent"), "delivered_ml": round(delivered, 6),
+                                  "rest_ml": replay.rest[aid]})
+            else:  # redo (and rest of an action that is not a dose: it is done again)
+                replay.finished.pop(aid, None)
+                replay.rest.pop(aid, None)
+                decisions.append({"time": t, "event": "interrupted_redo", "action_id": aid, "kind": a.get("kind")})
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
-        write_clean_journal(folder, events + decisions)
-    return run_protocol(options, out=out, err=err, replay=replay, folder=folder)
+        write_clean_journal(folder, raw + head + decisions)
+    elif head:
+        write_clean_journal(folder, raw + head)
+    return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)
 
 
 def _step(runner: Runner, root, out) -> RunOutcome:
