@@ -13,6 +13,7 @@ import serial
 import numpy as np
 import pytest
 
+from bt_lab.config.located import ConfigError
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
 from bt_lab.drivers.camera import OpenCVCamera
@@ -204,11 +205,14 @@ def test_a_sim_lab_that_names_real_drivers_is_not_reported_as_checking_them(tmp_
     text = (ROOT / "devices/real_lab.example.yaml").read_text().replace("backend: real\n", "")
     lab_file = tmp_path / "forgot_backend.yaml"
     lab_file.write_text(text)
+    with pytest.raises(ConfigError, match="backend: sim uses the in-process emulator"):
+        load_lab(str(lab_file))  # the board's port is the first thing that gives the mistake away
+    lab_file.write_text(text.replace("port: /dev/ttyACM0", "port: sim"))
     lab = load_lab(str(lab_file))
     assert lab.backend == "sim" and lab.probes["ph"].driver == "godirect" and lab.camera.driver == "realsense"
     rows = {r.name: r for r in check_devices(lab)}
     assert all(r.ok for r in rows.values()), format_table(list(rows.values()))
-    assert rows["arduino"].driver == "emulator (lab: port /dev/ttyACM0)"
+    assert rows["arduino"].driver == "serial sim (emulator on a pty)"
     assert rows["ph"].driver == "sim ph (lab: godirect)"
     assert rows["thermometer"].driver == "sim temperature (lab: godirect)"
     assert rows["wrist"].driver == "sim (lab: realsense)"

@@ -44,7 +44,9 @@ def test_a_resumed_run_checks_the_geometry_of_the_motions_it_re_plans(tmp_path, 
     (killed / "journal.jsonl").write_text("\n".join(lines[:pick_done + 1]) + "\n")
     lab.write_text(with_labware(WALL))  # the bench changed while the run was down
     capsys.readouterr()
-    code = main(["resume", str(killed), "--quiet"])
+    assert main(["resume", str(killed), "--quiet"]) == 2  # the lab file changed: refused until accepted
+    assert "lab file" in capsys.readouterr().err
+    code = main(["resume", str(killed), "--quiet", "--accept-changes"])
     err = capsys.readouterr().err
     assert code == 1, err
     after = read_journal(killed)

@@ -89,7 +89,7 @@ def test_two_runs_started_together_into_one_folder_one_of_them_runs(tmp_path):
     outs = [p.communicate(timeout=120) for p in procs]
     codes = sorted(p.returncode for p in procs)
     assert codes == [0, 2], outs
-    assert any("this run folder is in use by process" in err for _, err in outs)
+    assert any("this run folder is in use by" in err for _, err in outs)  # by its pid once the holder wrote it
     events = read_journal(folder)
     assert [e["event"] for e in events].count("run_started") == 1 and finished_once(events)
     header = (folder / "data" / "titration.csv").read_text().count("total_dispensed_ml")
