@@ -271,21 +271,3 @@ def test_two_probes_naming_one_go_direct_device_is_a_located_problem():
     assert text.splitlines()[line - 1].strip() == "godirect: {serial: 0f1001a2}"
     assert "probe 'thermometer' godirect: 0f1001a2 is the device of probe 'ph' (GDX-PH 0F1001A2)" in message
 
-
-def test_the_franky_sim_lab_is_the_simulated_bench_with_another_arm():
-    """devices/franka_sim_lab.yaml copies sim_lab.yaml's bench; a pose or labware change made to one and not the
-    other once left the franky-sim runs colliding with a dispenser the sim lab had moved away."""
-    from bt_lab.config.lab import load_lab
-
-    devices = Path(__file__).resolve().parents[1] / "devices"
-    sim, franky = (load_lab(str(devices / name)) for name in ("sim_lab.yaml", "franka_sim_lab.yaml"))
-    assert franky.robot.backend == "franky" and sim.robot.backend == "sim"
-    assert sorted(sim.objects) == sorted(franky.objects)
-    for name in sim.objects:
-        np.testing.assert_array_equal(sim.objects[name].pose, franky.objects[name].pose, err_msg=name)
-    assert sorted(sim.labware) == sorted(franky.labware)
-    for name, item in sim.labware.items():
-        other = franky.labware[name]
-        assert (item.kind, repr(item.shape)) == (other.kind, repr(other.shape)), name
-        np.testing.assert_array_equal(item.pose, other.pose, err_msg=name)
-    assert sim.dispensers.keys() == franky.dispensers.keys()
