@@ -354,7 +354,9 @@ def test_resume_refuses_a_changed_tree_and_accept_changes_matches_nodes_by_ident
 
 def test_a_changed_volume_mid_titration_is_refused_then_applied_to_the_rounds_to_come(tmp_path, capsys):
     protocol, folder = killed_in_titration(tmp_path)
-    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}", "{reagent: NaOH, volume: 8 mL}"))
+    # at most 45 rounds of 8 mL: the changed tree passes the chemistry pre-flight (100 of 8 mL would not)
+    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}", "{reagent: NaOH, volume: 8 mL}")
+                        .replace("at_most: 100 ", "at_most: 45 "))
     capsys.readouterr()
     assert main(["resume", str(folder), "--quiet", "--interrupted", "rest"]) == 2
     assert "8.0" in capsys.readouterr().err
@@ -478,3 +480,18 @@ def test_after_a_cut_titrant_dose_marked_done_the_titration_row_counts_the_titra
     assert first_row["total_dispensed_ml"] == pytest.approx(cut["volume_ml"], abs=1e-3)
     total, rows = csv_total(folder)
     assert summary_of(folder)["dispensed_ml"]["NaOH"] == pytest.approx(total, abs=0.01)
+
+
+def test_a_change_accepted_on_resume_is_checked_by_the_chemistry_pre_flight(tmp_path, capsys):
+    """(review 9) --accept-changes once skipped the volume check: a titrant dose raised from 4 mL to
+    300 mL went on and overflowed the flask. The changed tree is refused, located, before a drop."""
+    protocol, folder = killed_in_titration(tmp_path)
+    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}",
+                                                     "{reagent: NaOH, volume: 300 mL}"))
+    before = (folder / "journal.jsonl").read_text()
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--accept-changes",
+                 "--speed", FAST]) == 2
+    err = capsys.readouterr().err
+    assert f"{protocol}:30:15:" in err and "would overflow" in err and "Traceback" not in err, err
+    assert (folder / "journal.jsonl").read_text() == before  # nothing written, no drop dispensed

@@ -609,6 +609,8 @@ def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: 
                       and isinstance(e.get("nodes"), list)), [])
     diff = tree_diff(old_nodes, snapshot["nodes"])
     if accept:
+        # the changed tree passes the chemistry pre-flight a fresh run of it would (whole: conservative)
+        refuse_bad_volumes(protocol, lab)
         return {"nodes": snapshot["nodes"], "changes": parts + [text for _, text in diff]}
     where = {n.path: n for n in protocol.root.walk()}
     problems = [Problem(str(folder / "journal.jsonl"), 1, 1,
