@@ -495,3 +495,32 @@ def test_a_change_accepted_on_resume_is_checked_by_the_chemistry_pre_flight(tmp_
     err = capsys.readouterr().err
     assert f"{protocol}:30:15:" in err and "would overflow" in err and "Traceback" not in err, err
     assert (folder / "journal.jsonl").read_text() == before  # nothing written, no drop dispensed
+
+
+def test_rest_after_an_accepted_volume_change_delivers_what_the_new_tree_asks(tmp_path, capsys):
+    """(review 9) a cut 100 mL dose whose node now asks less: ``--interrupted rest --accept-changes``
+    delivered the rest of the OLD 100 mL (the journal's request), more than the protocol now asks."""
+    protocol = tmp_path / "magnetite.yaml"
+    protocol.write_text((ROOT / "trees" / "magnetite.yaml").read_text())
+    folder = tmp_path / "run"
+    proc = start("run", str(protocol), "--out", str(folder), "--speed", "100", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "valve_open" and e.get("reagent") == "FeSO4" for e in ev))
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    cut = next(e for e in read_journal(folder) if e["event"] == "dispense_cancelled")["volume_ml"]
+    assert 0 < cut < 80
+    new = float(int(cut) + 10)
+    protocol.write_text(protocol.read_text().replace("{reagent: FeSO4, volume: 100 mL}",
+                                                     f"{{reagent: FeSO4, volume: {new:g} mL}}"))
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest", "--accept-changes",
+                 "--speed", FAST]) == 0
+    events = read_journal(folder)
+    rest = next(e for e in events if e["event"] == "interrupted_rest")
+    assert rest["rest_ml"] == pytest.approx(new - cut, abs=0.001)
+    assert summary_of(folder)["dispensed_ml"]["FeSO4"] == pytest.approx(new, abs=0.05)

@@ -626,6 +626,16 @@ def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: 
     raise ConfigError(problems)
 
 
+def _accepted_volume(nodes: list[dict], action_id: str, asked: float) -> float:
+    """The volume (mL) the changed tree's dispense node of ``action_id`` asks; ``asked`` if none."""
+    path = str(action_id).partition("#")[0]
+    node = next((n for n in nodes if n.get("path") == path and n.get("type") == "dispense"), None)
+    try:
+        return float(node["params"]["volume"]) if node is not None else asked
+    except (KeyError, TypeError, ValueError):
+        return asked
+
+
 def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
                faults=(), accept_changes: bool = False) -> tuple[RunOutcome, Path]:
     """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
@@ -689,6 +699,8 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                     replay.events.append(cut)
             delivered = ledger.delivered_for(events + decisions, aid)
             asked = ledger.requested_for(events, aid) or 0.0
+            if accepted:  # the node's volume now (an accepted change), not what the old tree asked
+                asked = _accepted_volume(accepted["nodes"], aid, asked)
             if interrupted == "rest" and a.get("kind") == "dispense" and asked - delivered < REST_MIN_ML:
                 choice = "done"  # nothing (measurable) is missing
             else:
