@@ -524,3 +524,23 @@ def test_rest_after_an_accepted_volume_change_delivers_what_the_new_tree_asks(tm
     rest = next(e for e in events if e["event"] == "interrupted_rest")
     assert rest["rest_ml"] == pytest.approx(new - cut, abs=0.001)
     assert summary_of(folder)["dispensed_ml"]["FeSO4"] == pytest.approx(new, abs=0.05)
+
+
+def test_every_child_of_a_selector_counts_in_the_chemistry_pre_flight(tmp_path, capsys):
+    """(review 9) the pre-flight walked a selector's first child only: the documented
+    ``selector: [ph_at_least: 12, dispense ...]`` counted the condition and never the dose, so 100 rounds
+    of 8 mL (800 mL into a 500 mL flask) passed. A selector's later child runs when an earlier one fails
+    (which may have dosed already): its volume counts too."""
+    bad = protocol_variant(tmp_path, "sel.yaml", ("            - dispense: {reagent: NaOH, volume: 4 mL}\n",
+                                                  "            - selector:\n"
+                                                  "                - ph_at_least: {probe: ph, value: 12}\n"
+                                                  "                - dispense: {reagent: NaOH, volume: 8 mL}\n"))
+    assert main(["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:32:19:" in err and "flask (500 mL) would overflow" in err, err
+    assert not (tmp_path / "run").exists()
+    good = protocol_variant(tmp_path, "sel_ok.yaml", ("            - dispense: {reagent: NaOH, volume: 4 mL}\n",
+                                                      "            - selector:\n"
+                                                      "                - ph_at_least: {probe: ph, value: 12}\n"
+                                                      "                - dispense: {reagent: NaOH, volume: 4 mL}\n"))
+    assert main(["validate", str(good), "--lab", "devices/sim_lab.yaml"]) == 0

@@ -1,7 +1,7 @@
 """Pre-flight chemistry: the protocol's volumes run forward before the first drop.
 
-``check_volumes(protocol, lab)`` walks the expanded tree in the order a run meets it (a selector's first
-child, the way ``preflight`` plans motions) and keeps, after every dispense and every pour, each vessel's
+``check_volumes(protocol, lab)`` walks the expanded tree in the order a run meets it (every child of a
+selector, in order: a later one runs after an earlier one failed, perhaps after it dosed) and keeps, after every dispense and every pour, each vessel's
 fill and each reservoir's level. Loops run their largest possible number of rounds: ``repeat: {times}``
 and ``retry: {times}`` that many, ``repeat: {until, at_most}`` ``at_most`` rounds. It refuses, located at
 the node (path:line:col), a protocol that can
@@ -193,9 +193,9 @@ class _Walk:
             self.skill(spec)
         elif t == "dispense":
             self.dispense(spec)
-        elif t == "selector":
-            if spec.children:
-                self.visit(spec.children[0])
+        elif t == "selector":  # a later child runs when an earlier one failed, which may have dosed:
+            for child in spec.children:  # the worst case is every child, in order
+                self.visit(child)
         elif t in ("repeat", "retry"):
             self.loop(spec)
         else:
