@@ -244,3 +244,42 @@ def test_accepts_the_lab_files_calibration(bench_factory):
     dispenser = Dispenser(bench.arduino, 0, LabCalibration(0.80, 400.0), 400.0, clock=bench.clock)
     assert isinstance(dispenser.model, GravityFeed)
     assert bench.dose(dispenser, 4.0) == pytest.approx(4.0, rel=0.005)
+
+
+class _WeldedValve:
+    """The real board behind it, but its channel 0 reports open after every opening's end (a valve
+    that did not close: a hardware fault the emulated firmware cannot have)."""
+
+    def __init__(self, arduino):
+        self.arduino = arduino
+
+    def __getattr__(self, name):
+        return getattr(self.arduino, name)
+
+    def status(self):
+        s = dict(self.arduino.status())
+        s["valves"] = (True,) + tuple(s["valves"][1:])
+        s["valve_ms_left"] = (0,) + tuple(s["valve_ms_left"][1:])
+        return s
+
+
+def test_a_valve_still_open_after_its_end_counts_the_whole_time_it_was_open(bench_factory):
+    """(review 9) the host closing a valve that stayed open counted only the planned opening: the
+    overrun (at least settle_s of flow) was lost from the ledger."""
+    bench = bench_factory()
+    dispenser = Dispenser(_WeldedValve(bench.arduino), 0, CAL, 400.0, clock=bench.clock, name="NaOH")
+    seen = []
+    dispenser.on_valve = lambda event, **f: seen.append((event, dict(f, at=bench.clock.now())))
+    planned_s = dispenser.open_time_s(4.0)
+    dispenser.start(4.0)
+    with pytest.raises(DispenseError, match="still open"):
+        while not dispenser.poll():
+            bench.clock.advance_to(max(dispenser.next_deadline(), bench.clock.now() + 0.1))
+    opened = [f["at"] for e, f in seen if e == "valve_opened"][0]  # (after the board confirmed it)
+    open_s = [f["at"] for e, f in seen if e == "valve_closed"][-1] - opened
+    assert open_s > planned_s + dispenser.settle_s
+    closed = [f for e, f in seen if e == "valve_closed"][-1]
+    # at least what the valve's whole open time delivers (the flow model over that time)
+    assert closed["delivered_ml"] >= dispenser.model.delivered_ml(400.0, open_s) - 1e-6
+    assert dispenser.last_volume_ml == closed["delivered_ml"] > 4.0
+    assert dispenser.fill_ml == pytest.approx(400.0 - closed["delivered_ml"])

@@ -243,9 +243,12 @@ class Dispenser:
                 self._deadline = now + max(status["valve_ms_left"][self.channel], 1) / 1000.0
                 return False
             self.valves.close_valve(self.channel)
-            self._finish(self._dose_ms)
+            # it flowed until this close, not only for its planned opening: count the whole time
+            overrun_ms = int(math.ceil((self.clock.now() - self._current_start) * 1000.0))
+            self._finish(max(self._dose_ms, self._done_ms + overrun_ms))
             self._tell("valve_closed", by="host", delivered_ml=self.last_volume_ml)
-            raise DispenseError(f"{self.name}: the valve was still open {now - end:.2f} s after its end; closed it")
+            raise DispenseError(f"{self.name}: the valve was still open {now - end:.2f} s after its end; closed it "
+                               f"(up to {self.last_volume_ml:.2f} mL delivered, check the vessel)")
         self._finish(self._dose_ms)
         self._tell("valve_closed", by="board", delivered_ml=self.last_volume_ml)
         if int(status.get("watchdog_trips", 0)) != self._trips_at_start:
