@@ -354,7 +354,9 @@ def test_resume_refuses_a_changed_tree_and_accept_changes_matches_nodes_by_ident
 
 def test_a_changed_volume_mid_titration_is_refused_then_applied_to_the_rounds_to_come(tmp_path, capsys):
     protocol, folder = killed_in_titration(tmp_path)
-    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}", "{reagent: NaOH, volume: 8 mL}"))
+    # at most 45 rounds of 8 mL: the changed tree passes the chemistry pre-flight (100 of 8 mL would not)
+    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}", "{reagent: NaOH, volume: 8 mL}")
+                        .replace("at_most: 100 ", "at_most: 45 "))
     capsys.readouterr()
     assert main(["resume", str(folder), "--quiet", "--interrupted", "rest"]) == 2
     assert "8.0" in capsys.readouterr().err
@@ -478,3 +480,67 @@ def test_after_a_cut_titrant_dose_marked_done_the_titration_row_counts_the_titra
     assert first_row["total_dispensed_ml"] == pytest.approx(cut["volume_ml"], abs=1e-3)
     total, rows = csv_total(folder)
     assert summary_of(folder)["dispensed_ml"]["NaOH"] == pytest.approx(total, abs=0.01)
+
+
+def test_a_change_accepted_on_resume_is_checked_by_the_chemistry_pre_flight(tmp_path, capsys):
+    """(review 9) --accept-changes once skipped the volume check: a titrant dose raised from 4 mL to
+    300 mL went on and overflowed the flask. The changed tree is refused, located, before a drop."""
+    protocol, folder = killed_in_titration(tmp_path)
+    protocol.write_text(protocol.read_text().replace("{reagent: NaOH, volume: 4 mL}",
+                                                     "{reagent: NaOH, volume: 300 mL}"))
+    before = (folder / "journal.jsonl").read_text()
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--accept-changes",
+                 "--speed", FAST]) == 2
+    err = capsys.readouterr().err
+    assert f"{protocol}:30:15:" in err and "would overflow" in err and "Traceback" not in err, err
+    assert (folder / "journal.jsonl").read_text() == before  # nothing written, no drop dispensed
+
+
+def test_rest_after_an_accepted_volume_change_delivers_what_the_new_tree_asks(tmp_path, capsys):
+    """(review 9) a cut 100 mL dose whose node now asks less: ``--interrupted rest --accept-changes``
+    delivered the rest of the OLD 100 mL (the journal's request), more than the protocol now asks."""
+    protocol = tmp_path / "magnetite.yaml"
+    protocol.write_text((ROOT / "trees" / "magnetite.yaml").read_text())
+    folder = tmp_path / "run"
+    proc = start("run", str(protocol), "--out", str(folder), "--speed", "100", "--quiet")
+    try:
+        wait_for(folder, lambda ev: any(e["event"] == "valve_open" and e.get("reagent") == "FeSO4" for e in ev))
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    cut = next(e for e in read_journal(folder) if e["event"] == "dispense_cancelled")["volume_ml"]
+    assert 0 < cut < 80
+    new = float(int(cut) + 10)
+    protocol.write_text(protocol.read_text().replace("{reagent: FeSO4, volume: 100 mL}",
+                                                     f"{{reagent: FeSO4, volume: {new:g} mL}}"))
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "rest", "--accept-changes",
+                 "--speed", FAST]) == 0
+    events = read_journal(folder)
+    rest = next(e for e in events if e["event"] == "interrupted_rest")
+    assert rest["rest_ml"] == pytest.approx(new - cut, abs=0.001)
+    assert summary_of(folder)["dispensed_ml"]["FeSO4"] == pytest.approx(new, abs=0.05)
+
+
+def test_every_child_of_a_selector_counts_in_the_chemistry_pre_flight(tmp_path, capsys):
+    """(review 9) the pre-flight walked a selector's first child only: the documented
+    ``selector: [ph_at_least: 12, dispense ...]`` counted the condition and never the dose, so 100 rounds
+    of 8 mL (800 mL into a 500 mL flask) passed. A selector's later child runs when an earlier one fails
+    (which may have dosed already): its volume counts too."""
+    bad = protocol_variant(tmp_path, "sel.yaml", ("            - dispense: {reagent: NaOH, volume: 4 mL}\n",
+                                                  "            - selector:\n"
+                                                  "                - ph_at_least: {probe: ph, value: 12}\n"
+                                                  "                - dispense: {reagent: NaOH, volume: 8 mL}\n"))
+    assert main(["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:32:19:" in err and "flask (500 mL) would overflow" in err, err
+    assert not (tmp_path / "run").exists()
+    good = protocol_variant(tmp_path, "sel_ok.yaml", ("            - dispense: {reagent: NaOH, volume: 4 mL}\n",
+                                                      "            - selector:\n"
+                                                      "                - ph_at_least: {probe: ph, value: 12}\n"
+                                                      "                - dispense: {reagent: NaOH, volume: 4 mL}\n"))
+    assert main(["validate", str(good), "--lab", "devices/sim_lab.yaml"]) == 0
