@@ -415,7 +415,11 @@ def test_a_magnetite_run_killed_in_its_titration_loop_resumes_and_finishes(tmp_p
     # as much NaOH as an uninterrupted run, by the journal; and in the flask what the journal says (no dose
     # lost or doubled: the true flow is the reference run's, same seed)
     assert abs(rows[-1]["ml"] - ref_rows[-1]["ml"]) <= 2 * DOSE_ML
-    assert naoh_end == pytest.approx(rows[-1]["ml"] * ref_naoh / ref_rows[-1]["ml"], abs=0.5 * DOSE_ML)
+    # An opening sent in the kill's serial round trip and never confirmed is named (unconfirmed_ml), not
+    # counted (docs/runs.md): the flask may hold up to that much more than the journal says.
+    unsure = sum(float(e.get("unconfirmed_ml", 0.0)) for e in events if e["event"] == "dispense_cancelled")
+    expected = rows[-1]["ml"] * ref_naoh / ref_rows[-1]["ml"]
+    assert expected - 0.5 * DOSE_ML <= naoh_end <= expected + unsure + 0.5 * DOSE_ML, (naoh_end, expected, unsure)
     # every dispense finished exactly once (or was marked done)
     marked = {e["action_id"] for e in events if e["event"] == "interrupted_marked_done"}
     finished: dict[str, int] = {}
