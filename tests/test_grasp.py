@@ -16,7 +16,7 @@ from bt_lab.clock import SimulatedClock
 from bt_lab.config.grasp import expected_grasp_width_m
 from bt_lab.config.lab import load_lab
 from bt_lab.robot import READY_Q, Panda, plan_through
-from bt_lab.robot.backend import SimulatedRobot
+from bt_lab.robot.backends.sim import SimulatedRobot
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
@@ -128,7 +128,7 @@ def test_a_good_grasp_reports_the_things_width(tmp_path):
 def test_franky_missed_grasp_fails_with_the_width(panda, grasp_plan, monkeypatch):
     from test_robot_backend import fake_franky_module
 
-    from bt_lab.robot.backend import FrankyRobot
+    from bt_lab.robot.backends.franky import FrankyRobot
 
     log = []
     monkeypatch.setitem(sys.modules, "franky", fake_franky_module(log))

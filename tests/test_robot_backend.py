@@ -11,7 +11,7 @@ import pytest
 
 from bt_lab.clock import SimulatedClock
 from bt_lab.robot import READY_Q, Panda, plan_through
-from bt_lab.robot.backend import (
+from bt_lab.robot import (
     FrankyRobot,
     MotionState,
     PandaPythonRobot,
@@ -657,3 +657,41 @@ def test_panda_python_adapter_stop(panda, pick_plan, monkeypatch):
     assert not np.allclose(arm.q(), pick_plan.joint_path[-1])
     arm.stop()
     assert log.count(("stop_controller",)) == 1
+
+
+def test_the_backend_table_is_the_lab_files_vocabulary_and_every_row_is_a_backend():
+    """One row per ``robot.backend`` a lab file may name, each an implementation of the one interface."""
+    from bt_lab.config.lab import ROBOT_BACKENDS
+    from bt_lab.robot.backends import BACKENDS
+    from bt_lab.robot.backends.base import RobotBackend
+
+    assert tuple(BACKENDS) == ROBOT_BACKENDS
+    for name, cls in BACKENDS.items():
+        assert issubclass(cls, RobotBackend), name
+        assert not getattr(cls, "__abstractmethods__", None), f"{name}: {cls.__abstractmethods__}"
+
+
+def test_a_backend_that_leaves_out_part_of_the_interface_cannot_be_made():
+    from bt_lab.robot.backends.base import RobotBackend
+
+    class Half(RobotBackend):
+        def q(self):
+            return np.zeros(7)
+
+    with pytest.raises(TypeError, match="abstract"):
+        Half()
+
+
+def test_backends_and_the_time_law_take_a_motion_apart_in_one_place(panda, pick_plan):
+    """The trajectory and the arm refuse the same bad event with the same words (one function)."""
+    clock = SimulatedClock()
+    sim = SimulatedRobot(panda, clock)
+    for events in ([(3, "squeeze")], [(999, "close")], [("x", "close")]):
+        with pytest.raises(Exception) as by_law:
+            trajectory(pick_plan.joint_path, events=events, robot=panda)
+        with pytest.raises(RobotError) as by_arm:
+            sim.start(pick_plan.joint_path, events=events)
+        assert str(by_law.value) == str(by_arm.value)
+    failed = type(pick_plan)(False, pick_plan.joint_path[:3], failure="joint_limit", message="")
+    with pytest.raises(RobotError, match="failed plan: joint_limit"):
+        sim.start(failed)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from bt_lab.robot.backend import FrankyRobot, PandaPythonRobot, RobotError
+from bt_lab.robot import FrankyRobot, PandaPythonRobot, RobotError
 
 ROOT = Path(__file__).resolve().parent.parent
 

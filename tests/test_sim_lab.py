@@ -19,7 +19,7 @@ from bt_lab.drivers.colour import delta_e, vial_colour
 from bt_lab.drivers.probes import ProbeError
 from bt_lab.learning.library import SkillLibrary
 from bt_lab.learning.synthetic import load_demo_scene
-from bt_lab.robot.backend import RobotError
+from bt_lab.robot.backends.base import RobotError
 from bt_lab.sim.lab import FAULTS, simulated_bench
 from bt_lab.config.labware import VESSELS
 from bt_lab.sim.world import VIEW_DISTANCE_M, WRIST_CAMERA_MOUNT, SimWorld

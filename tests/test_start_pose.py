@@ -8,7 +8,7 @@ import pytest
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
 from bt_lab.robot import Panda
-from bt_lab.robot.backend import SimulatedRobot
+from bt_lab.robot.backends.sim import SimulatedRobot
 from bt_lab.run.start_pose import StartPoseError, bring_to_start, start_move_guard
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -3,8 +3,11 @@
 
 from .panda import READY_Q, Panda, panda_urdf_path
 from .planner import FAILURES, Plan, plan_screw_motion, plan_through
-from .backend import (FrankyRobot, MotionState, MotionStatus, PandaPythonRobot, RobotBackend, RobotError,
-                      SimulatedRobot, check_joint_path, make_robot)
+from .backends import make_robot
+from .backends.base import MotionState, MotionStatus, RobotBackend, RobotError, check_joint_path
+from .backends.franky import FrankyRobot
+from .backends.panda_python import PandaPythonRobot
+from .backends.sim import SimulatedRobot
 from .timing import PANDA_A_MAX, TimedPath, path_timing, time_parametrise
 from .limits import MODELS, LimitReport, RobotModel, robot_model
 from .timelaw import Trajectory, TrajectoryError, trajectory

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig
@@ -41,7 +42,11 @@ from ruckig import Trajectory as _RuckigTrajectory
 
 from .limits import RobotModel, check, robot_model
 
-__all__ = ["Trajectory", "TrajectoryError", "trajectory", "tool_deviation"]
+__all__ = ["GRIPPER_ACTIONS", "MotionPlan", "Trajectory", "TrajectoryError", "motion_parts", "trajectory",
+           "tool_deviation"]
+
+#: What a gripper event may ask for.
+GRIPPER_ACTIONS = ("close", "open")
 
 #: Design margins: the time law aims at this share of each limit, the checker then holds it to 1.0.
 MARGIN = 0.95
@@ -475,15 +480,51 @@ def tool_deviation(q_samples: np.ndarray, joint_path: np.ndarray, robot) -> floa
     return float(_polyline_distance(pts, poly).max()) if len(pts) else 0.0
 
 
-def _parts(plan_or_joint_path, events):
-    if hasattr(plan_or_joint_path, "joint_path"):
+@runtime_checkable
+class MotionPlan(Protocol):
+    """What a backend and ``trajectory`` take besides a bare joint path: a ``bt_lab.robot.planner.Plan``
+    (its ``joint_path``, ``events``, ``success`` and ``message``/``failure`` when it failed)."""
+
+    success: bool
+    joint_path: np.ndarray
+    events: list[tuple[int, str]]
+    message: str
+    failure: str | None
+
+
+def motion_parts(plan_or_joint_path, events=()) -> tuple[np.ndarray, tuple[tuple[int, str], ...]]:
+    """(joint path, gripper events sorted by row) of a motion: a ``MotionPlan`` brings its own events
+    (``events`` given override them), a bare joint path takes ``events``. The one place a motion is taken
+    apart: ``trajectory`` and every robot backend (``bt_lab.robot.backends``) call it.
+
+    ``TrajectoryError`` for a failed plan, an event that is not ``(row, "close" | "open")`` or a row outside
+    the path. The path is returned as given (the callers check its shape and values their own way)."""
+    if isinstance(plan_or_joint_path, MotionPlan):
         plan = plan_or_joint_path
-        if not getattr(plan, "success", True):
-            raise TrajectoryError(f"a failed plan has no trajectory: {getattr(plan, 'message', '')}")
+        if not plan.success:
+            raise TrajectoryError(f"refusing a failed plan: {plan.message or plan.failure}")
         path = plan.joint_path
-        events = list(events) or list(getattr(plan, "events", []))
+        events = list(events) or list(plan.events)
     else:
         path = plan_or_joint_path
+    n = len(np.atleast_2d(np.asarray(path)))
+    checked = []
+    for event in events:
+        try:
+            row, action = event
+            row = int(row)
+        except (TypeError, ValueError):
+            raise TrajectoryError(f"a gripper event is (row, 'close' | 'open'), got {event!r}") from None
+        if action not in GRIPPER_ACTIONS:
+            raise TrajectoryError(f"unknown gripper action {action!r} at row {row}; expected 'close' or 'open'")
+        if not 0 <= row < n:
+            raise TrajectoryError(f"gripper event {action!r} at row {row} is outside the path's {n} rows")
+        checked.append((row, str(action)))
+    checked.sort(key=lambda e: e[0])  # stable: two events at one row keep their order
+    return path, tuple(checked)
+
+
+def _checked_path(path) -> np.ndarray:
     path = np.asarray(path, dtype=float)
     if path.ndim == 1:
         path = path[None, :]
@@ -491,20 +532,7 @@ def _parts(plan_or_joint_path, events):
         raise TrajectoryError(f"a joint path must be (N, 7) with N >= 1, got shape {path.shape}")
     if not np.all(np.isfinite(path)):
         raise TrajectoryError("the joint path has non-finite values")
-    checked = []
-    for event in events:
-        try:
-            row, action = event
-            row = int(row)
-        except (TypeError, ValueError):
-            raise TrajectoryError(f"a gripper event is (row, action), got {event!r}") from None
-        if not 0 <= row < len(path):
-            raise TrajectoryError(f"gripper event {action!r} at row {row} is outside the path's {len(path)} rows")
-        if action not in ("close", "open"):
-            raise TrajectoryError(f"unknown gripper action {action!r} at row {row}; expected 'close' or 'open'")
-        checked.append((row, str(action)))
-    checked.sort(key=lambda e: e[0])
-    return path, tuple(checked)
+    return path
 
 
 def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, events=(), *, robot=None,
@@ -525,7 +553,8 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
     if not MIN_SPEED_SCALE <= speed_scale <= 1.0:
         raise TrajectoryError(f"speed_scale must be in [{MIN_SPEED_SCALE:g}, 1], got {speed_scale:g}")
     base = robot_model(model)
-    path, events = _parts(plan_or_joint_path, events)
+    path, events = motion_parts(plan_or_joint_path, events)
+    path = _checked_path(path)
     if robot is None:
         from .panda import Panda
         robot = _default_robot()

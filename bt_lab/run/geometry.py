@@ -41,7 +41,7 @@ GRASP_REACH_M = 0.03   # as bt_lab.sim.world: the fingers hold what has its gras
 PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to its base
 OPEN_WIDTH_M = 0.08
 SUPPORT_GAP_M = 0.003  # an item stands on a surface this close under its lowest point
-SPEED_SCALE, GRIPPER_TIME_S = 0.3, 0.8  # the simulated arm's defaults (bt_lab.robot.backend.SimulatedRobot)
+SPEED_SCALE, GRIPPER_TIME_S = 0.3, 0.8  # the simulated arm's defaults (bt_lab.robot.backends.sim.SimulatedRobot)
 
 
 @dataclass

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from bt_lab.robot.backend import RobotError, check_joint_path
+from bt_lab.robot.backends.base import RobotError, check_joint_path
 
 __all__ = ["StartPoseError", "bring_to_start", "start_move_guard"]
 

@@ -75,7 +75,7 @@ __all__ = [
 FRAME_RATE = 25
 #: The animation's pause between two motions (s); it stands for all the run clock between them.
 GAP_S = 0.6
-#: The simulated arm's time law (bt_lab.robot.backend.SimulatedRobot defaults).
+#: The simulated arm's time law (bt_lab.robot.backends.sim.SimulatedRobot defaults).
 SPEED_SCALE = 0.3
 GRIPPER_TIME_S = 0.8
 TOOL_SPEED_M_S = 0.25

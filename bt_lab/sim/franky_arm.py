@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bt_lab.robot.backend import FrankyRobot
+from bt_lab.robot.backends.franky import FrankyRobot
 from bt_lab.robot.panda import Panda
 
 __all__ = ["FrankyWorldArm"]

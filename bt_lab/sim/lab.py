@@ -44,7 +44,7 @@ from bt_lab.drivers.arduino import Arduino
 from bt_lab.drivers.bench import Bench, RelaySwitch
 from bt_lab.drivers.camera import Camera, CameraError
 from bt_lab.drivers.dispenser import Dispenser
-from bt_lab.robot.backend import SimulatedRobot
+from bt_lab.robot.backends.sim import SimulatedRobot
 from bt_lab.robot.panda import Panda
 from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.camera import SimulatedCamera, VialView
