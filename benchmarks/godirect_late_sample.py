@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_godirect import PH, stand_in_godirect  # noqa: E402 - the stand-in lives with the tests
 
 from bt_lab.clock import WallClock  # noqa: E402
-from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectProbe, ProbeError  # noqa: E402
+from bt_lab.drivers.probes.base import ProbeError  # noqa: E402
+from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectProbe  # noqa: E402
 from bt_lab.run.runner import Runner  # noqa: E402
 
 

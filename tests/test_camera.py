@@ -9,7 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from bt_lab.drivers.camera import Camera, CameraError, OpenCVCamera, RealSenseCamera
+from bt_lab.drivers.cameras.base import Camera, CameraError
+from bt_lab.drivers.cameras.opencv import OpenCVCamera
+from bt_lab.drivers.cameras.realsense import RealSenseCamera
 from bt_lab.drivers.colour import delta_e, vial_colour
 from bt_lab.sim.camera import SimulatedCamera, VialView, render_vial_scene
 from bt_lab.sim.chemistry import GoldReduction
@@ -412,3 +414,27 @@ def test_ctrl_c_during_the_warm_up_stops_the_stream_and_releases_the_camera(monk
     with pytest.raises(KeyboardInterrupt):
         OpenCVCamera(write_frames(tmp_path, 5), width=64, height=48, warmup_frames=3)
     assert released == [True]
+
+
+def test_the_camera_table_holds_every_real_driver_a_lab_file_may_name(tmp_path):
+    """The factory's table is the lab file's vocabulary less "sim"; each row opens from the lab file's
+    section (an OpenCV camera here, on an image sequence); a driver not in it is refused, named."""
+    import dataclasses
+
+    from bt_lab.config.lab import CAMERA_DRIVERS as LAB_CAMERA_DRIVERS, load_lab
+    from bt_lab.drivers.cameras import CAMERA_DRIVERS, make_camera
+
+    assert set(CAMERA_DRIVERS) == set(LAB_CAMERA_DRIVERS) - {"sim"}
+    assert all(issubclass(cls, Camera) and cls.from_lab is not Camera.from_lab for cls in CAMERA_DRIVERS.values())
+    section = load_lab("devices/real_lab.example.yaml").camera
+    pattern = write_frames(tmp_path, 5)
+    opencv = dataclasses.replace(section, driver="opencv", device=pattern, width=64, height=48,
+                                 warmup_frames=2, exposure="auto", white_balance="auto")
+    camera = make_camera(opencv)
+    try:
+        assert isinstance(camera, OpenCVCamera) and camera.settings["warmup_frames"] == 2
+        assert camera.capture().shape[2] == 3
+    finally:
+        camera.close()
+    with pytest.raises(ValueError, match=r"camera .*: driver 'sim' is not a real driver"):
+        make_camera(dataclasses.replace(section, driver="sim"))

@@ -16,7 +16,7 @@ import pytest
 from bt_lab.config.located import ConfigError
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
-from bt_lab.drivers.camera import OpenCVCamera
+from bt_lab.drivers.cameras.opencv import OpenCVCamera
 from bt_lab.run.devices_check import check_devices, format_table
 from bt_lab.run.journal import read_journal
 from bt_lab.sim.arduino import ArduinoEmulator
@@ -149,8 +149,8 @@ def test_a_brightness_drift_is_journalled_with_the_image(tmp_path):
 
 def test_the_real_cameras_locked_settings_and_the_probes_devices_are_journalled(monkeypatch):
     from bt_lab.drivers.bench import Bench
-    from bt_lab.drivers.camera import RealSenseCamera
-    from bt_lab.drivers.probes import GoDirectPhProbe
+    from bt_lab.drivers.cameras.realsense import RealSenseCamera
+    from bt_lab.drivers.probes.godirect import GoDirectPhProbe
     from bt_lab.run.devices_check import record_device_settings
     from bt_lab.tree.context import Recorder
 

@@ -21,7 +21,8 @@ from pathlib import Path
 import pytest
 
 from bt_lab.drivers.godirect_link import GoDirectLink
-from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe, ProbeError
+from bt_lab.drivers.probes.base import ProbeError
+from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectTemperatureProbe
 
 
 class BleakError(Exception):
@@ -380,7 +381,7 @@ def test_a_process_that_exits_without_closing_its_probes_still_disconnects_them(
         module = stand_in_godirect([PH, TMP])
         seen["state"] = module.state
         sys.modules["godirect"] = module
-        from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe
+        from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectTemperatureProbe
         ph = GoDirectPhProbe(period_s=0.05, name="ph")
         ph.open()
         GoDirectTemperatureProbe(period_s=0.05, name="thermometer").open()

@@ -9,15 +9,8 @@ import types
 import numpy as np
 import pytest
 
-from bt_lab.drivers.probes import (
-    GoDirectPhProbe,
-    GoDirectProbe,
-    GoDirectTemperatureProbe,
-    PhProbe,
-    ProbeError,
-    Reading,
-    TemperatureProbe,
-)
+from bt_lab.drivers.probes.base import PhProbe, ProbeError, Reading, TemperatureProbe
+from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectProbe, GoDirectTemperatureProbe
 from bt_lab.sim.chemistry import HeatingMantle, TitrationFlask
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 
@@ -313,3 +306,24 @@ def test_godirect_old_sample_does_not_answer_a_new_request(monkeypatch):
     finally:
         probe.close()
     assert not any(t.name.startswith("godirect") for t in threading.enumerate())
+
+
+def test_the_probe_table_holds_every_real_driver_and_kind_a_lab_file_may_name():
+    import dataclasses
+
+    from bt_lab.config.lab import PROBE_DRIVERS as LAB_PROBE_DRIVERS, load_lab
+    from bt_lab.drivers.probes import PROBE_DRIVERS, make_probe
+    from bt_lab.drivers.probes.base import PROBE_UNITS, Probe
+
+    assert set(PROBE_DRIVERS) == set(LAB_PROBE_DRIVERS) - {"sim"}
+    for driver, kinds in PROBE_DRIVERS.items():
+        assert set(kinds) == set(PROBE_UNITS), driver
+        assert all(issubclass(cls, Probe) and cls.kind == kind for kind, cls in kinds.items())
+    lab = load_lab("devices/real_lab.example.yaml")
+    for entry in lab.probes.values():
+        probe = make_probe(entry, FakeClock())  # not opened: no scan
+        assert (probe.kind, probe.name, probe.device_selector, probe.is_open) == \
+            (entry.kind, entry.name, entry.device, False)
+    entry = next(iter(lab.probes.values()))
+    with pytest.raises(ValueError, match=rf"probe {entry.name}: driver 'sim' is not a real driver"):
+        make_probe(dataclasses.replace(entry, driver="sim"), FakeClock())

@@ -14,9 +14,9 @@ import pytest
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
 from bt_lab.drivers.arduino import ArduinoDisconnected
-from bt_lab.drivers.camera import CameraError
+from bt_lab.drivers.cameras.base import CameraError
 from bt_lab.drivers.colour import delta_e, vial_colour
-from bt_lab.drivers.probes import ProbeError
+from bt_lab.drivers.probes.base import ProbeError
 from bt_lab.learning.library import SkillLibrary
 from bt_lab.learning.synthetic import load_demo_scene
 from bt_lab.robot.backends.base import RobotError

@@ -68,7 +68,7 @@ def _stop_all_at_exit() -> None:
 
 
 def _error(message: str) -> Exception:
-    from bt_lab.drivers.probes import ProbeError  # probes.py imports this module
+    from bt_lab.drivers.probes.base import ProbeError
 
     return ProbeError(message)
 

@@ -66,23 +66,14 @@ def check_channels(lab, n_valves: int, n_relays: int) -> None:
 
 
 def _probe(p, clock):
-    from bt_lab.drivers.probes import GoDirectPhProbe, GoDirectTemperatureProbe
+    from bt_lab.drivers.probes import make_probe
 
-    if p.driver != "godirect":
-        raise ValueError(f"probe {p.name}: driver {p.driver!r} is not a real driver (a real lab uses godirect)")
-    cls = GoDirectPhProbe if p.kind == "ph" else GoDirectTemperatureProbe
-    probe = cls(device=p.device, clock=clock, name=p.name)
+    probe = make_probe(p, clock)
     probe.open()
     return probe
 
 
 def _camera(c):
-    from bt_lab.drivers.camera import OpenCVCamera, RealSenseCamera
+    from bt_lab.drivers.cameras import make_camera
 
-    held = dict(warmup_frames=c.warmup_frames, exposure=c.exposure, white_balance=c.white_balance,
-                brightness_drift=c.brightness_drift)
-    if c.driver == "realsense":
-        return RealSenseCamera(width=c.width, height=c.height, serial=c.serial, **held)
-    if c.driver == "opencv":
-        return OpenCVCamera(device=c.device, width=c.width, height=c.height, **held)
-    raise ValueError(f"camera {c.name}: driver {c.driver!r} is not a real driver (opencv or realsense)")
+    return make_camera(c)

@@ -70,7 +70,7 @@ def _read_arduino(arduino, lab=None) -> str:
 
 
 def _read_probe(probe, clock, timeout_s: float) -> str:
-    from bt_lab.drivers.probes import ProbeNotInLiquid
+    from bt_lab.drivers.probes.base import ProbeNotInLiquid
 
     try:
         return _read_probe_once(probe, clock, timeout_s)

@@ -27,7 +27,7 @@ from typing import Callable, Optional, Tuple, Union
 import cv2
 import numpy as np
 
-from bt_lab.drivers.camera import Camera, CameraError
+from bt_lab.drivers.cameras.base import Camera, CameraError
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_to_srgb
 from bt_lab.clock import WallClock
 

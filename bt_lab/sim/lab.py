@@ -42,7 +42,7 @@ import numpy as np
 
 from bt_lab.drivers.arduino import Arduino
 from bt_lab.drivers.bench import Bench, RelaySwitch
-from bt_lab.drivers.camera import Camera, CameraError
+from bt_lab.drivers.cameras.base import Camera, CameraError
 from bt_lab.drivers.dispenser import Dispenser
 from bt_lab.robot.backends.sim import SimulatedRobot
 from bt_lab.robot.panda import Panda

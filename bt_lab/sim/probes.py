@@ -22,7 +22,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from bt_lab.clock import WallClock
-from bt_lab.drivers.probes import (
+from bt_lab.drivers.probes.base import (
     PROBE_UNITS,
     PhProbe,
     Probe,

@@ -78,7 +78,7 @@ from bt_lab.clock import WallClock
 from bt_lab.config.labware import VESSELS, Vessel
 from bt_lab.config.located import ConfigError, Problem
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
-from bt_lab.drivers.probes import ProbeError, ProbeNotInLiquid
+from bt_lab.drivers.probes.base import ProbeError, ProbeNotInLiquid
 from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
 
 __all__ = ["SimWorld", "Thing", "Spill", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from bt_lab.drivers.bench import Bench
-from bt_lab.drivers.probes import ProbeError, Reading
+from bt_lab.drivers.probes.base import ProbeError, Reading
 
 __all__ = [
     "MockRobot",
@@ -256,7 +256,7 @@ class MockCamera(_Recording):
     def capture(self) -> np.ndarray:
         self._call("capture")
         if self.fail:
-            from bt_lab.drivers.camera import CameraError
+            from bt_lab.drivers.cameras.base import CameraError
 
             raise CameraError("mock camera failed")
         return self.frame(self.clock.now())
