@@ -355,3 +355,26 @@ def test_close_leaves_no_thread_and_no_pty_open(lab):
     assert not emulator.running
     assert bench_threads() == threads and pty_fds() == fds
     assert not bench.world.relays_on["heater"]
+
+
+def test_the_sim_only_parts_are_the_sim_benchs_and_a_plain_bench_has_none(bench, lab):
+    """``simulated_bench`` returns a ``SimBench`` (its world and faults typed); a ``Bench`` has neither, so a
+    fault scheduled on one is journalled as unavailable, not raised."""
+    from bt_lab.drivers.bench import Bench
+    from bt_lab.run.session import _FaultSchedule
+    from bt_lab.sim.lab import SimBench
+    from bt_lab.tree.context import Recorder
+
+    assert isinstance(bench, SimBench) and isinstance(bench.world, SimWorld)
+    plain = Bench(lab=lab, clock=SimulatedClock(), robot=None)
+    assert not hasattr(plain, "world") and not hasattr(plain, "faults")
+    recorder = Recorder()
+    schedule = _FaultSchedule([("ph-dropout", 5.0)], plain, recorder)
+    schedule.due(10.0)
+    assert [e["event"] for e in recorder.events] == ["fault_unavailable"]
+    recorder = Recorder()
+    schedule = _FaultSchedule([("ph-dropout", 5.0)], bench, recorder)
+    schedule.due(10.0)
+    assert [e["event"] for e in recorder.events] == ["fault_injected"]
+    with pytest.raises(ProbeError):
+        bench.world.ph("flask")

@@ -1,4 +1,4 @@
-"""The simulated world persists like a physical one: ``SimWorld.snapshot()`` / ``restore()``, the state
+"""The simulated world persists like a physical one (``bt_lab.sim.persistence``): ``snapshot()`` / ``restore()``, the state
 file written after every change (``persist_to``, atomically), and a magnetite run killed with SIGKILL in
 its titration loop and resumed from its folder."""
 
@@ -25,6 +25,7 @@ from bt_lab.sim.chemistry import TitrationModel
 from bt_lab.sim.lab import simulated_bench
 from bt_lab.sim.reservoir import drain_volume_ml
 from bt_lab.config.labware import VESSELS
+from bt_lab.sim import persistence
 from bt_lab.sim.world import POUR_TILT_RAD, SimWorld
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -149,14 +150,14 @@ def test_snapshot_round_trip_continues_like_an_uninterrupted_world(lab):
     clock = SimulatedClock()
     world = build_a_busy_world(lab, clock)
     saved_at = clock.now()
-    state = json.loads(json.dumps(world.snapshot(), allow_nan=False))  # JSON all the way
+    state = json.loads(json.dumps(persistence.snapshot(world), allow_nan=False))  # JSON all the way
     assert state["time_s"] == saved_at and state["held"] == "vial_a"
 
     # The resumed clock starts at the journal's last time, a little after the save.
     clock.advance(5.0)
     resumed_clock = SimulatedClock(start=clock.now())
     restored = SimWorld(lab, resumed_clock)
-    restored.restore(state)
+    persistence.restore(restored, state)
     before = observe(world)
     assert_same(before, observe(restored))
     assert before["stirred"] == {"vial_a": False, "vial_b": True} and before["held"] == "vial_a"
@@ -182,18 +183,18 @@ def test_snapshot_round_trip_continues_like_an_uninterrupted_world(lab):
 
 def test_restore_refuses_a_foreign_or_broken_state(lab, tmp_path):
     world = SimWorld(lab, SimulatedClock())
-    state = world.snapshot()
+    state = persistence.snapshot(world)
     with pytest.raises(ValueError, match="things differ"):
-        world.restore(dict(state, things={k: v for k, v in state["things"].items() if k != "beaker"}))
+        persistence.restore(world, dict(state, things={k: v for k, v in state["things"].items() if k != "beaker"}))
     with pytest.raises(ValueError, match="not a saved simulated world"):
-        world.restore({"format": "something else"})
+        persistence.restore(world, {"format": "something else"})
     bad = tmp_path / "sim_state.json"
     bad.write_text('{"format": "bt-lab simulated world",\n "version": 1,\n "things": [oops]}\n')
     with pytest.raises(ConfigError) as err:
-        world.restore_from_file(bad)
+        persistence.restore_from_file(world, bad)
     assert str(err.value).startswith(f"{bad}:3:")
     with pytest.raises(ConfigError, match="cannot read"):
-        world.restore_from_file(tmp_path / "missing.json")
+        persistence.restore_from_file(world, tmp_path / "missing.json")
 
 
 def wait_until(predicate, what, timeout_s=5.0):
@@ -209,7 +210,7 @@ def test_a_bench_restored_mid_dispense_has_the_arm_reservoirs_and_relays_of_the_
     state_file = tmp_path / "sim_state.json"
     a = simulated_bench(lab, SimulatedClock(), seed=3)
     try:
-        a.world.persist_to(state_file)
+        persistence.persist_to(a.world, state_file)
         robot = a.robot
         q_goal = robot.q() + np.array([0.15, -0.1, 0.1, 0.1, 0.0, 0.1, -0.15])
         robot.start(np.linspace(robot.q(), q_goal, 4), events=[(3, "close")])
@@ -225,7 +226,7 @@ def test_a_bench_restored_mid_dispense_has_the_arm_reservoirs_and_relays_of_the_
         opened = json.loads(state_file.read_text())["open_valves"]["NaOH"]
         a.clock.advance(0.4 * planned_s)
         killed = state_file.read_text()  # SIGKILL here: this is what the folder holds
-        a.world.persist_to(None)
+        persistence.persist_to(a.world, None)
         killed_at = a.clock.now()
 
         # uninterrupted, A's valve closes by the firmware's timer
@@ -242,7 +243,7 @@ def test_a_bench_restored_mid_dispense_has_the_arm_reservoirs_and_relays_of_the_
     assert opened["closes_at_s"] == pytest.approx(opened["opened_at_s"] + planned_s, abs=2e-3)
     b = simulated_bench(lab, SimulatedClock(start=killed_at), seed=3)
     try:
-        b.world.restore_from_file(_write(tmp_path, killed))
+        persistence.restore_from_file(b.world, _write(tmp_path, killed))
         np.testing.assert_allclose(b.robot.q(), q_goal, atol=1e-9)
         assert b.robot.gripper_width() == pytest.approx(0.0)
         # the open valve delivered its whole timed opening, into the flask, as A's did
@@ -277,7 +278,7 @@ def _write(folder: Path, text: str) -> Path:
 def test_the_state_file_is_whole_after_every_change_and_throttled_while_the_arm_moves(lab, tmp_path):
     state_file = tmp_path / "sim_state.json"
     world = SimWorld(lab, SimulatedClock())
-    world.persist_to(state_file)
+    kept = persistence.persist_to(world, state_file)
     assert json.loads(state_file.read_text())["held"] is None
 
     torn, reads, stop = [], [0], threading.Event()
@@ -299,11 +300,11 @@ def test_the_state_file_is_whole_after_every_change_and_throttled_while_the_arm_
                 pytest.approx(-math.pi / 2) if k % 2 == 0 else 0.0)
         pick(world, "vial_a")
         assert json.loads(state_file.read_text())["held"] == "vial_a"
-        writes_before, t0 = world.persist_writes, time.monotonic()
+        writes_before, t0 = kept.writes, time.monotonic()
         for k in range(400):  # carried about: many rows, few writes
             carry_to(world, "vial_a", [0.40 + 0.0002 * k, -0.2, 0.15])
         elapsed = time.monotonic() - t0
-        assert world.persist_writes - writes_before <= 2 + elapsed / world.persist_min_interval_s
+        assert kept.writes - writes_before <= 2 + elapsed / kept.min_interval_s
         put_down(world, "vial_a", "vial_a_stand")  # the release is written at once, whatever the throttle
         saved = json.loads(state_file.read_text())
         assert saved["held"] is None and saved["things"]["vial_a"]["at"] == "vial_a_stand"
@@ -382,7 +383,7 @@ def test_a_magnetite_run_killed_in_its_titration_loop_resumes_and_finishes(tmp_p
     at_kill = _journal(killed)
     assert not any(e["event"] in ("run_finished", "safe_state") for e in at_kill), "killed too late"
     assert (killed / "sim_state.json").exists(), \
-        "run_protocol does not persist the simulated world (SimWorld.persist_to) into the run folder"
+        "run_protocol does not persist the simulated world (bt_lab.sim.persistence.persist_to) into the run folder"
     naoh_at_kill, ph_at_kill, arrivals = _flask_truth(killed)
     assert naoh_at_kill >= 3 * DOSE_ML * 0.95 and ph_at_kill < 12.0
 

@@ -5,22 +5,108 @@ from a lab file with simulated devices (the emulated Arduino on a real pty, the 
 rendered camera, the simulated arm); ``bt_lab.run.bench.real_bench`` builds one with the real drivers.
 Leaves never touch a serial port or a vendor library themselves.
 
-The robot backend is duck-typed (``bt_lab.robot.backend.RobotBackend``: ``q()``, ``start()``, ``poll()``,
-``next_deadline()``, ``stop()``) so that this layer need not import the robot layer.
+The seams are typed Protocols (structural: a device satisfies one by having its methods, whatever it
+derives from): ``Arm`` (what a robot backend, ``bt_lab.robot.backends.base.RobotBackend``, offers the
+bench and the leaves, so that this layer need not import the robot layer), ``Board`` (the Arduino),
+``Relay``, ``DispenserLike``, ``ProbeLike`` and ``CameraLike``. The drivers' abstract bases (``Probe``,
+``Camera``) carry behaviour; the Protocols only say what the bench needs. The simulated bench is a
+``bt_lab.sim.lab.SimBench``: the sim-only parts (its ``world``, its ``faults``) are there, typed, and
+nowhere else.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Optional, Protocol, Sequence
 
-__all__ = ["Bench", "RelaySwitch"]
+import numpy as np
+
+from bt_lab.clock import Clock
+
+from .probes.base import Reading
+
+if TYPE_CHECKING:
+    from bt_lab.config.lab import Lab
+
+__all__ = ["Arm", "Bench", "Board", "CameraLike", "DispenserLike", "MotionReport", "ProbeLike", "Relay",
+           "RelaySwitch"]
+
+
+class MotionReport(Protocol):
+    """What an arm's ``poll()`` says (``bt_lab.robot.backends.base.MotionStatus``)."""
+
+    @property
+    def reason(self) -> str: ...
+    @property
+    def running(self) -> bool: ...
+    @property
+    def done(self) -> bool: ...
+    @property
+    def failed(self) -> bool: ...
+
+
+class Arm(Protocol):
+    """The arm as the bench and the leaves use it: never blocks (docs/robots.md)."""
+
+    def q(self) -> np.ndarray: ...
+    def start(self, plan_or_joint_path: Any, events: Sequence[tuple[int, str]] = ()) -> None: ...
+    def poll(self) -> MotionReport: ...
+    def next_deadline(self) -> Optional[float]: ...
+    def stop(self) -> None: ...
+    def close(self) -> None: ...
+
+
+class Board(Protocol):
+    """The valve and relay board (``bt_lab.drivers.arduino.Arduino``)."""
+
+    def set_relay(self, channel: int, on: bool) -> None: ...
+    def open_valve(self, channel: int, ms: int) -> None: ...
+    def close_valve(self, channel: int) -> None: ...
+    def all_off(self) -> None: ...
+    def status(self) -> dict: ...
+    def close(self) -> None: ...
+
+
+class Relay(Protocol):
+    """A named relay channel (``RelaySwitch``)."""
+
+    name: str
+    state: Optional[bool]
+
+    def set(self, on: bool) -> None: ...
+    def confirmed(self) -> Optional[bool]: ...
+
+
+class DispenserLike(Protocol):
+    """A reagent's dispenser (``bt_lab.drivers.dispenser.Dispenser``): start, poll, cancel, never blocking."""
+
+    @property
+    def busy(self) -> bool: ...
+    def start(self, volume_ml: float) -> None: ...
+    def poll(self) -> bool: ...
+    def cancel(self) -> float: ...
+    def next_deadline(self) -> Optional[float]: ...
+
+
+class ProbeLike(Protocol):
+    """A probe read by request/poll (``bt_lab.drivers.probes.base.Probe``)."""
+
+    def request(self) -> None: ...
+    def poll(self) -> Optional[Reading]: ...
+    def cancel(self) -> None: ...
+    def next_deadline(self) -> Optional[float]: ...
+
+
+class CameraLike(Protocol):
+    """A colour camera (``bt_lab.drivers.cameras.base.Camera``)."""
+
+    def capture(self) -> np.ndarray: ...
 
 
 class RelaySwitch:
     """A named relay channel on the Arduino: ``set(on)`` and ``state`` (as last confirmed by the board)."""
 
-    def __init__(self, name: str, channel: int, arduino):
+    def __init__(self, name: str, channel: int, arduino: Board):
         self.name = name
         self.channel = channel
         self._arduino = arduino
@@ -40,20 +126,18 @@ class RelaySwitch:
 @dataclass
 class Bench:
     """The devices of one lab. ``dispensers`` by reagent, ``relays``/``probes`` by name, ``vials`` maps a
-    vial name to its click point (x, y) in the camera image. ``faults`` maps a fault name to a callable
-    that injects it (simulated benches only)."""
+    vial name to its click point (x, y) in the camera image. A simulated bench (``bt_lab.sim.lab.SimBench``)
+    adds its world and its faults."""
 
-    lab: Any
-    clock: Any
-    robot: Any
-    arduino: Any = None
-    dispensers: dict[str, Any] = field(default_factory=dict)
-    relays: dict[str, RelaySwitch] = field(default_factory=dict)
-    probes: dict[str, Any] = field(default_factory=dict)
-    camera: Any = None
+    lab: Lab
+    clock: Clock
+    robot: Optional[Arm]
+    arduino: Optional[Board] = None
+    dispensers: dict[str, DispenserLike] = field(default_factory=dict)
+    relays: dict[str, Relay] = field(default_factory=dict)
+    probes: dict[str, ProbeLike] = field(default_factory=dict)
+    camera: Optional[CameraLike] = None
     vials: dict[str, tuple[int, int]] = field(default_factory=dict)
-    faults: dict[str, Callable[[], None]] = field(default_factory=dict)
-    world: Any = None  # the simulated world, when there is one
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def make_safe(self) -> list[str]:

@@ -52,7 +52,8 @@ REST_MIN_ML = 0.01
 __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
            "Interrupted", "PreflightFailed"]
 
-from bt_lab.sim.lab import FAULTS  # noqa: E402  (the faults a simulated bench can inject)
+from bt_lab.sim import persistence  # noqa: E402
+from bt_lab.sim.lab import FAULTS, SimBench  # noqa: E402  (the faults a simulated bench can inject)
 
 
 @dataclass
@@ -248,7 +249,7 @@ class _FaultSchedule:
     def due(self, now: float) -> None:
         while self.pending and self.pending[0][1] <= now:
             name, at = self.pending.pop(0)
-            inject = self.bench.faults.get(name)
+            inject = self.bench.faults.get(name) if isinstance(self.bench, SimBench) else None
             if inject is None:
                 self.recorder.event("fault_unavailable", fault=name, reason="this bench cannot inject it")
                 continue
@@ -354,13 +355,12 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             bench = open_bench(lab, clock, seed=options.seed)
             from .devices_check import record_device_settings  # camera's locked settings, probes' devices
             record_device_settings(bench, recorder)
-            world = getattr(bench, "world", None)
-            if world is not None and hasattr(world, "persist_to"):  # the simulated world outlives a kill
+            if isinstance(bench, SimBench):  # the simulated world outlives a kill
                 saved_world = folder / "sim_state.json"
                 if replay is not None and saved_world.exists():
-                    world.restore_from_file(saved_world)
+                    persistence.restore_from_file(bench.world, saved_world)
                     recorder.event("restored", world=saved_world.name)
-                world.persist_to(saved_world)
+                persistence.persist_to(bench.world, saved_world)
             panda = Panda(tcp=lab.robot.tcp)
             ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
                              start_time=float(replay.run_started.get("time", 0.0)) if replay else clock.now(),
@@ -582,9 +582,6 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
         if on and name in bench.relays:
             bench.relays[name].set(True)
             recorder.event("restored", relay=name, on=True)
-    world = getattr(bench, "world", None)
-    if world is not None and hasattr(world, "restore_from_journal"):
-        world.restore_from_journal(replay.events)
 
 
 def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: bool) -> dict | None:

@@ -13,6 +13,9 @@ Every device is simulated whatever driver the lab file names: the probes are ``S
 ``SimulatedCamera`` showing the vial in front of it (``WorldCamera``), the arm a ``SimulatedRobot`` the
 world follows (``WorldArm``).
 
+``simulated_bench`` returns a ``SimBench``: the ``Bench`` with the sim-only parts, typed: ``world`` (the
+``SimWorld``) and ``faults``. Code that wants them asks ``isinstance(bench, SimBench)``.
+
 Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME@TIME``):
 
 - ``serial-disconnect``: the board loses power and its pty closes; every output goes off and the driver
@@ -23,9 +26,9 @@ Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME
 - ``missed-grasp``: the arm's next "close" closes on nothing (beside the thing); the pick fails with
   "missed grasp: width 0.0 mm, expected V mm".
 
-Persistence: ``bench.world.persist_to(path)`` keeps a snapshot of the world (and of the arm and the
-reservoirs) in ``path`` after every change; a new bench's ``bench.world.restore_from_file(path)`` takes it
-up again (``bt_lab.sim.world.SimWorld.restore``). ``WorldArm`` reports its joints to the world on every
+Persistence (``bt_lab.sim.persistence``): ``persist_to(bench.world, path)`` keeps a snapshot of the world
+(and of the arm and the reservoirs) in ``path`` after every change; on a new bench
+``restore_from_file(bench.world, path)`` takes it up again. ``WorldArm`` reports its joints to the world on every
 poll of a motion and at its end; ``WorldArm.set_state`` puts the simulated arm at rest where it was.
 
 ``bench.close()`` makes the bench safe, closes the driver (its heartbeat thread) and powers the emulator
@@ -36,7 +39,8 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Optional
+from dataclasses import dataclass, field
+from typing import Callable, Optional
 
 import numpy as np
 
@@ -46,18 +50,28 @@ from bt_lab.drivers.cameras.base import Camera, CameraError
 from bt_lab.drivers.dispenser import Dispenser
 from bt_lab.robot.backends.sim import SimulatedRobot
 from bt_lab.robot.panda import Panda
+from bt_lab.robot.timelaw import TrajectoryError, motion_parts
 from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.camera import SimulatedCamera, VialView
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedTemperatureProbe
 from bt_lab.sim.reservoir import GravityReservoir
 from bt_lab.sim.world import SimWorld
 
-__all__ = ["simulated_bench", "WorldArm", "WorldCamera", "FAULTS"]
+__all__ = ["simulated_bench", "SimBench", "WorldArm", "WorldCamera", "FAULTS"]
 
 log = logging.getLogger(__name__)
 
 FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop", "missed-grasp")
 MAX_CHANNELS = 8  # the emulator's (and the shield's) limit per kind
+
+
+@dataclass
+class SimBench(Bench):
+    """A simulated lab's bench: the ``Bench`` and what only a simulation has, ``world`` (the
+    ``SimWorld`` behind every device) and ``faults`` (a fault's name -> a callable that injects it)."""
+
+    world: SimWorld = field(kw_only=True)
+    faults: dict[str, Callable[[], None]] = field(default_factory=dict, kw_only=True)
 
 
 class WorldArm(SimulatedRobot):
@@ -86,13 +100,11 @@ class WorldArm(SimulatedRobot):
         return self.robot.fk(self.q())
 
     def start(self, plan_or_joint_path, events=()) -> None:
-        path = getattr(plan_or_joint_path, "joint_path", plan_or_joint_path)
-        events = list(events) or list(getattr(plan_or_joint_path, "events", []))
         before = (self._path, self._events, self._next_event, self._swept)
         try:
-            self._path = np.atleast_2d(np.asarray(path, dtype=float))
-            self._events = sorted(((int(r), str(a)) for r, a in events), key=lambda e: e[0])
-        except (TypeError, ValueError):
+            path, parts = motion_parts(plan_or_joint_path, events)
+            self._path, self._events = np.atleast_2d(np.asarray(path, dtype=float)), list(parts)
+        except (TrajectoryError, TypeError, ValueError):
             self._path = None  # the backend refuses it below, with its own message
         self._next_event, self._swept = 0, 0.0
         try:
@@ -176,12 +188,11 @@ def grasp_width_held(world: SimWorld, nothing_m: float = 0.0) -> float:
     name = world.held
     if name is None:
         return float(nothing_m)
-    item = (getattr(world.lab, "labware", None) or {}).get(name)
-    width = getattr(item, "grasp_width_m", None)
-    if width:
-        return float(width)
-    thing = world.things.get(name) if hasattr(world, "things") else None
-    return float(getattr(getattr(thing, "vessel", None), "diameter_m", 0.0) or 0.03)
+    item = world.lab.labware.get(name)
+    if item is not None and item.grasp_width_m:
+        return float(item.grasp_width_m)
+    thing = world.things.get(name)
+    return float((thing.vessel.diameter_m if thing is not None else 0.0) or 0.03)
 
 
 class WorldCamera(Camera):
@@ -333,7 +344,7 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
                 log.exception("cleaning up a half-built simulated bench")
         raise
 
-    bench = Bench(lab=lab, clock=clock, robot=robot, arduino=arduino, dispensers=dispensers, relays=relays,
+    bench = SimBench(lab=lab, clock=clock, robot=robot, arduino=arduino, dispensers=dispensers, relays=relays,
                   probes=probes, camera=camera, vials={name: v.click for name, v in lab.vials.items()},
                   world=world)
     for close in closers:
@@ -357,7 +368,7 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
 
     def robot_stop() -> None:
         world.note("fault", fault="robot-stop")
-        if hasattr(robot, "inject_stop"):  # the simulated arm; a franky arm's faults come from the robot
+        if isinstance(robot, WorldArm):  # the simulated arm; a franky arm's faults come from the robot
             robot.inject_stop("robot-stop")
 
     def missed_grasp() -> None:

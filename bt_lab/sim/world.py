@@ -49,12 +49,9 @@ What happens
 
 Persistence
 -----------
-A simulated world outlives a killed process as a physical one does: ``snapshot()`` is everything
-physical as JSON (contents, poses, what is held, knob, spills, relays, open valves, the chemistry models'
-integration state, the reservoirs' true fills, the arm's joints and gripper width), ``restore(state)``
-puts it back, and ``persist_to(path)`` writes the snapshot atomically after every change, so that
-``bt-lab resume`` can ``restore_from_file(path)``. See ``restore`` for what happens to the time the
-process was dead.
+A simulated world outlives a killed process as a physical one does: ``bt_lab.sim.persistence`` saves
+and restores it (``snapshot``/``restore``, ``persist_to``/``restore_from_file``); the world only calls its
+``on_change`` hook after every change.
 
 The world is thread-safe: the emulated Arduino calls it from its own thread.
 """
@@ -62,36 +59,26 @@ The world is thread-safe: the emulated Arduino calls it from its own thread.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import math
-import os
 import threading
-import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Optional
 
 import numpy as np
 
 from bt_lab.clock import WallClock
 from bt_lab.config.labware import VESSELS, Vessel
-from bt_lab.config.located import ConfigError, Problem
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes.base import ProbeError, ProbeNotInLiquid
 from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
 
 __all__ = ["SimWorld", "Thing", "Spill", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
            "GRASP_REACH_M", "PLACE_SNAP_M", "SPOUT_REACH_M", "SPOUT_DROP_M", "STIR_PLATE_REACH_M",
-           "SNAPSHOT_FORMAT", "PERSIST_MIN_INTERVAL_S"]
+           "SPOUT_ABOVE_M"]
 
 log = logging.getLogger(__name__)
 
-#: ``format`` and ``version`` of ``SimWorld.snapshot()``.
-SNAPSHOT_FORMAT, SNAPSHOT_VERSION = "bt-lab simulated world", 1
-#: Wall seconds between two writes of the persisted state for changes that do not end an action
-#: (the arm's rows while it moves); an action's end is always written at once.
-PERSIST_MIN_INTERVAL_S = 0.2
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,12 +242,9 @@ class SimWorld:
         self.arm = None
         self.arm_q: Optional[list] = None
         self.arm_gripper_width_m: Optional[float] = None
-        self._persist_path: Optional[Path] = None
-        self._persist_wall = -math.inf  # time.monotonic() of the last write
-        self._persist_dirty = False
-        self._restoring = False
-        self.persist_writes = 0
-        self.persist_min_interval_s = PERSIST_MIN_INTERVAL_S
+        #: called with ``force`` after every change (``force``: an action ended); ``bt_lab.sim.persistence``
+        #: sets it to keep the world in a file
+        self.on_change: Optional[Callable[[bool], None]] = None
         self.concentration_m = {_key(r): (d.concentration_mm / 1000.0 if d.concentration_mm else 0.45)
                                 for r, d in lab.dispensers.items()}
         self._build()
@@ -463,7 +447,7 @@ class SimWorld:
                 thing.at = None
                 self._pouring = thing.tilt_rad >= POUR_TILT_RAD
             self.note("grasped", t, thing=name)
-            self._update_stirring(t)
+            self.update_stirring(t)
         elif action == "open":
             if self.held is None:
                 return
@@ -476,7 +460,7 @@ class SimWorld:
             else:
                 self._release(self.things[name], t)
             self._offset = None
-            self._update_stirring(t)
+            self.update_stirring(t)
 
     def knob_turned(self, on: bool = True, time_s: Optional[float] = None) -> None:
         """Set the stir plate's knob by hand: on (turned 90 deg clockwise from off) or off."""
@@ -484,7 +468,7 @@ class SimWorld:
             t = self.clock.now() if time_s is None else float(time_s)
             self.knob_angle_rad = -math.radians(90.0) if on else 0.0
             self.note("knob_set", t, on=bool(on))
-            self._update_stirring(t)
+            self.update_stirring(t)
             self._changed(force=True)
 
     def _nearest_graspable(self, point: np.ndarray) -> Optional[str]:
@@ -659,7 +643,7 @@ class SimWorld:
                     if thing.mantle is not None:
                         thing.mantle.set_relay(on, at_s=at)
             self.note("relay", at, relay=name, on=bool(on))
-            self._update_stirring(at)
+            self.update_stirring(at)
             self._changed(force=True)
 
     def _on_stir_plate(self, thing: Thing) -> bool:
@@ -674,7 +658,7 @@ class SimWorld:
         return (thing.stir_bar and self.held != thing.name and self.relays_on.get("stir_plate", False)
                 and self.knob_on and self._on_stir_plate(thing))
 
-    def _update_stirring(self, at: float) -> None:
+    def update_stirring(self, at: float) -> None:
         for thing in self.things.values():
             if thing.gold is not None:
                 stirred = self._stirred(thing)
@@ -699,291 +683,20 @@ class SimWorld:
     def arm_state(self, q, gripper_width_m: float, force: bool = False) -> None:
         """The simulated arm is at joint angles ``q`` (rad) with the fingers ``gripper_width_m`` apart (m).
         ``force``: an action of the arm ended (a motion, a stop), so the persisted state is written now;
-        otherwise at most every ``persist_min_interval_s`` wall seconds."""
+        otherwise as the ``on_change`` hook throttles it (``bt_lab.sim.persistence.WorldFile``)."""
         with self._lock:
             self.arm_q = [float(v) for v in np.asarray(q, dtype=float).ravel()]
             self.arm_gripper_width_m = float(gripper_width_m)
             self._changed(force=force)
 
-    # -- snapshot and restore ----------------------------------------------------------------------
-
-    def snapshot(self) -> dict:
-        """Everything physical, as a JSON-serialisable dict (clock time ``time_s``): each thing's pose
-        (4x4 lists), place, contents and chemistry (titration, heating mantle, gold reduction), spills,
-        relays, the knob, what is held (and how: tool_T_thing), open valves and where their streams go,
-        the reservoirs' true fills and the arm's joints and gripper width. ``log`` rides along. Not saved:
-        a pH dropout fault (a BLE link problem; a resumed run has a fresh link)."""
-        with self._lock:
-            things = {}
-            for name, t in self.things.items():
-                things[name] = {
-                    "pose": _matrix(t.pose), "at": t.at,
-                    "contents": None if t.contents is None else {r: float(ml) for r, ml in t.contents.items()},
-                    "titration": None if t.titration is None else {
-                        "model": dataclasses.asdict(t.titration.model),
-                        "naoh_added_ml": float(t.titration.naoh_added_ml)},
-                    "mantle": None if t.mantle is None else _mantle_state(t.mantle),
-                    "gold": None if t.gold is None else _gold_state(t.gold),
-                    "gold_started_s": t.gold_started_s,
-                }
-            reservoirs = {}
-            for reagent, r in self.reservoirs.items():
-                opening = self._open_valves.get(reagent)
-                at = opening["opened_at_s"] if r.is_open and opening else self.clock.now()
-                reservoirs[reagent] = {"volume_ml": float(r.volume_at(at)), "open": bool(r.is_open),
-                                       "delivered_ml": float(r.delivered_ml),
-                                       "open_seconds": float(r.open_seconds)}
-            return {
-                "format": SNAPSHOT_FORMAT, "version": SNAPSHOT_VERSION,
-                "time_s": float(self.clock.now()),
-                "lab": str(getattr(self.lab, "path", "")),
-                "things": things,
-                "spills": [dict(dataclasses.asdict(s), position=list(s.position)) for s in self.spills],
-                "relays_on": {n: bool(on) for n, on in self.relays_on.items()},
-                "knob_angle_rad": float(self.knob_angle_rad),
-                "held": self.held,
-                "held_offset": None if self._offset is None else _matrix(self._offset),
-                "knob_tool_angle_rad": self._knob_tool_angle,
-                "knob_turn_rad": float(self._knob_turn),
-                "pouring": bool(self._pouring),
-                "receivers": dict(self._receivers),
-                "open_valves": {r: dict(v) for r, v in self._open_valves.items()},
-                "tool_pose": None if self._tool is None else _matrix(self._tool),
-                "arm": None if self.arm_q is None else {"q": list(self.arm_q),
-                                                        "gripper_width_m": self.arm_gripper_width_m},
-                "reservoirs": reservoirs,
-                "log": [dict(e) for e in self.log],
-            }
-
-    def restore(self, state: dict) -> None:
-        """Make this world what ``snapshot()`` saved, then catch up with the hardware of now.
-
-        Time-dependent models (the mantle, gold reactions) keep the clock times they were saved at and
-        integrate on from there to whatever the clock says when next read, with the relays and the
-        stirring as saved: the time the process was dead is not simulated (a simulated clock does not run
-        then, and a resumed one starts at the journal's last time). Then:
-
-        - a valve that was open is closed at the end of the opening the firmware was given (the firmware
-          times openings itself; its watchdog, which would close it after ``watchdog_s`` of host silence,
-          is not simulated), and what flowed goes where the stream went when it opened;
-        - relays take the board's state now (the emulator's; a fresh board is all off, as the firmware
-          watchdog leaves a real one): a changed relay switches at the clock's now, so a heater switched
-          on again by the resumed run heats on without a gap;
-        - the arm (``self.arm.set_state``) stands still at the saved joints with the saved gripper width.
-
-        Raises ``ValueError`` when ``state`` is not a snapshot of a world with these things (a snapshot
-        found malformed halfway leaves this world half restored: build a new one).
-        """
-        if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
-            raise ValueError(f"not a saved simulated world (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
-        if state.get("version") != SNAPSHOT_VERSION:
-            raise ValueError(f"saved simulated world has version {state.get('version')!r}; this bt-lab reads "
-                             f"version {SNAPSHOT_VERSION}")
-        saved = set(state.get("things", {}))
-        if saved != set(self.things):
-            raise ValueError("the saved world's things differ from the lab's: saved only "
-                             f"{sorted(saved - set(self.things))}, lab only {sorted(set(self.things) - saved)}")
-        unknown = set(state.get("reservoirs", {})) - set(self.reservoirs)
-        if unknown:
-            raise ValueError(f"the saved world has reservoirs the bench has not: {sorted(unknown)}")
-        held = state.get("held")
-        if held is not None and held != "stir_plate" and held not in self.things:
-            raise ValueError(f"the saved world holds {held!r}, which the lab has not")
-        try:
-            with self._lock:
-                self._restoring = True
-                try:
-                    self._restore(state)
-                finally:
-                    self._restoring = False
-                self._changed(force=True)
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"saved simulated world is incomplete or malformed: {type(exc).__name__}: {exc}") from None
-
-    def _restore(self, state: dict) -> None:
-        saved_at = float(state["time_s"])
-        for name, s in state["things"].items():
-            t = self.things[name]
-            t.pose = np.array(s["pose"], dtype=float).reshape(4, 4)
-            t.at = s["at"]
-            t.contents = None if s["contents"] is None else {r: float(ml) for r, ml in s["contents"].items()}
-            t.titration = None if s["titration"] is None else TitrationFlask(
-                TitrationModel(**s["titration"]["model"]), float(s["titration"]["naoh_added_ml"]))
-            t.mantle = None if s["mantle"] is None else _mantle_from_state(self.clock, s["mantle"])
-            t.gold = None if s["gold"] is None else _gold_from_state(self.clock, s["gold"])
-            t.gold_started_s = s["gold_started_s"]
-        self.spills = [Spill(float(p["time_s"]), dict(p["contents"]), p["source"], tuple(p["position"]),
-                             p["reason"]) for p in state["spills"]]
-        self.relays_on.update({n: bool(on) for n, on in state["relays_on"].items()})
-        self.knob_angle_rad = float(state["knob_angle_rad"])
-        self.held = state["held"]
-        self._offset = None if state["held_offset"] is None else np.array(state["held_offset"], dtype=float)
-        self._knob_tool_angle = state["knob_tool_angle_rad"]
-        self._knob_turn = float(state["knob_turn_rad"])
-        self._pouring = bool(state["pouring"])
-        self._receivers = dict(state["receivers"])
-        self._open_valves = {}
-        self._tool = None if state["tool_pose"] is None else np.array(state["tool_pose"], dtype=float)
-        self.log = list(state.get("log", []))
-        arm = state["arm"]
-        if arm is not None:
-            self.arm_q = [float(v) for v in arm["q"]]
-            self.arm_gripper_width_m = arm["gripper_width_m"]
-            if self.arm is not None:
-                try:
-                    self.arm.set_state(np.array(self.arm_q), self.arm_gripper_width_m)
-                except Exception as exc:  # the robot's own error (joint limits), said as the world's
-                    raise ValueError(f"cannot put the arm at the saved joints: {exc}") from None
-                if self.tool_pose_now is not None:
-                    self._tool = np.array(self.tool_pose_now(), dtype=float)
-        for reagent, r in state["reservoirs"].items():
-            reservoir = self.reservoirs[reagent]
-            if reservoir.is_open:
-                reservoir.valve_changed(False, self.clock.now())
-                reservoir.take_delivered()
-            reservoir.refill(float(r["volume_ml"]))
-            reservoir.delivered_ml = float(r["delivered_ml"])
-            reservoir.open_seconds = float(r["open_seconds"])
-            reservoir.take_delivered()  # what was delivered before the save has reached its vessel
-        self.note("restored", saved_at_s=saved_at)
-        # The hardware of now: valves the firmware closed by itself, relays as the board has them.
-        for reagent, r in state["reservoirs"].items():
-            if not r["open"]:
-                continue
-            opening = state["open_valves"].get(reagent) or {"opened_at_s": saved_at, "closes_at_s": None}
-            opened = float(opening["opened_at_s"])
-            closes = opening["closes_at_s"]
-            closes = max(float(closes) if closes is not None else saved_at, opened)
-            reservoir = self.reservoirs[reagent]
-            reservoir.valve_changed(True, opened)
-            reservoir.valve_changed(False, closes)
-            self.note("valve_closed_while_away", closes, reagent=reagent)
-            self.delivered(reagent, reservoir.take_delivered(), closes)
-        now = self.clock.now()
-        for name, on in self._board_relays().items():
-            if on != self.relays_on.get(name, False):
-                self.relay_changed(name, on, now)
-        for thing in self.things.values():  # the mantle follows the relay as it is now
-            if thing.mantle is not None and thing.mantle.relay_on != self.relays_on.get("heater", False):
-                thing.mantle.set_relay(self.relays_on.get("heater", False), at_s=now)
-        self._update_stirring(now)
-
-    def _board_relays(self) -> dict[str, bool]:
+    def board_relays(self) -> dict[str, bool]:
         """Relay name -> on, as the emulated board has them now; empty without a board."""
         board = self.emulator
-        if board is None or not getattr(board, "running", False):
+        if board is None or not board.running:
             return {}
         states = board.relays
         return {name: bool(states[r.channel]) for name, r in self.lab.relays.items() if r.channel < len(states)}
 
-    # -- persistence -------------------------------------------------------------------------------
-
-    def persist_to(self, path) -> None:
-        """From now on write ``snapshot()`` to ``path`` (JSON) after every change: at once when an action
-        ends (a valve opens or closes, a relay switches, the gripper acts, a pour, the knob, a motion ends
-        or stops), at most every ``persist_min_interval_s`` wall seconds while the arm moves. Each write
-        goes to a temporary file in the same folder, then ``os.replace``: the file is always a whole
-        snapshot, whenever the process dies (no fsync: it survives the process, not a power cut). Writes
-        the current state at once. ``persist_to(None)`` stops."""
-        with self._lock:
-            self._persist_path = None if path is None else Path(path)
-            if self._persist_path is not None:
-                self._write_state()
-
-    def flush(self) -> None:
-        """Write the state now if a change is not written yet."""
-        with self._lock:
-            if self._persist_dirty:
-                self._write_state()
-
-    def restore_from_file(self, path) -> None:
-        """``restore`` from a file ``persist_to`` wrote. Raises ``ConfigError`` (path:line:col: message)
-        for a missing, unreadable or foreign file."""
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError([Problem(str(path), 1, 1, f"cannot read the saved simulated world: {exc.strerror or exc}")]) from None
-        try:
-            state = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError([Problem(str(path), exc.lineno, exc.colno, f"not valid JSON: {exc.msg}")]) from None
-        try:
-            self.restore(state)
-        except ValueError as exc:
-            raise ConfigError([Problem(str(path), 1, 1, str(exc))]) from None
-
     def _changed(self, force: bool) -> None:
-        if self._persist_path is None:
-            return
-        if self._restoring:  # a half-restored world is never written
-            self._persist_dirty = True
-            return
-        # Throttled on wall time on purpose: it limits disk writes, it does not simulate anything.
-        if force or time.monotonic() - self._persist_wall >= self.persist_min_interval_s:
-            self._write_state()
-        else:
-            self._persist_dirty = True
-
-    def _write_state(self) -> None:
-        path = self._persist_path
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            text = json.dumps(self.snapshot(), default=_jsonable, allow_nan=False)
-            with open(tmp, "w", encoding="utf-8") as fh:
-                fh.write(text)
-            os.replace(tmp, path)
-        except (OSError, ValueError) as exc:  # the run goes on; the last whole snapshot stays in place
-            log.warning("could not save the simulated world to %s: %s", path, exc)
-            return
-        finally:
-            self._persist_wall = time.monotonic()
-        self._persist_dirty = False
-        self.persist_writes += 1
-
-
-def _matrix(a: np.ndarray) -> list:
-    return [[float(v) for v in row] for row in np.asarray(a, dtype=float)]
-
-
-def _jsonable(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return value.item()
-    if isinstance(value, (tuple, set)):
-        return list(value)
-    return str(value)
-
-
-# The chemistry models keep their integration state private; these two pairs are the only places that
-# read and set it, so that a saved model continues exactly from its last integration time.
-
-def _mantle_state(m: HeatingMantle) -> dict:
-    return {"temperature_c": float(m._temperature_c), "t_s": float(m._t), "relay_on": bool(m.relay_on),
-            "room_temperature_c": m.room_temperature_c, "heat_capacity_j_per_k": m.heat_capacity_j_per_k,
-            "loss_w_per_k": m.loss_w_per_k, "heater_power_w": m.heater_power_w}
-
-
-def _mantle_from_state(clock, s: dict) -> HeatingMantle:
-    m = HeatingMantle(clock, room_temperature_c=float(s["room_temperature_c"]),
-                      heat_capacity_j_per_k=float(s["heat_capacity_j_per_k"]),
-                      loss_w_per_k=float(s["loss_w_per_k"]), heater_power_w=float(s["heater_power_w"]),
-                      temperature_c=float(s["temperature_c"]))
-    m._t = float(s["t_s"])
-    m._relay_on = bool(s["relay_on"])
-    return m
-
-
-def _gold_state(g: GoldReduction) -> dict:
-    return {"stirred": bool(g.stirred), "t_s": float(g._t), "remaining": float(g._remaining),
-            "k_nucleation_per_s": g.k_nucleation_per_s, "k_growth_per_s": g.k_growth_per_s,
-            "stirring_factor": g.stirring_factor}
-
-
-def _gold_from_state(clock, s: dict) -> GoldReduction:
-    g = GoldReduction(clock, stirred=bool(s["stirred"]), k_nucleation_per_s=float(s["k_nucleation_per_s"]),
-                      k_growth_per_s=float(s["k_growth_per_s"]), stirring_factor=float(s["stirring_factor"]),
-                      start_time_s=float(s["t_s"]))
-    g._remaining = float(s["remaining"])
-    return g
+        if self.on_change is not None:
+            self.on_change(force)
