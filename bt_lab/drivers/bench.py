@@ -33,16 +33,13 @@ __all__ = ["Arm", "Bench", "Board", "CameraLike", "DispenserLike", "MotionReport
 
 
 class MotionReport(Protocol):
-    """What an arm's ``poll()`` says (``bt_lab.robot.backends.base.MotionStatus``)."""
+    """What an arm's ``poll()`` says (``bt_lab.robot.backends.base.MotionStatus``: its ``state`` a
+    ``MotionState``, whose name is "running", "done", "failed" or "idle"), and why it failed."""
 
     @property
+    def state(self) -> object: ...
+    @property
     def reason(self) -> str: ...
-    @property
-    def running(self) -> bool: ...
-    @property
-    def done(self) -> bool: ...
-    @property
-    def failed(self) -> bool: ...
 
 
 class Arm(Protocol):
@@ -146,7 +143,7 @@ class Bench:
         note for each step that failed."""
         done: list[str] = []
 
-        def attempt(what: str, fn: Callable[[], None]) -> None:
+        def attempt(what: str, fn: Callable[[], object]) -> None:
             try:
                 fn()
                 done.append(what)

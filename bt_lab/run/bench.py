@@ -38,8 +38,9 @@ def real_bench(lab, clock) -> Bench:
         for name, relay in lab.relays.items():
             bench.relays[name] = RelaySwitch(name, relay.channel, arduino)
         for name, p in lab.probes.items():
-            bench.probes[name] = _probe(p, clock)
-            bench.on_close(bench.probes[name].close)
+            probe = _probe(p, clock)
+            bench.probes[name] = probe
+            bench.on_close(probe.close)
         if lab.camera is not None:
             bench.camera = _camera(lab.camera)
             close = getattr(bench.camera, "close", None)

@@ -45,7 +45,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from bt_lab.drivers.arduino import Arduino
-from bt_lab.drivers.bench import Bench, RelaySwitch
+from bt_lab.drivers.bench import Bench, DispenserLike, Relay, RelaySwitch
 from bt_lab.drivers.cameras.base import Camera, CameraError
 from bt_lab.drivers.dispenser import Dispenser
 from bt_lab.robot.backends.sim import SimulatedRobot
@@ -53,7 +53,7 @@ from bt_lab.robot.panda import Panda
 from bt_lab.robot.timelaw import TrajectoryError, motion_parts
 from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.camera import SimulatedCamera, VialView
-from bt_lab.sim.probes import SimulatedPhProbe, SimulatedTemperatureProbe
+from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 from bt_lab.sim.reservoir import GravityReservoir
 from bt_lab.sim.world import SimWorld
 
@@ -311,16 +311,16 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         closers.append(emulator.stop)
         arduino = Arduino(port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s)
         closers.append(arduino.close)
-        dispensers = {reagent: Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml, clock=clock,
+        dispensers: dict[str, DispenserLike] = {reagent: Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml, clock=clock,
                                          name=reagent)
                       for reagent, d in lab.dispensers.items()}
-        relays = {name: RelaySwitch(name, r.channel, arduino) for name, r in lab.relays.items()}
-        probes = {}
+        relays: dict[str, Relay] = {name: RelaySwitch(name, r.channel, arduino) for name, r in lab.relays.items()}
+        sim_probes: dict[str, SimulatedProbe] = {}
         for k, (name, p) in enumerate(lab.probes.items()):
             if p.kind == "ph":
-                probes[name] = SimulatedPhProbe(lambda v=p.vessel: world.ph(v), clock, seed=seed + 1 + k)
+                sim_probes[name] = SimulatedPhProbe(lambda v=p.vessel: world.ph(v), clock, seed=seed + 1 + k)
             else:
-                probes[name] = SimulatedTemperatureProbe(lambda v=p.vessel: world.temperature_c(v), clock,
+                sim_probes[name] = SimulatedTemperatureProbe(lambda v=p.vessel: world.temperature_c(v), clock,
                                                          seed=seed + 1 + k)
         camera = None
         if lab.camera is not None:
@@ -345,13 +345,13 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         raise
 
     bench = SimBench(lab=lab, clock=clock, robot=robot, arduino=arduino, dispensers=dispensers, relays=relays,
-                  probes=probes, camera=camera, vials={name: v.click for name, v in lab.vials.items()},
+                  probes=dict(sim_probes), camera=camera, vials={name: v.click for name, v in lab.vials.items()},
                   world=world)
     for close in closers:
         bench.on_close(close)
     if camera is not None:
         bench.on_close(camera.close)
-    for probe in probes.values():
+    for probe in sim_probes.values():
         bench.on_close(probe.close)
 
     def serial_disconnect() -> None:

@@ -144,13 +144,14 @@ class RobotBackend(ABC):
     def make(cls, robot: Panda, clock: Clock | None, host: str | None, **options) -> RobotBackend:
         """The factory's one way in (``bt_lab.robot.backends.make_robot``): a real arm's adapter takes the
         ``host`` (``RealRobot.make``); the simulated arm has none."""
-        return cls(robot, clock, **options)  # type: ignore[call-arg]
+        return cls(robot, clock, **options)  # type: ignore[call-arg, arg-type]
 
     def __init__(self, clock: Clock | None = None):
         self.clock = clock if clock is not None else WallClock()
         self._gripper_listeners: list[Callable] = []
         self._motion_listeners: list[Callable] = []
-        self._grasp_expected_set, self._grasp_expected = False, None  # expect_grasp() for the next start
+        self._grasp_expected_set = False  # expect_grasp() for the next start
+        self._grasp_expected: float | None = None
 
     # -- listeners ----------------------------------------------------------------------------------------
     def on_gripper(self, callback: Callable[[str, np.ndarray, float], None]) -> None:
@@ -208,7 +209,7 @@ class RobotBackend(ABC):
         """The next motion's "close" should end with the fingers ``width_m`` (m) apart (the grasped thing's
         grasp width; None: anything but an empty hand). A narrower grasp fails that motion with
         "missed grasp: width W mm, expected V mm". Applies to the next ``start`` only."""
-        self._grasp_expected: float | None = None if width_m is None else float(width_m)
+        self._grasp_expected = None if width_m is None else float(width_m)
         self._grasp_expected_set = True
 
     def _take_grasp_expectation(self) -> tuple[bool, float | None]:
