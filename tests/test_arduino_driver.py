@@ -12,6 +12,7 @@ import pytest
 import serial
 
 from bt_lab.drivers.arduino import (
+    ArduinoBooting,
     Arduino,
     ArduinoDisconnected,
     ArduinoProtocolError,
@@ -305,3 +306,34 @@ def test_a_silent_board_is_retried_on_the_open_port_not_reopened(classic_uno):
         assert silent.resets == 1  # three handshakes, one opening
     finally:
         silent.stop()
+
+
+def test_a_reconnect_to_a_classic_uno_never_blocks_the_caller_for_the_boot_wait(tmp_path):
+    """A request made during a run (the tick's thread) that finds the port gone reopens it, which resets a
+    classic Uno: it raises ``ArduinoBooting`` at once instead of sleeping ``boot_wait_s`` there, and keeps
+    the port open (reopening would reset the board again). Once the bootloader is over the next request
+    handshakes and succeeds. Only the first connect (at bench open) waits the boot out."""
+    link = tmp_path / "ttyBTLAB"
+    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=2.0, link=link, reset_on_open_s=0.6)
+    emu.start()
+    started = time.monotonic()
+    arduino = Arduino(str(link), timeout_s=0.3, retries=1, heartbeat=False, boot_wait_s=0.8)
+    try:
+        assert time.monotonic() - started >= 0.8  # the first connect waits the bootloader out
+        arduino.set_relay(0, True)
+        emu.stop()  # unplugged
+        emu.start()  # plugged back in
+        t0 = time.monotonic()
+        with pytest.raises(ArduinoBooting, match=r"booting after a reconnect"):
+            arduino.set_relay(1, True)
+        assert time.monotonic() - t0 < 0.5  # not the 0.8 s boot wait
+        t0 = time.monotonic()
+        with pytest.raises(ArduinoBooting):
+            arduino.status()
+        assert time.monotonic() - t0 < 0.1 and arduino.opens == 2  # the port stays open
+        time.sleep(0.85)
+        assert arduino.status()["relays"] == [False, False]  # the reset board: everything off
+        assert arduino.reconnects == 1 and arduino.opens == 2 and emu.resets == 2
+    finally:
+        arduino.close()
+        emu.stop()

@@ -61,6 +61,12 @@ class ArduinoDisconnected(ArduinoError):
     """The serial port is gone or cannot be opened."""
 
 
+class ArduinoBooting(ArduinoError):
+    """The port was lost and reopened, which reset the board (a classic Uno): its bootloader is running.
+    Raised at once, never waited for in the caller's thread; the port stays open, and a request after
+    ``boot_wait_s`` handshakes with the restarted board (which, reset, has everything off)."""
+
+
 class ArduinoProtocolError(ArduinoError):
     """The device answered something this driver cannot accept."""
 
@@ -232,6 +238,7 @@ class Arduino:
         self._closed = False
         self._ready = False  # the handshake on the open port succeeded
         self._opened_once = False
+        self._boot_until: float | None = None  # time.monotonic() when the bootloader of an opening ends
         self._stop = threading.Event()
         self._heartbeat_thread: threading.Thread | None = None
         if connect:
@@ -379,13 +386,23 @@ class Arduino:
             self._buffer.clear()
             self.opens += 1
             if self.boot_wait_s > 0:
-                log.debug("waiting %.1f s for the board on %s to boot", self.boot_wait_s, self.port)
-                time.sleep(self.boot_wait_s)
-                try:
-                    port.reset_input_buffer()  # whatever the bootloader or a reset left on the line
-                except (serial.SerialException, OSError) as exc:
-                    self._drop_port()
-                    raise ArduinoDisconnected(f"lost {self.port}: {exc}") from exc
+                self._boot_until = time.monotonic() + self.boot_wait_s
+        if self._boot_until is not None:
+            left = self._boot_until - time.monotonic()
+            if left > 0 and self._opened_once:
+                # A reconnect, reached from whatever thread made the request (a leaf's, in the tick): never
+                # sleep here. The port stays open (reopening would reset the board again).
+                raise ArduinoBooting(f"the board on {self.port} is booting after a reconnect (reopening the "
+                                     f"port reset it; {left:.1f} s of boot_wait left)")
+            if left > 0:  # the first connect, at bench open: wait the bootloader out
+                log.debug("waiting %.1f s for the board on %s to boot", left, self.port)
+                time.sleep(left)
+            self._boot_until = None
+            try:
+                self._serial.reset_input_buffer()  # whatever the bootloader or a reset left on the line
+            except (serial.SerialException, OSError) as exc:
+                self._drop_port()
+                raise ArduinoDisconnected(f"lost {self.port}: {exc}") from exc
         if self._ready:
             return
         try:
@@ -479,6 +496,7 @@ class Arduino:
                 pass
         self._serial = None
         self._ready = False
+        self._boot_until = None
         self._buffer.clear()
 
     def _heartbeat_loop(self) -> None:
