@@ -183,3 +183,12 @@ def test_validate_with_lab_refuses_an_overlapping_lab(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "labware 'vial_c' (vial) overlaps 'vial_a'" in r.stderr or "labware 'vial_a' (vial) overlaps 'vial_c'" in r.stderr
     assert f"{lab}:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_things_places_are_the_objects_its_name_begins():
+    from bt_lab.config.labware import places_of
+
+    objects = ["vial_a_pick", "vial_ab_pick", "vial_a_stand", "vial_a", "lid_a_on_vial", "flask"]
+    assert places_of("vial_a", objects) == ("vial_a_pick", "vial_a_stand")
+    assert places_of("lid_a", objects) == ("lid_a_on_vial",)
+    assert places_of("beaker", objects) == ()

@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -233,6 +233,14 @@ class Labware:
         kind = self.kind if self.kind in VESSELS else "vial"
         return Vessel(kind, self.diameter_m, self.mouth_height_m or 0.0, self.grasp_height_m or 0.0,
                       self.capacity_ml or 0.0)
+
+
+def places_of(name: str, objects: Iterable[str]) -> tuple[str, ...]:
+    """The lab objects that are places of item ``name``: those named ``<name>_*`` (``vial_a_pick``,
+    ``vial_a_stand``, ``lid_a_on_vial``), in the lab file's order. The lab file says which poses belong to
+    which thing by this naming rule alone."""
+    prefix = name + "_"
+    return tuple(n for n in objects if n.startswith(prefix))
 
 
 def moved_labware(item: Labware, pose) -> Labware:

@@ -26,7 +26,7 @@ import numpy as np
 
 from bt_lab.config.located import ConfigError, Problem
 from bt_lab.sim.chemistry import GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
-from bt_lab.sim.world import Spill
+from bt_lab.sim.world import HEATER_RELAY, KNOB, Spill
 
 if TYPE_CHECKING:
     from bt_lab.sim.world import SimWorld
@@ -125,7 +125,7 @@ def restore(world: SimWorld, state: dict) -> None:
     if unknown:
         raise ValueError(f"the saved world has reservoirs the bench has not: {sorted(unknown)}")
     held = state.get("held")
-    if held is not None and held != "stir_plate" and held not in world.things:
+    if held is not None and held != KNOB and held not in world.things:
         raise ValueError(f"the saved world holds {held!r}, which the lab has not")
     try:
         with world.lock:
@@ -203,7 +203,7 @@ def _restore(world: SimWorld, state: dict) -> None:
     for name, on in world.board_relays().items():
         if on != world.relays_on.get(name, False):
             world.relay_changed(name, on, now)
-    heater = world.relays_on.get("heater", False)
+    heater = world.relays_on.get(HEATER_RELAY, False)
     for thing in world.things.values():  # the mantle follows the relay as it is now
         if thing.mantle is not None and thing.mantle.relay_on != heater:
             thing.mantle.set_relay(heater, at_s=now)

@@ -68,12 +68,13 @@ from typing import Callable, Optional
 import numpy as np
 
 from bt_lab.clock import WallClock
-from bt_lab.config.labware import VESSELS, Vessel
+from bt_lab.config.labware import VESSELS, Vessel, places_of
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes.base import ProbeError, ProbeNotInLiquid
 from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
 
-__all__ = ["SimWorld", "Thing", "Spill", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
+__all__ = ["SimWorld", "Thing", "Spill", "KNOB", "PLATE_TOP", "HEATER_RELAY", "STIRRER_RELAY",
+           "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
            "GRASP_REACH_M", "PLACE_SNAP_M", "SPOUT_REACH_M", "SPOUT_DROP_M", "STIR_PLATE_REACH_M",
            "SPOUT_ABOVE_M"]
 
@@ -108,6 +109,13 @@ ROOM_TEMPERATURE_C = 22.0
 #: Heat capacity of the empty flask, its clamp and the mantle's inner shell (J/K); liquid adds 4.18 J/(mL K).
 EMPTY_FLASK_J_PER_K = 582.0
 
+# Meaning the lab file gives by name (it has no role keys): the knob's and the plate's lab objects, the
+# relays that heat and stir, and the reagents by their dispenser names (lower case). Each is named here
+# once; a thing's places are the labware's (``bt_lab.config.labware.places_of``).
+KNOB = "stir_plate"            # the lab object that is the stir plate's knob (and what ``held`` says for it)
+PLATE_TOP = "stir_plate_top"   # the lab object on the plate's top, where a vessel is stirred
+HEATER_RELAY = "heater"        # the relay that drives the heating mantle
+STIRRER_RELAY = "stir_plate"   # the relay that powers the stir plate
 IRON, BASE, GOLD_SALT, REDUCER = "feso4", "naoh", "kaucl4", "t-80"
 #: Colours (CIELAB) of the reagents that are not clear, as the camera shows them unmixed.
 REAGENT_LAB = {GOLD_SALT: GOLD_START_LAB, IRON: (88.0, -7.0, 16.0)}
@@ -224,7 +232,7 @@ class SimWorld:
         self.log: list[dict] = []
         self.relays_on: dict[str, bool] = {name: False for name in lab.relays}
         self.knob_angle_rad = 0.0  # turn of the stir plate's knob from off; negative is clockwise
-        self.held: Optional[str] = None  # name of the held thing, or "stir_plate" for the knob
+        self.held: Optional[str] = None  # name of the held thing, or KNOB for the knob
         self._offset: Optional[np.ndarray] = None  # tool_T_thing of the held thing
         self._knob_tool_angle: Optional[float] = None
         self._knob_turn = 0.0
@@ -256,7 +264,7 @@ class SimWorld:
         objects = lab.objects
         for name, item in lab.labware.items():
             if item.movable:
-                places = tuple(n for n in objects if n.startswith(name + "_"))
+                places = places_of(name, objects)
                 vial = lab.vials.get(name)
                 self.things[name] = Thing(
                     name, item.vessel, np.array(item.pose), True, places, at=item.at,
@@ -270,8 +278,8 @@ class SimWorld:
                 self.things[name] = flask
         self._places = {n: lab.pose(n) for thing in self.things.values() if thing.movable
                         for n in thing.places}
-        if "stir_plate_top" in objects:
-            self._places["stir_plate_top"] = lab.pose("stir_plate_top")
+        if PLATE_TOP in objects:
+            self._places[PLATE_TOP] = lab.pose(PLATE_TOP)
 
     def note(self, event: str, time_s: Optional[float] = None, **fields) -> None:
         """Append ``event`` to ``log`` (at ``time_s``, default now)."""
@@ -401,7 +409,7 @@ class SimWorld:
             self._tool = np.array(tool_pose, dtype=float)
             if self.held is None:
                 return
-            if self.held == "stir_plate":
+            if self.held == KNOB:
                 self._follow_knob(self._tool)
                 return
             thing = self.things[self.held]
@@ -438,7 +446,7 @@ class SimWorld:
                 self.note("grasped_nothing", t, position=tuple(tool[:3, 3].round(4)))
                 return
             self.held = name
-            if name == "stir_plate":
+            if name == KNOB:
                 self._knob_tool_angle = self._tool_angle_about_knob(tool)
                 self._knob_turn = 0.0
             else:
@@ -452,7 +460,7 @@ class SimWorld:
             if self.held is None:
                 return
             name, self.held = self.held, None
-            if name == "stir_plate":
+            if name == KNOB:
                 self.knob_angle_rad += self._knob_turn
                 self.note("knob_turned", t, turn_deg=round(math.degrees(self._knob_turn), 2),
                            angle_deg=round(math.degrees(self.knob_angle_rad), 2), on=self.knob_on)
@@ -483,11 +491,11 @@ class SimWorld:
         if knob is not None:
             grasp = knob[:3, 3] + VESSELS["knob"].grasp_height_m * knob[:3, 2]
             if float(np.linalg.norm(grasp - point)) <= best_d:
-                best = "stir_plate"
+                best = KNOB
         return best
 
     def _knob_pose(self) -> Optional[np.ndarray]:
-        return self.lab.objects["stir_plate"].pose if "stir_plate" in self.lab.objects else None
+        return self.lab.objects[KNOB].pose if KNOB in self.lab.objects else None
 
     def _tool_angle_about_knob(self, tool: np.ndarray) -> float:
         knob = self._knob_pose()
@@ -505,7 +513,7 @@ class SimWorld:
         best, best_d = None, PLACE_SNAP_M
         for place, pose in self._places.items():
             if any(other.at == place for other in self.things.values() if other is not thing
-                   and place != "stir_plate_top"):
+                   and place != PLATE_TOP):
                 continue  # taken
             d = float(np.linalg.norm(pose[:3, 3] - base))
             if d <= best_d:
@@ -522,7 +530,7 @@ class SimWorld:
     def _receiver_below(self, point: np.ndarray, exclude: Optional[Thing] = None) -> Optional[Thing]:
         """The highest upright container whose mouth catches a stream falling from ``point``."""
         best, best_z = None, -math.inf
-        held = self.things.get(self.held) if self.held not in (None, "stir_plate") else None
+        held = self.things.get(self.held) if self.held not in (None, KNOB) else None
         for thing in self.things.values():
             if not thing.is_container or thing is exclude or thing.tilt_rad > UPRIGHT_RAD:
                 continue
@@ -638,7 +646,7 @@ class SimWorld:
         """Relay ``name`` switched at clock time ``at`` (the heater drives the flask's mantle)."""
         with self._lock:
             self.relays_on[name] = bool(on)
-            if name == "heater":
+            if name == HEATER_RELAY:
                 for thing in self.things.values():
                     if thing.mantle is not None:
                         thing.mantle.set_relay(on, at_s=at)
@@ -648,14 +656,14 @@ class SimWorld:
 
     def _on_stir_plate(self, thing: Thing) -> bool:
         base = thing.pose[:3, 3]
-        if "stir_plate_top" in self.lab.objects:
-            top = self.lab.objects["stir_plate_top"].pose[:3, 3]
+        if PLATE_TOP in self.lab.objects:
+            top = self.lab.objects[PLATE_TOP].pose[:3, 3]
             return bool(_horizontal(base, top) <= STIR_PLATE_TOP_M and abs(base[2] - top[2]) <= 0.03)
         knob = self._knob_pose()
         return knob is not None and _horizontal(base, knob[:3, 3]) <= STIR_PLATE_REACH_M
 
     def _stirred(self, thing: Thing) -> bool:
-        return (thing.stir_bar and self.held != thing.name and self.relays_on.get("stir_plate", False)
+        return (thing.stir_bar and self.held != thing.name and self.relays_on.get(STIRRER_RELAY, False)
                 and self.knob_on and self._on_stir_plate(thing))
 
     def update_stirring(self, at: float) -> None:
