@@ -9,18 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
+from bt_lab.clock import SimulatedClock
 from bt_lab.drivers.camera import Camera, CameraError, OpenCVCamera, RealSenseCamera
 from bt_lab.drivers.colour import delta_e, vial_colour
 from bt_lab.sim.camera import SimulatedCamera, VialView, render_vial_scene
 from bt_lab.sim.chemistry import GoldReduction
-
-
-class FakeClock:
-    def __init__(self, t=0.0):
-        self.t = float(t)
-
-    def now(self):
-        return self.t
 
 
 def write_frames(tmp_path, n, size=(64, 48)):
@@ -207,13 +200,13 @@ def test_realsense_errors(monkeypatch):
 
 
 def test_simulated_camera_shows_the_gold_reduction_at_clock_time():
-    clock = FakeClock()
+    clock = SimulatedClock()
     vial = GoldReduction(clock, stirred=True)
     camera = SimulatedCamera(vial, clock, seed=0)
     view = camera.view
     before = camera.capture()
     assert before.shape == (480, 640, 3) and before.dtype == np.uint8
-    clock.t = 3 * 3600.0
+    clock.advance_to(3 * 3600.0)
     after = camera.capture()
     lab_before, lab_after = vial_colour(before, view.click_point), vial_colour(after, view.click_point)
     assert lab_after[1] - lab_before[1] > 40  # a* rose: ruby red
@@ -221,15 +214,15 @@ def test_simulated_camera_shows_the_gold_reduction_at_clock_time():
 
 
 def test_simulated_camera_is_seedable_and_noisy():
-    a = SimulatedCamera((60.0, 20.0, 10.0), FakeClock(), seed=4).capture()
-    b = SimulatedCamera((60.0, 20.0, 10.0), FakeClock(), seed=4).capture()
-    c = SimulatedCamera((60.0, 20.0, 10.0), FakeClock(), seed=5).capture()
+    a = SimulatedCamera((60.0, 20.0, 10.0), SimulatedClock(), seed=4).capture()
+    b = SimulatedCamera((60.0, 20.0, 10.0), SimulatedClock(), seed=4).capture()
+    c = SimulatedCamera((60.0, 20.0, 10.0), SimulatedClock(), seed=5).capture()
     np.testing.assert_array_equal(a, b)
     assert np.abs(a.astype(int) - c.astype(int)).mean() > 1.0
 
 
 def test_simulated_camera_show_moves_and_recolours_the_vial():
-    clock = FakeClock()
+    clock = SimulatedClock()
     camera = SimulatedCamera((90.0, -5.0, 30.0), clock, seed=0)
     moved = VialView(centre_x=150, bottom_y=400, width=80, height=220)
     camera.show(lambda t: (40.0, 55.0, 28.0), view=moved)
@@ -347,11 +340,11 @@ def test_brightness_drift_warns_but_a_vial_changing_colour_does_not(tmp_path):
     brightness, warning = camera.check_brightness(camera.capture())
     assert brightness == pytest.approx(140.0)
     assert "drifted by +20.0 grey levels" in warning and "limit 8" in warning
-    clock = FakeClock()
+    clock = SimulatedClock()
     vial = GoldReduction(clock, stirred=True)
     sim = SimulatedCamera(vial, clock, seed=0)
     assert sim.check_brightness(sim.capture())[1] is None
-    clock.t = 5 * 3600.0  # pale yellow to ruby red
+    clock.advance_to(5 * 3600.0)  # pale yellow to ruby red
     assert sim.check_brightness(sim.capture())[1] is None
 
 

@@ -9,6 +9,7 @@ import types
 import numpy as np
 import pytest
 
+from bt_lab.clock import SimulatedClock
 from bt_lab.drivers.probes import (
     GoDirectPhProbe,
     GoDirectProbe,
@@ -22,26 +23,18 @@ from bt_lab.sim.chemistry import HeatingMantle, TitrationFlask
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 
 
-class FakeClock:
-    def __init__(self, t=0.0):
-        self.t = float(t)
-
-    def now(self):
-        return self.t
-
-
 # --------------------------------------------------------------------------- simulated
 
 
 def test_simulated_ph_probe_reads_the_flask_after_its_latency():
-    clock = FakeClock(100.0)
+    clock = SimulatedClock(100.0)
     flask = TitrationFlask()
     probe = SimulatedPhProbe(flask.ph, clock, seed=1)
     assert isinstance(probe, PhProbe) and probe.unit == "pH"
     assert probe.poll() is None  # nothing requested
     probe.request()
     assert probe.poll() is None  # BLE takes a second
-    clock.t += 1.0
+    clock.advance(1.0)
     reading = probe.poll()
     assert isinstance(reading, Reading)
     assert reading.unit == "pH" and reading.time_s == 101.0
@@ -52,7 +45,7 @@ def test_simulated_ph_probe_reads_the_flask_after_its_latency():
 
 
 def test_simulated_noise_is_seedable_and_of_the_stated_size():
-    clock = FakeClock()
+    clock = SimulatedClock()
 
     def values(seed):
         probe = SimulatedProbe(lambda: 7.0, "ph", clock, noise_sd=0.05, seed=seed)
@@ -66,13 +59,13 @@ def test_simulated_noise_is_seedable_and_of_the_stated_size():
 
 
 def test_temperature_probe_follows_the_mantle_through_clock_jumps():
-    clock = FakeClock()
+    clock = SimulatedClock()
     mantle = HeatingMantle(clock)
     probe = SimulatedTemperatureProbe(mantle.temperature_c, clock, noise_sd=0.0)
     assert isinstance(probe, TemperatureProbe) and probe.unit == "degC"
     mantle.set_relay(True)
     probe.request()
-    clock.t = 3600.0  # the runner jumped an hour
+    clock.advance_to(3600.0)  # the runner jumped an hour
     reading = probe.poll()
     assert reading.time_s == 3600.0
     assert reading.value == pytest.approx(mantle.temperature_c(), abs=0.01)
@@ -80,7 +73,7 @@ def test_temperature_probe_follows_the_mantle_through_clock_jumps():
 
 
 def test_injected_dropout_fails_the_next_measurements_then_recovers():
-    clock = FakeClock()
+    clock = SimulatedClock()
     probe = SimulatedPhProbe(lambda: 4.0, clock, latency_s=0.0)
     probe.inject_dropout(2)
     for _ in range(2):
@@ -98,7 +91,7 @@ def test_injected_dropout_fails_the_next_measurements_then_recovers():
 
 
 def test_injected_stuck_value_and_cancel():
-    clock = FakeClock()
+    clock = SimulatedClock()
     truth = {"ph": 3.0}
     probe = SimulatedPhProbe(lambda: truth["ph"], clock, noise_sd=0.0)
     probe.inject_stuck(6.5)
@@ -108,7 +101,7 @@ def test_injected_stuck_value_and_cancel():
     assert probe.read() == 11.0
     probe.request()
     probe.cancel()
-    clock.t += 5.0
+    clock.advance(5.0)
     assert probe.poll() is None
 
 
@@ -296,7 +289,7 @@ def test_godirect_old_sample_does_not_answer_a_new_request(monkeypatch):
 
     device.read = one_sample_then_silence
     monkeypatch.setitem(sys.modules, "godirect", fake_godirect([device]))
-    clock = FakeClock(10.0)
+    clock = SimulatedClock(10.0)
     probe = GoDirectPhProbe(clock=clock, timeout_s=5.0)
     probe.open()
     try:
@@ -304,10 +297,10 @@ def test_godirect_old_sample_does_not_answer_a_new_request(monkeypatch):
         while device.reads == 0 and time.monotonic() < deadline:
             time.sleep(0.002)
         time.sleep(0.02)
-        clock.t = 11.0  # the one sample was stamped at 10.0
+        clock.advance_to(11.0)  # the one sample was stamped at 10.0
         probe.request()
         assert probe.poll() is None
-        clock.t = 16.5
+        clock.advance_to(16.5)
         with pytest.raises(ProbeError, match="no sample within 5 s"):
             probe.poll()
     finally:

@@ -248,20 +248,77 @@ GOLD_START_LAB: Lab = (92.0, -5.0, 32.0)
 GOLD_END_LAB: Lab = (38.0, 58.0, 30.0)
 
 
+#: The paper's gold recipe (algorithms.md section 8): 4 mL of 0.4 mM KAuCl4 and 10 mL of 1 wt% T-80 per
+#: vial, at room temperature. The rate constants of ``GoldReduction`` are given for this mixture.
+REFERENCE_KAUCL4_ML, REFERENCE_T80_ML = 4.0, 10.0
+REFERENCE_KAUCL4_MM, REFERENCE_T80_WT_PCT = 0.4, 1.0
+REFERENCE_TEMPERATURE_C = 22.0
+#: Apparent activation energy of the reduction (J/mol): an assumption (docs/chemistry.md), typical of
+#: surfactant and citrate reductions of Au(III) (40-60 kJ/mol); it makes 10 K about 2x.
+GOLD_ACTIVATION_J_PER_MOL = 50_000.0
+GAS_CONSTANT_J_PER_MOL_K = 8.314
+
+
+@dataclass(frozen=True)
+class GoldMix:
+    """What a gold vial holds: ``kaucl4_ml`` of a ``kaucl4_mm`` (mM) stock, ``t80_ml`` of a ``t80_wt_pct``
+    (wt %) polysorbate 80 stock and ``other_ml`` of anything else (water-like, it only dilutes); volumes add.
+    The default is the paper's recipe."""
+
+    kaucl4_ml: float = REFERENCE_KAUCL4_ML
+    t80_ml: float = REFERENCE_T80_ML
+    kaucl4_mm: float = REFERENCE_KAUCL4_MM
+    t80_wt_pct: float = REFERENCE_T80_WT_PCT
+    other_ml: float = 0.0
+
+    def __post_init__(self):
+        for name in ("kaucl4_ml", "t80_ml", "kaucl4_mm", "t80_wt_pct", "other_ml"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.volume_ml <= 0:
+            raise ValueError("a gold mix needs some liquid")
+
+    @property
+    def volume_ml(self) -> float:
+        return self.kaucl4_ml + self.t80_ml + self.other_ml
+
+    @property
+    def gold_mm(self) -> float:
+        """Au(III) at the start, mM in the vial (reduced or not)."""
+        return self.kaucl4_mm * self.kaucl4_ml / self.volume_ml
+
+    @property
+    def t80_wt_pct_in_vial(self) -> float:
+        return self.t80_wt_pct * self.t80_ml / self.volume_ml
+
+    @property
+    def gold_umol(self) -> float:
+        """Au in the vial, micromol."""
+        return self.kaucl4_mm * self.kaucl4_ml
+
+
+REFERENCE_MIX = GoldMix()
+
+
 def _absorbance(lab: Lab) -> np.ndarray:
     transmittance = np.clip(lab_to_linear_rgb(np.asarray(lab, dtype=float)), 1e-4, 1.0)
     return -np.log10(transmittance)
 
 
-def gold_colour_lab(progress: float, start_lab: Lab = GOLD_START_LAB, end_lab: Lab = GOLD_END_LAB) -> Lab:
+def gold_colour_lab(progress: float, start_lab: Lab = GOLD_START_LAB, end_lab: Lab = GOLD_END_LAB,
+                    concentration_factor: float = 1.0) -> Lab:
     """Colour (CIELAB) of the gold solution at reaction progress 0..1 (fraction of Au(III) reduced).
 
     Beer-Lambert: the absorbances (per linear RGB channel, under white light) of Au(III) and of
     the colloid add in proportion to how much of each there is, so the solution's absorbance is
-    (1 - x) A_start + x A_end and its transmitted colour 10**-A.
+    c ((1 - x) A_start + x A_end) and its transmitted colour 10**-A, with ``concentration_factor`` c
+    the gold concentration over the paper recipe's (``GoldMix.gold_mm / REFERENCE_MIX.gold_mm``):
+    more gold, a deeper colour; none, clear water.
     """
     x = min(max(float(progress), 0.0), 1.0)
-    absorbance = (1.0 - x) * _absorbance(start_lab) + x * _absorbance(end_lab)
+    c = max(float(concentration_factor), 0.0)
+    absorbance = c * ((1.0 - x) * _absorbance(start_lab) + x * _absorbance(end_lab))
     lab = linear_rgb_to_lab(10.0**-absorbance)
     return (float(lab[0]), float(lab[1]), float(lab[2]))
 
@@ -269,16 +326,28 @@ def gold_colour_lab(progress: float, start_lab: Lab = GOLD_START_LAB, end_lab: L
 class GoldReduction:
     """Reduction of Au(III) by polysorbate 80 in one vial, with the Finke-Watzky kinetics.
 
-    Slow nucleation A -> B (rate k_nucleation * a) then autocatalytic growth on the particles,
-    A + B -> 2B (rate k_growth * a * (1 - a)), with ``a`` the fraction of Au(III) left. Then
-    1/a obeys a linear ODE, d(1/a)/dt = K (1/a) - k_growth with K = k_nucleation + k_growth, so
-    between two clock reads with the stirring unchanged a is exact:
-    1/a(t) = k_growth/K + (1/a(t0) - k_growth/K) exp(K (t - t0)).
+    Slow nucleation A -> B (rate k1 * a) then autocatalytic growth on the particles,
+    A + B -> 2B (rate k2 * a * (1 - a)), with ``a`` the fraction of Au(III) left. Then
+    1/a obeys a linear ODE, d(1/a)/dt = K (1/a) - k2 with K = k1 + k2, so between two clock
+    reads with the conditions unchanged a is exact:
+    1/a(t) = k2/K + (1/a(t0) - k2/K) exp(K (t - t0)).
 
-    Stirring brings Au(III) to the growing particles faster (the reaction is diffusion limited,
-    the paper notes); both rates are multiplied by ``stirring_factor``. Defaults: unstirred,
-    half the gold is reduced at 3.0 h and 90 % at 5.3 h; stirred (x2.5), 1.2 h and 2.1 h. So the
-    stirred vial turns first, and both go from pale yellow to ruby red within the 5 h protocol.
+    ``k_nucleation_per_s`` and ``k_growth_per_s`` are the rates of the paper's mixture (``REFERENCE_MIX``)
+    at 22 degC, unstirred. The conditions scale them (docs/chemistry.md):
+
+    - nucleation is first order in T-80 (the reducer: "the slow reduction of the Au3+ ions is mediated
+      entirely by the availability of polysorbate 80", the paper), k1 ~ [T-80]; no T-80, no reaction;
+    - growth is Finke-Watzky's bimolecular A + B in concentrations, in fractions k2 ~ [Au]0, and it
+      too needs the reducer ("incoming gold ions ... were slowly coordinated by polysorbate 80 onto the
+      surfaces of the growing nanoclusters and were consequently reduced"): k2 ~ [Au]0 [T-80];
+    - both follow Arrhenius with ``GOLD_ACTIVATION_J_PER_MOL`` about 22 degC (``temperature_c``);
+    - stirring brings Au(III) to the growing particles faster (the reaction is diffusion limited,
+      the paper notes): both rates times ``stirring_factor``.
+
+    Defaults, for the paper's mixture: unstirred, half the gold is reduced at 3.0 h and 90 % at 5.3 h;
+    stirred (x2.5), 1.2 h and 2.1 h. So the stirred vial turns first, and both go from pale yellow to
+    ruby red within the 5 h protocol. ``set_mix`` (liquid added), ``set_stirred`` and ``set_temperature``
+    change the conditions from a clock time on.
     """
 
     def __init__(
@@ -289,6 +358,8 @@ class GoldReduction:
         k_growth_per_s: float = 2.5e-4,
         stirring_factor: float = 2.5,
         start_time_s: float | None = None,
+        mix: GoldMix = REFERENCE_MIX,
+        temperature_c: float = REFERENCE_TEMPERATURE_C,
     ):
         if k_nucleation_per_s <= 0 or k_growth_per_s < 0 or stirring_factor <= 0:
             raise ValueError("rate constants must be > 0 (growth >= 0), stirring_factor > 0")
@@ -297,6 +368,8 @@ class GoldReduction:
         self.k_growth_per_s = float(k_growth_per_s)
         self.stirring_factor = float(stirring_factor)
         self._stirred = bool(stirred)
+        self._mix = mix
+        self._temperature_c = _check_temperature(temperature_c)
         self._t = self._clock.now() if start_time_s is None else float(start_time_s)
         self._remaining = 1.0  # fraction of Au(III) left, a
 
@@ -304,20 +377,36 @@ class GoldReduction:
     def stirred(self) -> bool:
         return self._stirred
 
-    def _rates(self) -> Tuple[float, float]:
+    @property
+    def mix(self) -> GoldMix:
+        return self._mix
+
+    @property
+    def temperature_c(self) -> float:
+        return self._temperature_c
+
+    def rates_per_s(self) -> Tuple[float, float]:
+        """(k1, k2) in the vial's conditions now, 1/s."""
         f = self.stirring_factor if self._stirred else 1.0
-        return self.k_nucleation_per_s * f, self.k_growth_per_s * f
+        kelvin = self._temperature_c + 273.15
+        arrhenius = math.exp(-GOLD_ACTIVATION_J_PER_MOL / GAS_CONSTANT_J_PER_MOL_K
+                             * (1.0 / kelvin - 1.0 / (REFERENCE_TEMPERATURE_C + 273.15)))
+        t80 = self._mix.t80_wt_pct_in_vial / REFERENCE_MIX.t80_wt_pct_in_vial
+        gold = self._mix.gold_mm / REFERENCE_MIX.gold_mm
+        return self.k_nucleation_per_s * f * arrhenius * t80, self.k_growth_per_s * f * arrhenius * gold * t80
 
     def _advance(self, to_s: float | None = None) -> None:
         now = self._clock.now() if to_s is None else float(to_s)
         dt = now - self._t
         if dt <= 0:
             return
-        k1, k2 = self._rates()
+        k1, k2 = self.rates_per_s()
         total = k1 + k2
         exponent = total * dt
         inverse = 1.0 / self._remaining
-        if exponent > 700.0:  # exp overflows: the gold is all reduced
+        if k1 <= 0.0:  # no reducer: nothing nucleates, and without particles nothing grows
+            pass
+        elif exponent > 700.0:  # exp overflows: the gold is all reduced
             self._remaining = 0.0
         else:
             inverse = k2 / total + (inverse - k2 / total) * math.exp(exponent)
@@ -331,6 +420,21 @@ class GoldReduction:
         self._advance(at_s)
         self._stirred = bool(stirred)
 
+    def set_temperature(self, temperature_c: float, at_s: float | None = None) -> None:
+        """The vial is at ``temperature_c`` from now (or clock time ``at_s``) on."""
+        temperature_c = _check_temperature(temperature_c)
+        self._advance(at_s)
+        self._temperature_c = temperature_c
+
+    def set_mix(self, mix: GoldMix, at_s: float | None = None) -> None:
+        """Liquid was added: the vial holds ``mix`` from now (or ``at_s``) on. The gold already reduced
+        stays reduced (as particles); added KAuCl4 is unreduced."""
+        self._advance(at_s)
+        reduced_umol = (1.0 - self._remaining) * self._mix.gold_umol
+        total = mix.gold_umol
+        self._remaining = 1.0 if total <= 0 else min(max(1.0 - reduced_umol / total, 1e-300), 1.0)
+        self._mix = mix
+
     def progress(self) -> float:
         """Fraction of the gold reduced, 0..1, now (0 before the start time)."""
         self._advance()
@@ -338,4 +442,12 @@ class GoldReduction:
 
     def colour_lab(self) -> Lab:
         """The solution's colour now (CIELAB, D65)."""
-        return gold_colour_lab(self.progress())
+        return gold_colour_lab(self.progress(),
+                               concentration_factor=self._mix.gold_mm / REFERENCE_MIX.gold_mm)
+
+
+def _check_temperature(temperature_c: float) -> float:
+    t = float(temperature_c)
+    if not math.isfinite(t) or not 0.0 <= t <= 100.0:
+        raise ValueError(f"a gold vial's temperature must lie in 0..100 degC (liquid water), got {temperature_c!r}")
+    return t

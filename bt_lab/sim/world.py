@@ -79,7 +79,8 @@ from bt_lab.config.labware import VESSELS, Vessel
 from bt_lab.config.located import ConfigError, Problem
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes import ProbeError, ProbeNotInLiquid
-from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
+from bt_lab.sim.chemistry import (GOLD_START_LAB, REFERENCE_KAUCL4_MM, GoldMix, GoldReduction, HeatingMantle,
+                                TitrationFlask, TitrationModel)
 
 __all__ = ["SimWorld", "Thing", "Spill", "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
            "GRASP_REACH_M", "PLACE_SNAP_M", "SPOUT_REACH_M", "SPOUT_DROP_M", "STIR_PLATE_REACH_M",
@@ -643,10 +644,17 @@ class SimWorld:
             elif c.titration.model != model:
                 c.titration = dataclasses.replace(c.titration, model=model)
             c.titration.naoh_added_ml = base
-        if c.gold is None and amounts.get(GOLD_SALT, 0.0) > 0 and amounts.get(REDUCER, 0.0) > 0:
-            c.gold = GoldReduction(self.clock, stirred=self._stirred(c), start_time_s=at)
-            c.gold_started_s = float(at)
-            self.note("gold_reduction_started", at, vessel=c.name, stirred=c.gold.stirred)
+        if amounts.get(GOLD_SALT, 0.0) > 0 and amounts.get(REDUCER, 0.0) > 0:
+            gold_ml, t80_ml = amounts[GOLD_SALT], amounts[REDUCER]
+            mix = GoldMix(kaucl4_ml=gold_ml, t80_ml=t80_ml, other_ml=max(c.volume_ml - gold_ml - t80_ml, 0.0),
+                          kaucl4_mm=1000.0 * self.concentration_m.get(GOLD_SALT, REFERENCE_KAUCL4_MM / 1000.0))
+            if c.gold is None:
+                c.gold = GoldReduction(self.clock, stirred=self._stirred(c), start_time_s=at, mix=mix,
+                                       temperature_c=ROOM_TEMPERATURE_C)
+                c.gold_started_s = float(at)
+                self.note("gold_reduction_started", at, vessel=c.name, stirred=c.gold.stirred)
+            elif c.gold.mix != mix:
+                c.gold.set_mix(mix, at_s=at)
 
     # -- relays and stirring --------------------------------------------------------------------
 
@@ -978,12 +986,13 @@ def _mantle_from_state(clock, s: dict) -> HeatingMantle:
 def _gold_state(g: GoldReduction) -> dict:
     return {"stirred": bool(g.stirred), "t_s": float(g._t), "remaining": float(g._remaining),
             "k_nucleation_per_s": g.k_nucleation_per_s, "k_growth_per_s": g.k_growth_per_s,
-            "stirring_factor": g.stirring_factor}
+            "stirring_factor": g.stirring_factor, "mix": dataclasses.asdict(g.mix), "temperature_c": g.temperature_c}
 
 
 def _gold_from_state(clock, s: dict) -> GoldReduction:
     g = GoldReduction(clock, stirred=bool(s["stirred"]), k_nucleation_per_s=float(s["k_nucleation_per_s"]),
                       k_growth_per_s=float(s["k_growth_per_s"]), stirring_factor=float(s["stirring_factor"]),
-                      start_time_s=float(s["t_s"]))
+                      start_time_s=float(s["t_s"]), mix=GoldMix(**s["mix"]) if "mix" in s else GoldMix(),
+                      temperature_c=float(s.get("temperature_c", ROOM_TEMPERATURE_C)))
     g._remaining = float(s["remaining"])
     return g
