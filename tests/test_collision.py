@@ -317,7 +317,7 @@ def test_a_leaf_that_re_plans_into_a_collision_fails_before_moving(run_context, 
     run_context.geometry_guard = GeometryGuard(lab, panda, scenes={"root": Scene.of_lab(lab)})
     root = build_tree(loads_protocol("protocol: t\ntree:\n  pick: {object: vial_a_pick}\n", lab=lab).root,
                       run_context)
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "collides" in root.feedback_message and "panda_link5" in root.feedback_message
     assert not run_context.bench.robot.called("start")
     # a clear motion runs

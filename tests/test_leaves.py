@@ -35,7 +35,7 @@ def test_dispense_starts_in_initialise_polls_and_records(run_context, sim_clock)
 
 def test_interrupted_dispense_closes_the_valve(run_context, sim_clock):
     root = tree(run_context, "  timeout:\n    duration: 2 s\n    do:\n      dispense: {reagent: NaOH, volume: 10 mL}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     disp = run_context.bench.dispensers["NaOH"]
     assert disp.called("cancel")
     assert disp.last_volume_ml == pytest.approx(2.0)
@@ -47,7 +47,7 @@ def test_interrupted_dispense_closes_the_valve(run_context, sim_clock):
 def test_dispense_failure_gives_the_device_reason(run_context, sim_clock):
     run_context.bench.dispensers["NaOH"].error = RuntimeError("only 1.00 mL left above the outlet")
     root = tree(run_context, "  dispense: {reagent: NaOH, volume: 4 mL}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "only 1.00 mL left" in root.feedback_message
     assert "only 1.00 mL left" in events(run_context, "leaf_failed")[0]["reason"]
 
@@ -64,7 +64,7 @@ def test_relay_switches_and_is_confirmed(run_context, sim_clock):
 def test_relay_that_does_not_switch_fails(run_context, sim_clock):
     run_context.bench.relays["heater"].fail = True
     root = tree(run_context, "  relay: {name: heater, state: on}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "did not switch on" in root.feedback_message
 
 
@@ -106,7 +106,7 @@ def test_repeat_until_ph_with_a_retried_measurement(run_context, sim_clock):
 def test_a_probe_error_in_a_condition_fails_with_its_reason(run_context, sim_clock):
     run_context.bench.probes["ph"].fail = True
     root = tree(run_context, "  repeat:\n    until: {ph_at_least: 12}\n    do: {wait: 1 s}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "no reading" in root.feedback_message
 
 
@@ -114,7 +114,7 @@ def test_repeat_until_gives_up_after_at_most(run_context, sim_clock):
     run_context.bench.probes["ph"].values = 5.0
     root = tree(run_context, "  repeat:\n    until: {ph_at_least: 12}\n    at_most: 3\n    do:\n"
                              "      dispense: {reagent: NaOH, volume: 1 mL}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert len(run_context.bench.dispensers["NaOH"].called("start")) == 3
     assert "after 3 rounds" in root.feedback_message
 
@@ -123,7 +123,7 @@ def test_guard_stops_the_child_when_the_condition_fails(run_context, sim_clock):
     run_context.bench.probes["thermometer"].values = lambda t: 60.0 + t  # overheating
     root = tree(run_context, "  guard:\n    while: {temperature_below: 80 degC}\n    do:\n"
                              "      dispense: {reagent: NaOH, volume: 100 mL}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert run_context.bench.dispensers["NaOH"].called("cancel")
     assert sim_clock.now() < 30
 
@@ -151,7 +151,7 @@ def test_skill_leaf_reports_the_planner_failure(run_context, sim_clock):
     failed = Plan(False, np.zeros((1, 7)), failure="unreachable", message="the goal is 1.2 m from the shoulder")
     run_context.skills["pour"] = MockSkill("pour", plan=failed)
     root = tree(run_context, "  pour: {object: flask}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "unreachable" in root.feedback_message and "1.2 m" in root.feedback_message
     assert not run_context.bench.robot.called("start")
 
@@ -159,14 +159,14 @@ def test_skill_leaf_reports_the_planner_failure(run_context, sim_clock):
 def test_interrupted_motion_stops_the_arm(run_context, sim_clock):
     run_context.bench.robot.seconds_per_row = 100.0
     root = tree(run_context, "  timeout:\n    duration: 5 s\n    do: {place: {object: beaker_pick}}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert run_context.bench.robot.called("stop")
 
 
 def test_arm_failure_is_the_leaf_reason(run_context, sim_clock):
     run_context.bench.robot.fail_with = "protective stop (robot-stop)"
     root = tree(run_context, "  pick: {object: beaker_pick}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "protective stop" in root.feedback_message
 
 
@@ -201,7 +201,7 @@ def test_camera_failure_is_reported(run_context, sim_clock):
     run_context.bench.camera.fail = True
     vial = next(iter(run_context.bench.lab.vials))
     root = tree(run_context, f"  capture: {{name: x, vial: {vial}}}\n")
-    assert tick_until(root, sim_clock) == Status.FAILURE
+    assert tick_until(root, sim_clock, Status.FAILURE) == Status.FAILURE
     assert "camera failed" in root.feedback_message
 
 

@@ -7,10 +7,12 @@
   installed): ``sim_clock``, ``lab``, ``bench`` (mocks), ``mock_robot``, ``run_context``, ``sim_bench``.
 """
 
-from .helpers import TickTimeout, tick_until
+from .helpers import TickError, TickFailed, TickTimeout, node_path, tick_until
 from .mocks import (
     MockArduino,
+    MockBench,
     MockCamera,
+    MockChemistry,
     MockDispenser,
     MockProbe,
     MockRelay,
@@ -23,7 +25,9 @@ from .mocks import (
 
 __all__ = [
     "MockArduino",
+    "MockBench",
     "MockCamera",
+    "MockChemistry",
     "MockDispenser",
     "MockProbe",
     "MockRelay",
@@ -31,20 +35,26 @@ __all__ = [
     "MockSkill",
     "MockSkillLibrary",
     "MotionStub",
+    "TickError",
+    "TickFailed",
     "TickTimeout",
     "mock_bench",
     "make_context",
+    "node_path",
     "tick_until",
 ]
 
 
 def make_context(bench, skills=None, recorder=None):
-    """A ``RunContext`` over ``bench`` with ``skills`` (default: mock skills for the paper's seven) and a
-    recorder that keeps events in memory (``ctx.recorder.events``)."""
+    """A ``RunContext`` over ``bench`` with ``skills`` (default: mock skills for the paper's eight, telling a
+    mock bench's chemistry what they were planned for) and a recorder that keeps events in memory
+    (``ctx.recorder.events``)."""
     from bt_lab.tree.context import Recorder, RunContext
 
     if skills is None:
-        skills = MockSkillLibrary({n: MockSkill(n) for n in (
+        chemistry = getattr(bench, "chemistry", None)  # a mock bench's: the view skill tells it what is in view
+        listener = chemistry.skill_planned if chemistry is not None else None
+        skills = MockSkillLibrary({n: MockSkill(n, listener=listener) for n in (
             "pick", "place", "pour", "predispense", "postdispense", "stirrer", "stirrer_magnetite", "view")})
     return RunContext(bench=bench, skills=skills, panda=None, recorder=recorder or Recorder(),
                       start_time=bench.clock.now())
