@@ -1,24 +1,28 @@
 """Chemistry models against the paper's numbers: titration, heating mantle, gold reduction."""
 
 import math
+import os
 
 import numpy as np
 import pytest
 
 from bt_lab.clock import SimulatedClock
-from bt_lab.drivers.colour import delta_e
+from bt_lab.config.lab import load_lab
+from bt_lab.drivers.colour import delta_e, vial_colour
 from bt_lab.drivers.titration import find_inflections, ph_first_derivative
 from bt_lab.sim.camera import SimulatedCamera, VialView
-from bt_lab.drivers.colour import vial_colour
 from bt_lab.sim.chemistry import (
     GOLD_END_LAB,
     GOLD_START_LAB,
+    REFERENCE_MIX,
+    GoldMix,
     GoldReduction,
     HeatingMantle,
     TitrationFlask,
     TitrationModel,
     gold_colour_lab,
 )
+from bt_lab.sim.world import SimWorld
 
 
 def titrate(model, step_ml=4.0, stop_ph=12.0, noise_sd=0.0, drift=0.0, seed=0, max_additions=200):
@@ -236,12 +240,6 @@ def test_stirred_vial_passes_a_delta_e_threshold_earlier_in_camera_images():
 # --------------------------------------------------------------------------- a chemist's rehearsal
 # The simulated chemistry answers the recipe: gold and T-80 volumes, stirring and temperature; the
 # titration's volumes and concentrations (docs/chemistry.md).
-
-import os  # noqa: E402
-
-from bt_lab.config.lab import load_lab  # noqa: E402
-from bt_lab.sim.chemistry import REFERENCE_MIX, GoldMix  # noqa: E402
-from bt_lab.sim.world import SimWorld  # noqa: E402
 
 SIM_LAB = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "devices", "sim_lab.yaml")
 
