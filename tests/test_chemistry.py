@@ -378,3 +378,11 @@ def test_more_concentrated_base_or_less_iron_reaches_ph_12_sooner():
     assert _first_at(v3, ph3, 12.0) < 0.6 * shipped  # half the iron: about half the base
     # the inflections follow the stoichiometry
     assert find_inflections(v3, ph3)[-1].volume_ml < 0.6 * find_inflections(v, ph)[-1].volume_ml
+
+
+def test_docs_chemistry_tables_are_what_the_models_print():
+    from bt_lab.sim.chemistry import response_tables
+
+    docs = open(os.path.join(os.path.dirname(SIM_LAB), "..", "docs", "chemistry.md"), encoding="utf-8").read()
+    for line in response_tables().splitlines():
+        assert line in docs, line

@@ -451,3 +451,59 @@ def _check_temperature(temperature_c: float) -> float:
     if not math.isfinite(t) or not 0.0 <= t <= 100.0:
         raise ValueError(f"a gold vial's temperature must lie in 0..100 degC (liquid water), got {temperature_c!r}")
     return t
+
+
+# --------------------------------------------------------------------------- the response tables
+
+
+def response_tables() -> str:
+    """The tables of docs/chemistry.md: how the gold vial and the titration answer the recipe
+    (``python -m bt_lab.sim.chemistry`` prints them)."""
+    from bt_lab.clock import SimulatedClock
+    from bt_lab.drivers.colour import delta_e
+    from bt_lab.drivers.titration import find_inflections
+
+    def half_time_h(**kw) -> float:
+        lo, hi = 0.0, 200 * 3600.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            clock = SimulatedClock()
+            vial = GoldReduction(clock, **kw)
+            clock.advance_to(mid)
+            lo, hi = (mid, hi) if vial.progress() < 0.5 else (lo, mid)
+        return hi / 3600.0
+
+    def after(hours, **kw):
+        clock = SimulatedClock()
+        vial = GoldReduction(clock, **kw)
+        start = vial.colour_lab()
+        clock.advance_to(hours * 3600.0)
+        return vial.progress(), vial.colour_lab(), float(delta_e(start, vial.colour_lab()))
+
+    lines = ["| vial | half reduced | reduced at 1 h / 5 h | colour at 5 h (L, a, b) | delta E 0 -> 5 h |",
+             "| --- | --- | --- | --- | --- |"]
+    for label, kw in [("paper: 4 mL KAuCl4 + 10 mL T-80, 22 degC", {}), ("stirred", {"stirred": True}),
+                      ("2 mL KAuCl4", {"mix": GoldMix(kaucl4_ml=2.0)}),
+                      ("6 mL KAuCl4", {"mix": GoldMix(kaucl4_ml=6.0)}),
+                      ("2 mL T-80", {"mix": GoldMix(t80_ml=2.0)}), ("20 mL T-80", {"mix": GoldMix(t80_ml=20.0)}),
+                      ("no T-80", {"mix": GoldMix(t80_ml=0.0)}), ("10 degC", {"temperature_c": 10.0}),
+                      ("40 degC", {"temperature_c": 40.0})]:
+        half = half_time_h(**kw)
+        p1 = after(1, **kw)[0]
+        p5, lab5, change = after(5, **kw)
+        lines.append(f"| {label} | {'never' if half > 199 else f'{half:.1f} h'} | {100 * p1:.0f} % / "
+                     f"{100 * p5:.0f} % | ({lab5[0]:.0f}, {lab5[1]:.0f}, {lab5[2]:.0f}) | {change:.1f} |")
+    lines += ["", "| flask | base at pH 12 | inflections (pH at mL) |", "| --- | --- | --- |"]
+    for label, model in [("paper: 100 mL 0.45 M FeSO4, 0.45 M NaOH", TitrationModel()),
+                         ("50 mL FeSO4", TitrationModel(iron_volume_ml=50.0)),
+                         ("0.90 M NaOH", TitrationModel(base_concentration_m=0.9)),
+                         ("0.30 M FeSO4", TitrationModel(iron_concentration_m=0.3))]:
+        volumes = np.arange(0.0, 400.0, 4.0)
+        ph = model.ph(volumes)
+        found = ", ".join(f"{f.ph:.1f} at {f.volume_ml:.0f}" for f in find_inflections(volumes, ph))
+        lines.append(f"| {label} | {volumes[np.argmax(ph >= 12.0)]:.0f} mL (4 mL doses) | {found} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(response_tables())

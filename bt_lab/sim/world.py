@@ -44,8 +44,10 @@ What happens
   ``knob_turned(on)`` sets the knob by hand (tests, or a runner that does not move the arm).
 - **Chemistry.** The flask runs a ``TitrationFlask`` on the NaOH added after FeSO4, and a
   ``HeatingMantle`` driven by the relay named ``heater``. A container holding both KAuCl4 and T-80
-  starts a ``GoldReduction`` at that time; it is stirred while the vessel has a stir bar, stands on the
-  stir plate, the relay named ``stir_plate`` is on and the knob is on.
+  starts a ``GoldReduction`` at that time, with its ``GoldMix`` (the volumes in it, the lab's KAuCl4
+  concentration), updated as more liquid arrives, at room temperature (docs/chemistry.md); it is stirred
+  while the vessel has a stir bar, stands on the stir plate, the relay named ``stir_plate`` is on and the
+  knob is on.
 
 Persistence
 -----------
