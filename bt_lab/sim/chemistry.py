@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Tuple
+from typing import Any, Tuple
 
 import numpy as np
 
@@ -482,12 +482,14 @@ def response_tables() -> str:
 
     lines = ["| vial | half reduced | reduced at 1 h / 5 h | colour at 5 h (L, a, b) | delta E 0 -> 5 h |",
              "| --- | --- | --- | --- | --- |"]
-    for label, kw in [("paper: 4 mL KAuCl4 + 10 mL T-80, 22 degC", {}), ("stirred", {"stirred": True}),
+    rows: list[tuple[str, dict[str, Any]]] = [
+                      ("paper: 4 mL KAuCl4 + 10 mL T-80, 22 degC", {}), ("stirred", {"stirred": True}),
                       ("2 mL KAuCl4", {"mix": GoldMix(kaucl4_ml=2.0)}),
                       ("6 mL KAuCl4", {"mix": GoldMix(kaucl4_ml=6.0)}),
                       ("2 mL T-80", {"mix": GoldMix(t80_ml=2.0)}), ("20 mL T-80", {"mix": GoldMix(t80_ml=20.0)}),
                       ("no T-80", {"mix": GoldMix(t80_ml=0.0)}), ("10 degC", {"temperature_c": 10.0}),
-                      ("40 degC", {"temperature_c": 40.0})]:
+                      ("40 degC", {"temperature_c": 40.0})]
+    for label, kw in rows:
         half = half_time_h(**kw)
         p1 = after(1, **kw)[0]
         p5, lab5, change = after(5, **kw)
@@ -500,7 +502,7 @@ def response_tables() -> str:
                          ("0.30 M FeSO4", TitrationModel(iron_concentration_m=0.3))]:
         volumes = np.arange(0.0, 400.0, 4.0)
         ph = model.ph(volumes)
-        found = ", ".join(f"{f.ph:.1f} at {f.volume_ml:.0f}" for f in find_inflections(volumes, ph))
+        found = ", ".join(f"{f.ph:.1f} at {f.volume_ml:.0f}" for f in find_inflections(list(volumes), list(ph)))
         lines.append(f"| {label} | {volumes[np.argmax(ph >= 12.0)]:.0f} mL (4 mL doses) | {found} |")
     return "\n".join(lines)
 

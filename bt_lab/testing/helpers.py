@@ -36,9 +36,10 @@ def node_path(node: py_trees.behaviour.Behaviour) -> str:
     if isinstance(path, str) and path:
         return path
     names = []
-    while node is not None:
-        names.append(node.name)
-        node = node.parent
+    at: py_trees.behaviour.Behaviour | None = node
+    while at is not None:
+        names.append(at.name)
+        at = at.parent
     return "/".join(reversed(names))
 
 
