@@ -386,3 +386,20 @@ def test_docs_chemistry_tables_are_what_the_models_print():
     docs = open(os.path.join(os.path.dirname(SIM_LAB), "..", "docs", "chemistry.md"), encoding="utf-8").read()
     for line in response_tables().splitlines():
         assert line in docs, line
+
+
+def test_the_gold_stock_concentration_is_the_lab_files():
+    import dataclasses
+
+    lab = load_lab(SIM_LAB)
+
+    def with_kaucl4_mm(mm):
+        return dataclasses.replace(lab, dispensers={
+            **lab.dispensers, "KAuCl4": dataclasses.replace(lab.dispensers["KAuCl4"], concentration_mm=mm)})
+
+    doses = {"KAuCl4": 4.0, "T-80": 10.0}
+    shipped = _world_colour_after(doses, 5.0, lab)
+    unnamed = _world_colour_after(doses, 5.0, with_kaucl4_mm(None))  # no concentration: the paper's 0.4 mM
+    stronger = _world_colour_after(doses, 5.0, with_kaucl4_mm(0.8))
+    assert delta_e(unnamed[1], shipped[1]) < 1e-9
+    assert stronger[1][0] < shipped[1][0] - 5.0 and delta_e(*stronger) > delta_e(*shipped)

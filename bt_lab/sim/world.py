@@ -649,7 +649,7 @@ class SimWorld:
         if amounts.get(GOLD_SALT, 0.0) > 0 and amounts.get(REDUCER, 0.0) > 0:
             gold_ml, t80_ml = amounts[GOLD_SALT], amounts[REDUCER]
             mix = GoldMix(kaucl4_ml=gold_ml, t80_ml=t80_ml, other_ml=max(c.volume_ml - gold_ml - t80_ml, 0.0),
-                          kaucl4_mm=1000.0 * self.concentration_m.get(GOLD_SALT, REFERENCE_KAUCL4_MM / 1000.0))
+                          kaucl4_mm=self._gold_salt_mm())
             if c.gold is None:
                 c.gold = GoldReduction(self.clock, stirred=self._stirred(c), start_time_s=at, mix=mix,
                                        temperature_c=ROOM_TEMPERATURE_C)
@@ -657,6 +657,13 @@ class SimWorld:
                 self.note("gold_reduction_started", at, vessel=c.name, stirred=c.gold.stirred)
             elif c.gold.mix != mix:
                 c.gold.set_mix(mix, at_s=at)
+
+    def _gold_salt_mm(self) -> float:
+        """The KAuCl4 stock's concentration (mM): the lab's, else the paper's 0.4 mM."""
+        for reagent, d in self.lab.dispensers.items():
+            if _key(reagent) == GOLD_SALT and d.concentration_mm:
+                return float(d.concentration_mm)
+        return REFERENCE_KAUCL4_MM
 
     # -- relays and stirring --------------------------------------------------------------------
 
