@@ -25,8 +25,8 @@ from typing import TYPE_CHECKING, Any, Optional
 import numpy as np
 
 from bt_lab.config.located import ConfigError, Problem
-from bt_lab.sim.chemistry import GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
-from bt_lab.sim.world import HEATER_RELAY, KNOB, Spill
+from bt_lab.sim.chemistry import GoldMix, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
+from bt_lab.sim.world import HEATER_RELAY, KNOB, ROOM_TEMPERATURE_C, Spill
 
 if TYPE_CHECKING:
     from bt_lab.sim.world import SimWorld
@@ -323,12 +323,13 @@ def _mantle_from_state(clock, s: dict) -> HeatingMantle:
 def _gold_state(g: GoldReduction) -> dict:
     return {"stirred": bool(g.stirred), "t_s": float(g._t), "remaining": float(g._remaining),
             "k_nucleation_per_s": g.k_nucleation_per_s, "k_growth_per_s": g.k_growth_per_s,
-            "stirring_factor": g.stirring_factor}
+            "stirring_factor": g.stirring_factor, "mix": dataclasses.asdict(g.mix), "temperature_c": g.temperature_c}
 
 
 def _gold_from_state(clock, s: dict) -> GoldReduction:
     g = GoldReduction(clock, stirred=bool(s["stirred"]), k_nucleation_per_s=float(s["k_nucleation_per_s"]),
                       k_growth_per_s=float(s["k_growth_per_s"]), stirring_factor=float(s["stirring_factor"]),
-                      start_time_s=float(s["t_s"]))
+                      start_time_s=float(s["t_s"]), mix=GoldMix(**s["mix"]) if "mix" in s else GoldMix(),
+                      temperature_c=float(s.get("temperature_c", ROOM_TEMPERATURE_C)))
     g._remaining = float(s["remaining"])
     return g

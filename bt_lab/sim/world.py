@@ -44,8 +44,10 @@ What happens
   ``knob_turned(on)`` sets the knob by hand (tests, or a runner that does not move the arm).
 - **Chemistry.** The flask runs a ``TitrationFlask`` on the NaOH added after FeSO4, and a
   ``HeatingMantle`` driven by the relay named ``heater``. A container holding both KAuCl4 and T-80
-  starts a ``GoldReduction`` at that time; it is stirred while the vessel has a stir bar, stands on the
-  stir plate, the relay named ``stir_plate`` is on and the knob is on.
+  starts a ``GoldReduction`` at that time, with its ``GoldMix`` (the volumes in it, the lab's KAuCl4
+  concentration), updated as more liquid arrives, at room temperature (docs/chemistry.md); it is stirred
+  while the vessel has a stir bar, stands on the stir plate, the relay named ``stir_plate`` is on and the
+  knob is on.
 
 Persistence
 -----------
@@ -71,7 +73,8 @@ from bt_lab.clock import WallClock
 from bt_lab.config.labware import VESSELS, Vessel, places_of
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes.base import ProbeError, ProbeNotInLiquid
-from bt_lab.sim.chemistry import GOLD_START_LAB, GoldReduction, HeatingMantle, TitrationFlask, TitrationModel
+from bt_lab.sim.chemistry import (GOLD_START_LAB, REFERENCE_KAUCL4_MM, GoldMix, GoldReduction, HeatingMantle,
+                                TitrationFlask, TitrationModel)
 
 __all__ = ["SimWorld", "Thing", "Spill", "KNOB", "PLATE_TOP", "HEATER_RELAY", "STIRRER_RELAY",
            "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
@@ -635,10 +638,24 @@ class SimWorld:
             elif c.titration.model != model:
                 c.titration = dataclasses.replace(c.titration, model=model)
             c.titration.naoh_added_ml = base
-        if c.gold is None and amounts.get(GOLD_SALT, 0.0) > 0 and amounts.get(REDUCER, 0.0) > 0:
-            c.gold = GoldReduction(self.clock, stirred=self._stirred(c), start_time_s=at)
-            c.gold_started_s = float(at)
-            self.note("gold_reduction_started", at, vessel=c.name, stirred=c.gold.stirred)
+        if amounts.get(GOLD_SALT, 0.0) > 0 and amounts.get(REDUCER, 0.0) > 0:
+            gold_ml, t80_ml = amounts[GOLD_SALT], amounts[REDUCER]
+            mix = GoldMix(kaucl4_ml=gold_ml, t80_ml=t80_ml, other_ml=max(c.volume_ml - gold_ml - t80_ml, 0.0),
+                          kaucl4_mm=self._gold_salt_mm())
+            if c.gold is None:
+                c.gold = GoldReduction(self.clock, stirred=self._stirred(c), start_time_s=at, mix=mix,
+                                       temperature_c=ROOM_TEMPERATURE_C)
+                c.gold_started_s = float(at)
+                self.note("gold_reduction_started", at, vessel=c.name, stirred=c.gold.stirred)
+            elif c.gold.mix != mix:
+                c.gold.set_mix(mix, at_s=at)
+
+    def _gold_salt_mm(self) -> float:
+        """The KAuCl4 stock's concentration (mM): the lab's, else the paper's 0.4 mM."""
+        for reagent, d in self.lab.dispensers.items():
+            if _key(reagent) == GOLD_SALT and d.concentration_mm:
+                return float(d.concentration_mm)
+        return REFERENCE_KAUCL4_MM
 
     # -- relays and stirring --------------------------------------------------------------------
 
