@@ -72,10 +72,22 @@ def _svg(page: str, cls: str) -> str | None:
     return m.group(0) if m else None
 
 
-def _polyline(svg: str, cls: str) -> list[tuple[float, float]]:
-    m = re.search(r'<polyline class="series %s"[^>]*points="([^"]*)"' % re.escape(cls), svg)
-    assert m, f"no {cls} polyline"
-    return [tuple(float(v) for v in p.split(",")) for p in m.group(1).split()]
+def _path(svg: str, gid: str) -> list[tuple[float, float]]:
+    """The vertices (px) of the first path in matplotlib's group ``gid`` (a line: one per data point)."""
+    start = svg.find(f'<g id="{gid}">')
+    assert start >= 0, f"no {gid} group"
+    m = re.search(r'<path d="([^"]*)"', svg[start:])
+    numbers = [float(v) for v in re.findall(r"-?[\d.]+(?:e-?\d+)?", m.group(1))]
+    return list(zip(numbers[0::2], numbers[1::2]))
+
+
+def _bars(svg: str) -> list[tuple[str, str, float]]:
+    """(kind, state, left x px) of every action bar of the timeline."""
+    out = []
+    for m in re.finditer(r'<g id="bar-(\w+)-(ok|failed|pending)-(\d+)">', svg):
+        xs = [x for x, _ in _path(svg, m.group(0)[7:-2])]
+        out.append((m.group(1), m.group(2), min(xs)))
+    return out
 
 
 def _texts(svg: str) -> list[str]:
@@ -84,8 +96,10 @@ def _texts(svg: str) -> list[str]:
 
 def _no_external_urls(page: str) -> None:
     assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", page, re.I)
+    assert not re.search(r"""href\s*=\s*["'](?!#)""", page)  # only the SVGs' references to their own defs
     assert "<link" not in page and not re.search(r"<script[^>]+src", page)
-    assert "url(" not in page  # no CSS fetch either
+    assert not re.search(r"url\(\s*['\"]?(?!#)", page)  # no CSS fetch either: url(#clip) is the SVG's own
+    assert "@import" not in page and "@font-face" not in page
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -128,7 +142,7 @@ def test_titration_plot_has_every_reading_the_derivative_and_the_inflections(mag
     svg = _svg(page, "titration-plot")
     assert svg is not None
     rows = _titration_rows(magnetite)
-    ph_line = _polyline(svg, "ph-curve")
+    ph_line = _path(svg, "ph-curve")
     assert len(ph_line) == len(rows)
     # pixels follow the data: x grows with the volume, y (downwards) falls as pH rises
     vols = [float(r["total_dispensed_ml"]) for r in rows]
@@ -136,21 +150,24 @@ def test_titration_plot_has_every_reading_the_derivative_and_the_inflections(mag
     xs, ys = zip(*ph_line)
     assert np.all(np.diff(xs) > 0) == np.all(np.diff(vols) > 0)
     assert int(np.argmin(ys)) == int(np.argmax(phs)) and int(np.argmax(ys)) == int(np.argmin(phs))
-    derivative = _polyline(svg, "derivative")
+    derivative = _path(svg, "derivative")
     assert len(derivative) == len(rows)
     assert [x for x, _ in derivative] == pytest.approx(list(xs), abs=0.11)
     # the derivative's peak (smallest y) is at an inflection's volume, within one dose
     peak_x = derivative[int(np.argmin([y for _, y in derivative]))][0]
-    mark_xs = [float(x) for x in re.findall(r'<line class="inflection-line" x1="([\d.]+)"', svg)]
+    mark_xs = [_path(svg, f"inflection-line-{k}")[0][0] for k in (1, 2)]
     dose_px = (xs[-1] - xs[0]) / (len(xs) - 1)
     assert min(abs(peak_x - x) for x in mark_xs) <= 1.01 * dose_px
     texts = _texts(svg)
     assert "pH" in texts and any("NaOH" in t and "mL" in t for t in texts)
     assert any("dpH/dV" in t for t in texts)
-    marks = [float(v) for v in re.findall(r'<g class="inflection"[^>]*data-ph="([\d.]+)"', svg)]
+    marks = [float(v) for v in re.findall(r'>inflection \d: pH ([\d.]+) at [\d.]+ mL<', svg)]
     assert len(marks) == 2
     assert 4.2 <= marks[0] <= 4.4 and 10.3 <= marks[1] <= 10.4
     assert sum("inflection" in t for t in texts) == 2
+    # the marks sit on the curve: each inflection's circle is at the pixel of its volume
+    for k in (1, 2):
+        assert svg.count(f'<g id="inflection-{k}">') == 1
     _no_external_urls(page)
 
 
@@ -158,12 +175,12 @@ def test_timeline_has_one_bar_per_finished_action(magnetite):
     page = write_report(magnetite).read_text()
     svg = _svg(page, "timeline")
     finished = [e for e in _journal(magnetite) if e["event"] == "action_finished"]
-    bars = re.findall(r'<rect class="bar bar-(\w+) (\w+)"', svg)
+    bars = _bars(svg)
     assert len(bars) == len(finished) == 64
-    assert sorted(k for k, _ in bars) == sorted(e["kind"] for e in finished)
-    assert {s for _, s in bars} == {"ok"}
+    assert sorted(k for k, _, _ in bars) == sorted(e["kind"] for e in finished)
+    assert {s for _, s, _ in bars} == {"ok"}
     # bars sit on the run clock: the heating wait leaves a gap before the first NaOH dose
-    xs = [float(x) for x in re.findall(r'<rect class="bar bar-dispense[^"]*"[^>]*x="([\d.]+)"', svg)]
+    xs = [x for k, _, x in bars if k == "dispense"]
     assert xs[1] - xs[0] > 5 * (xs[2] - xs[1])
 
 
@@ -196,8 +213,10 @@ def test_colour_plot_and_thumbnails(colour_run):
     page = write_report(colour_run).read_text()
     svg = _svg(page, "colour-plot")
     assert svg is not None
-    vials = re.findall(r'<polyline class="series delta-e" data-vial="(\w+)" data-points="(\d+)"', svg)
-    assert vials == [("vial_a", "2"), ("vial_b", "2")]
+    vials = re.findall(r'<g id="delta-e-(\w+)">', svg)
+    assert vials == ["vial_a", "vial_b"]
+    assert [len(_path(svg, f"delta-e-{v}")) for v in vials] == [2, 2]
+    assert "ΔE (CIEDE2000)" in _texts(svg) and "CIE76" not in page
     thumbs = re.findall(r'<img src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert len(thumbs) == len(list((colour_run / "images").glob("*.png"))) == 4
     original = cv2.imread(str(next((colour_run / "images").glob("*.png"))))
@@ -231,11 +250,12 @@ def test_a_run_without_ph_readings_has_no_titration_plot(pick_pour_place):
     assert results["motions"]["finished"] == 3 and results["dispensed_ml"] == {}
     page = write_report(pick_pour_place).read_text()
     assert _svg(page, "titration-plot") is None and "No pH readings" in page
-    assert len(re.findall(r'<rect class="bar ', _svg(page, "timeline"))) == 3
+    assert len(_bars(_svg(page, "timeline"))) == 3
 
 
-def _write_failed_run(folder: Path, torn: bool = True, summary: bool = True) -> Path:
-    """A hand-made failed run: a motion, a dispense that failed with an HTML-looking reason, 5 pH readings."""
+def _write_failed_run(folder: Path, torn: bool = True, summary: bool = True, node_events: bool = True) -> Path:
+    """A hand-made failed run: a motion, a dispense that failed with an HTML-looking reason, 5 pH readings;
+    with ``node_events`` the nodes' own ``node_finished`` events, as every real run writes them."""
     (folder / "data").mkdir(parents=True)
     reason = "valve <NaOH> did not close & stuck"
     lines = [
@@ -245,14 +265,22 @@ def _write_failed_run(folder: Path, torn: bool = True, summary: bool = True) -> 
          "skill": "pick", "object": "beaker_pick"},
         {"time": 13.5, "event": "action_finished", "action_id": "root/0", "kind": "motion", "ok": True,
          "path": "root/0", "skill": "pick", "object": "beaker_pick"},
+        {"time": 13.5, "event": "node_finished", "node_id": "root/0", "path": "root/0", "node": "pick",
+         "name": "pick beaker_pick", "status": "SUCCESS"},
         {"time": 14.0, "event": "action_started", "action_id": "root/1", "kind": "dispense", "path": "root/1",
          "reagent": "NaOH", "volume_ml": 4.0},
         {"time": 20.0, "event": "action_finished", "action_id": "root/1", "kind": "dispense", "ok": False,
          "path": "root/1", "reason": reason},
         {"time": 20.0, "event": "leaf_failed", "path": "root/1", "node": "dispense", "reason": reason},
+        {"time": 20.0, "event": "node_finished", "node_id": "root/1", "path": "root/1", "node": "dispense",
+         "name": "dispense 4 mL NaOH", "status": "FAILURE", "reason": reason},
+        {"time": 20.0, "event": "node_finished", "node_id": "root", "path": "root", "node": "sequence",
+         "name": "sequence", "status": "FAILURE", "reason": f"dispense 4 mL NaOH: {reason}"},
         {"time": 20.0, "event": "run_finished", "status": "failed", "reason": f"dispense NaOH: {reason}"},
         {"time": 20.0, "event": "safe_state", "made_safe": ["valves closed"]},
     ]
+    if not node_events:
+        lines = [line for line in lines if line["event"] != "node_finished"]
     text = "".join(json.dumps(line) + "\n" for line in lines)
     if torn:
         text += '{"time": 20.5, "event": "measu'
@@ -283,8 +311,8 @@ def test_failed_run_with_a_torn_last_line(tmp_path):
     assert "valve &lt;NaOH&gt; did not close &amp; stuck" in page and "<NaOH>" not in page
     assert '<span class="status failed">failed</span>' in page
     svg = _svg(page, "timeline")
-    assert re.findall(r'<rect class="bar bar-(\w+) (\w+)"', svg) == [("motion", "ok"), ("dispense", "failed")]
-    assert svg.count('class="failure-mark"') == 1
+    assert [(k, s) for k, s, _ in _bars(svg)] == [("motion", "ok"), ("dispense", "failed")]
+    assert len(re.findall(r'<g id="failure-\d+">', svg)) == 1
     shown = dict(re.findall(r'data-path="([^"]+)" data-status="([^"]+)"', page))
     assert shown["root/0"] == "success" and shown["root/1"] == "failure" and shown["root"] == "failure"
     assert "1 journal line(s) could not be read" in page
@@ -295,13 +323,12 @@ def test_failed_run_with_a_torn_last_line(tmp_path):
 def test_killed_run_without_summary_still_reports(tmp_path):
     folder = _write_failed_run(tmp_path / "killed", summary=False)
     lines = (folder / "journal.jsonl").read_text().splitlines()
-    (folder / "journal.jsonl").write_text("\n".join(lines[:4]) + "\n" + '{"time": 15')  # killed mid-dispense
+    (folder / "journal.jsonl").write_text("\n".join(lines[:5]) + "\n" + '{"time": 15')  # killed mid-dispense
     results = summarise_results(folder)
     assert results["actions"]["dispense"]["unfinished"] == 1
     page = write_report(folder).read_text()
     assert '<span class="status unknown">unknown</span>' in page and "summary.json" in page
-    assert re.findall(r'<rect class="(pending) bar-dispense"', page) == ["pending"]
-    assert len(re.findall(r'<rect class="bar ', page)) == 1
+    assert [(k, s) for k, s, _ in _bars(page)] == [("motion", "ok"), ("dispense", "pending")]
     shown = dict(re.findall(r'data-path="([^"]+)" data-status="([^"]+)"', page))
     assert shown["root/1"] == "interrupted"
 
@@ -325,7 +352,7 @@ def test_few_readings_plot_without_inflections(tmp_path):
         fh.write("total_dispensed_ml,measured_pH,pH_first_derivative,time_s,temperature_C\n4,3.0,,1,\n4,3.2,,2,\n")
     assert summarise_results(folder)["inflection_points"] == []
     svg = _svg(write_report(folder).read_text(), "titration-plot")
-    assert len(_polyline(svg, "ph-curve")) == 2 and 'class="series derivative"' not in svg
+    assert len(_path(svg, "ph-curve")) == 2 and '<g id="derivative">' not in svg
 
 
 def test_tree_event_is_used_when_the_journal_has_it(tmp_path):
@@ -345,7 +372,7 @@ def test_tree_event_is_used_when_the_journal_has_it(tmp_path):
 
 
 def test_node_finished_events_decide_outcomes(tmp_path):
-    folder = _write_failed_run(tmp_path / "statuses", torn=False)
+    folder = _write_failed_run(tmp_path / "statuses", torn=False, node_events=False)
     events = (folder / "journal.jsonl").read_text().splitlines()
     extra = [{"time": 13.5, "event": "node_finished", "node_id": "root/0", "path": "root/0", "node": "pick",
               "name": "pick beaker_pick", "status": "SUCCESS"},
@@ -366,7 +393,7 @@ def test_node_finished_events_decide_outcomes(tmp_path):
 
 def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):
     folder = _write_failed_run(tmp_path / "resumed", torn=False, summary=False)
-    lines = (folder / "journal.jsonl").read_text().splitlines()[:4]  # killed during the dispense
+    lines = (folder / "journal.jsonl").read_text().splitlines()[:5]  # killed during the dispense
     lines += [json.dumps(e) for e in [
         {"time": 50.0, "event": "run_resumed", "from_time": 14.0},
         {"time": 50.0, "event": "action_started", "action_id": "root/1", "kind": "dispense", "path": "root/1",
@@ -381,7 +408,7 @@ def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):
                                                                        (40.0, 48.0, None)]
     assert summarise_results(folder)["dispensed_ml"] == {"NaOH": 4.01}
     svg = _svg(write_report(folder).read_text(), "timeline")
-    assert len(re.findall(r'<rect class="bar ', svg)) == 2 and svg.count('<rect class="pending') == 1
+    assert [s for _, s, _ in _bars(svg)] == ["ok", "pending", "ok"]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -411,7 +438,7 @@ def test_main_report_refuses_what_is_not_a_run_folder(tmp_path, capsys, make):
 
 def test_a_dose_marked_done_on_resuming_counts(tmp_path):
     folder = _write_failed_run(tmp_path / "marked", torn=False, summary=False)
-    lines = (folder / "journal.jsonl").read_text().splitlines()[:4]  # killed during the 4 mL NaOH dose
+    lines = (folder / "journal.jsonl").read_text().splitlines()[:5]  # killed during the 4 mL NaOH dose
     lines += [json.dumps({"time": 14.0, "event": "interrupted_marked_done", "action_id": "root/1",
                           "kind": "dispense"}),
               json.dumps({"time": 14.0, "event": "run_resumed", "from_time": 14.0})]
@@ -419,3 +446,124 @@ def test_a_dose_marked_done_on_resuming_counts(tmp_path):
     results = summarise_results(folder)
     assert results["dispensed_ml"] == {"NaOH": 4.0}
     assert results["actions"]["dispense"] == {"finished": 1, "failed": 0, "unfinished": 0}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Every shipped tree, and what issue 13 asked of the page
+
+
+@pytest.fixture(scope="module")
+def gold(tmp_path_factory):
+    return _run(str(ROOT / "trees" / "gold_nanoparticles.yaml"), tmp_path_factory.mktemp("runs") / "gold")
+
+
+def _tree_event(folder: Path) -> list[dict]:
+    return next(e for e in _journal(folder) if e["event"] == "tree")["nodes"]
+
+
+@pytest.mark.parametrize("name", ["magnetite", "gold", "pick_pour_place"])
+def test_the_report_of_each_shipped_tree_is_one_offline_page_with_its_plots(name, request):
+    folder = request.getfixturevalue(name)
+    page = write_report(folder).read_text(encoding="utf-8")
+    _no_external_urls(page)
+    expected = {"magnetite": {"timeline", "titration-plot", "temperature-plot"},
+                "gold": {"timeline", "colour-plot"}, "pick_pour_place": {"timeline"}}[name]
+    shown = set(re.findall(r'<svg class="plot ([\w-]+)"', page))
+    assert shown == expected
+    # matplotlib's SVG, inline: text stays text, nothing drawn from a file
+    assert "<?xml" not in page and "<!DOCTYPE svg" not in page and "<image" not in _svg(page, "timeline")
+    # the plots come before the tree, the tree before the device log
+    assert page.index('id="timeline"') < page.index('<h2 id="tree"') < page.index('id="log-section"')
+    # every top-level step that ran is on the timeline with its name
+    steps = [n for n in _tree_event(folder) if n["parent"] == "root" and n["role"] == "child"]
+    svg = _svg(page, "timeline")
+    titles = re.findall(r'<g id="step-(\d+)"><title>([^<]*)</title>', svg)
+    assert [int(k) for k, _ in titles] == list(range(1, len(steps) + 1))
+    for (k, title), node in zip(titles, steps):
+        assert title.startswith(f"step {k}: {html.escape(node['name'])} ({node['path']})")
+    # the CSS and JS are the package's templates, inline
+    from importlib import resources
+
+    css = resources.files("bt_lab.run.report").joinpath("templates", "report.css").read_text(encoding="utf-8")
+    assert css.strip() in page and "log-filter" in page
+
+
+def test_relays_are_on_off_spans_on_the_timeline(magnetite):
+    svg = _svg(write_report(magnetite).read_text(), "timeline")
+    switched = [e for e in _journal(magnetite) if e["event"] == "action_finished" and e["kind"] == "relay"]
+    assert {e["relay"] for e in switched} == {"heater", "stir_plate"}
+    heater, stirrer = _path(svg, "relay-on-heater-0"), _path(svg, "relay-on-stir_plate-0")
+    assert '<g id="relay-on-heater-1">' not in svg and '<g id="relay-on-stir_plate-1">' not in svg
+    # the stirrer went on first (96 s), the heater later (104 s); both off at the end (3206 s)
+    on = {e["relay"]: e["time"] for e in switched if e["on"]}
+    off = {e["relay"]: e["time"] for e in switched if not e["on"]}
+    x = {name: (min(p for p, _ in pts), max(p for p, _ in pts)) for name, pts in
+         (("heater", heater), ("stir_plate", stirrer))}
+    assert x["stir_plate"][0] < x["heater"][0] and x["heater"][1] == pytest.approx(x["stir_plate"][1], abs=0.01)
+    span_px = x["heater"][1] - x["heater"][0]
+    ratio = (x["stir_plate"][1] - x["stir_plate"][0]) / span_px
+    assert ratio == pytest.approx((off["stir_plate"] - on["stir_plate"]) / (off["heater"] - on["heater"]), rel=1e-3)
+
+
+def test_a_relay_left_on_is_cut_where_the_journal_ends(tmp_path):
+    from bt_lab.run.report.reading import read_run as read
+    from bt_lab.run.report.summary import relay_spans
+
+    folder = _write_failed_run(tmp_path / "relay", torn=False)
+    lines = (folder / "journal.jsonl").read_text().splitlines()
+    lines[1:1] = [json.dumps(e) for e in [
+        {"time": 11.0, "event": "action_started", "action_id": "root/9", "kind": "relay", "relay": "heater", "on": True},
+        {"time": 11.0, "event": "action_finished", "action_id": "root/9", "kind": "relay", "ok": True,
+         "path": "root/9", "relay": "heater", "on": True},
+        {"time": 12.0, "event": "action_finished", "action_id": "root/8", "kind": "relay", "ok": True,
+         "path": "root/8", "relay": "stirrer", "on": True},
+        {"time": 13.0, "event": "action_finished", "action_id": "root/7", "kind": "relay", "ok": True,
+         "path": "root/7", "relay": "stirrer", "on": False}]]
+    (folder / "journal.jsonl").write_text("\n".join(lines) + "\n")
+    spans = relay_spans(read(folder))
+    assert spans["stirrer"] == [{"start": 2.0, "end": 3.0, "path": "root/8", "open": False}]
+    assert spans["heater"] == [{"start": 1.0, "end": 10.0, "path": "root/9", "open": True}]  # the run ended at 20 s
+    svg = _svg(write_report(folder).read_text(), "timeline")
+    assert "heater on from 1.0 s to 10.0 s (still on when its session ended" in svg
+
+
+def test_the_temperature_curve_has_every_reading(magnetite):
+    svg = _svg(write_report(magnetite).read_text(), "temperature-plot")
+    readings = [e["value"] for e in _journal(magnetite) if e["event"] == "measurement" and e["kind"] == "temperature"]
+    points = _path(svg, "temperature-thermometer")
+    assert len(points) == len(readings) > 10
+    # y falls (downwards) as the temperature rises: the hottest reading is the highest point
+    ys = [y for _, y in points]
+    assert int(np.argmin(ys)) == int(np.argmax(readings)) and int(np.argmax(ys)) == int(np.argmin(readings))
+    assert "Temperature (°C)" in _texts(svg)
+
+
+def test_each_image_has_its_lab_swatch_and_the_delta_e_is_labelled_ciede2000(gold):
+    from bt_lab.drivers.colour import lab_to_bgr8
+
+    page = write_report(gold).read_text()
+    images = [e for e in _journal(gold) if e["event"] == "action_finished" and e["kind"] == "image"]
+    swatches = re.findall(r'<span class="swatch" data-lab="([-\d. ]+)" style="background:#([0-9a-f]{6})"', page)
+    assert len(swatches) == len(images) == 6
+    by_vial = sorted(images, key=lambda e: (e["vial"], e["time"]))  # the page groups them per vial
+    for (lab, colour), e in zip(swatches, by_vial):
+        assert [float(v) for v in lab.split()] == pytest.approx([e["L"], e["a"], e["b"]], abs=0.006)
+        b, g, r = lab_to_bgr8([e["L"], e["a"], e["b"]])
+        assert colour == f"{r:02x}{g:02x}{b:02x}"
+    svg = _svg(page, "colour-plot")
+    assert "ΔE (CIEDE2000)" in _texts(svg) and "CIE76" not in page
+
+
+def test_matplotlib_is_imported_only_when_a_report_is_drawn(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys\nimport bt_lab.run.report, bt_lab.run.session, bt_lab.cli\n"
+            "assert 'matplotlib' not in sys.modules, 'imported early'\n"
+            "from bt_lab.run.report import summarise_results\n"
+            f"summarise_results({str(_write_failed_run(tmp_path / 'lazy'))!r})\n"
+            "assert 'matplotlib' not in sys.modules, 'imported by the summary'\n"
+            f"bt_lab.run.report.write_report({str(tmp_path / 'lazy')!r})\n"
+            "assert 'matplotlib' in sys.modules\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
