@@ -338,3 +338,44 @@ def test_live_view_that_cannot_start_lets_the_run_go_on():
     assert live.server_pid is not None and not os.path.exists(f"/proc/{live.server_pid}")
     live.show(np.zeros(7), 1.0)
     live.close()
+
+
+# -- the time law and the templates ----------------------------------------------------------------------
+
+def test_the_view_plays_a_motion_on_the_trajectory_the_simulated_arm_executes():
+    from bt_lab.robot.backend import SimulatedRobot
+    from bt_lab.robot.timelaw import trajectory
+
+    panda = Panda()
+    arm = SimulatedRobot(panda)
+    assert view.simulated_arm_defaults() == {"speed_scale": arm.speed_scale, "tool_speed": arm.tool_speed,
+                                             "gripper_time_s": arm.gripper_time_s}
+    path = np.linspace(panda.q_ready, panda.q_ready + np.array([0.5, 0.3, 0, -0.3, 0, 0.4, 0]), 40)
+    traj = trajectory(path, speed_scale=arm.speed_scale, events=[(20, "close")], robot=panda,
+                      tool_speed=arm.tool_speed)
+    frames = view.motion_frames(panda, view.RunMotion(0, "a", "f", path, [(20, "close")], "pick", "x", 0.0,
+                                                      None, None))
+    assert frames.duration_s == pytest.approx(traj.duration + arm.gripper_time_s, abs=1e-9)
+    stop = traj.time_at_row(20)
+    for k in (3, 9):  # before the gripper event: the trajectory's own pose at that time
+        assert k / view.FRAME_RATE < stop
+        np.testing.assert_allclose(frames.q[k], traj.q_at(k / view.FRAME_RATE), atol=1e-9)
+    k = int(math.ceil((stop + arm.gripper_time_s) * view.FRAME_RATE)) + 2  # after it: shifted by the grip
+    np.testing.assert_allclose(frames.q[k], traj.q_at(k / view.FRAME_RATE - arm.gripper_time_s), atol=1e-9)
+    # the run's own simulated arm ends each motion where the view does
+    clock_motion = view.RunMotion(0, "a", "f", path, [(20, "close")], "pick", "x", 0.0,
+                                  traj.duration + arm.gripper_time_s, True)
+    same = view.motion_frames(panda, clock_motion)
+    np.testing.assert_allclose(same.q, frames.q, atol=1e-9)
+
+
+def test_the_page_is_built_from_the_package_templates(scene):
+    from importlib import resources
+
+    path, _, _ = scene
+    text = path.read_text(encoding="utf-8")
+    templates = resources.files("bt_lab.run").joinpath("templates")
+    loader = templates.joinpath("view_loader.js").read_text(encoding="utf-8")
+    assert loader.strip() in text and "btLabLoad = function" in loader
+    page = templates.joinpath("view.html").read_text(encoding="utf-8")
+    assert "${meshcat_js}" in page and "${" not in text.replace(loader, "")[:2000]

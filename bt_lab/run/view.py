@@ -8,9 +8,9 @@ inside the page.
 
 Conventions:
 
-* The animation's clock: each motion plays on the time law of ``bt_lab.robot.timing`` (the simulated
-  arm's: speed scale 0.3, the Panda's acceleration limits scaled alike, the arm at rest at gripper
-  events, each gripper action 0.8 s), stretched to the motion's journal duration (``motion_path`` to
+* The animation's clock: each motion plays on the trajectory the arm executes
+  (``bt_lab.robot.timelaw.trajectory``, with ``SimulatedRobot``'s defaults: its speed scale and tool
+  speed, the arm at rest at gripper events, each gripper action its ``gripper_time_s``), stretched to the motion's journal duration (``motion_path`` to
   its ``action_finished``) when the journal has it; a motion that failed (stopped) is cut where the
   journal ended it. Motions are placed back to back with ``GAP_S`` of stillness between them: the run
   clock between motions (waiting, dispensing, heating) is compressed away; the page's overlay gives each
@@ -33,7 +33,6 @@ moves the arm with ``show(q, t)``.
 
 from __future__ import annotations
 
-import argparse
 import base64
 import csv
 import functools
@@ -49,10 +48,14 @@ import tempfile
 import time
 import webbrowser
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
+from string import Template
 from typing import Callable, Sequence
 
 import numpy as np
+
+from bt_lab.robot.backend import HAND_OPEN_WIDTH, SimulatedRobot
 
 from .journal import read_journal
 
@@ -64,6 +67,8 @@ __all__ = [
     "RunMotion",
     "ViewError",
     "main_view",
+    "view_command",
+    "simulated_arm_defaults",
     "motion_frames",
     "read_motions",
     "read_scene_commands",
@@ -75,13 +80,8 @@ __all__ = [
 FRAME_RATE = 25
 #: The animation's pause between two motions (s); it stands for all the run clock between them.
 GAP_S = 0.6
-#: The simulated arm's time law (bt_lab.robot.backend.SimulatedRobot defaults).
-SPEED_SCALE = 0.3
-GRIPPER_TIME_S = 0.8
-TOOL_SPEED_M_S = 0.25
-TOOL_TURN_RATE = 1.0
-#: Finger joint positions (m, per finger: the hand's width is twice this).
-FINGER_OPEN_M = 0.04
+#: Finger joint positions (m, per finger: the hand's width is twice this), the backends' hand widths halved.
+FINGER_OPEN_M = HAND_OPEN_WIDTH / 2.0
 FINGER_CLOSED_M = 0.0
 #: A carried object is grasped only this close to the tool point (m).
 CARRY_RADIUS_M = 0.05
@@ -248,27 +248,43 @@ class _MotionFrames:
     start_frame: int = 0
 
 
-def _motion_time_law(panda, motion: RunMotion):
-    """(TimedPath, phases, modelled duration s) of a motion on the simulated arm's time law; phases are
-    ("move", t0, t1, row0, row1) and ("grip", t0, t1, row, action), times in s from the motion's start."""
-    from bt_lab.robot.timing import PANDA_A_MAX, path_timing
+@functools.lru_cache(maxsize=1)
+def simulated_arm_defaults() -> dict[str, float]:
+    """``SimulatedRobot``'s own defaults (``speed_scale``, ``tool_speed``, ``gripper_time_s``): the view
+    plays a motion as the simulated arm ran it."""
+    import inspect
 
+    params = inspect.signature(SimulatedRobot.__init__).parameters
+    return {k: float(params[k].default) for k in ("speed_scale", "tool_speed", "gripper_time_s")}
+
+
+def _motion_time_law(panda, motion: RunMotion):
+    """(Trajectory, phases, modelled duration s) of a motion as the simulated arm executes it; phases are
+    ("move", t0, t1, row0, row1, m0) (``m0``: the piece's start on the trajectory's own time) and
+    ("grip", t0, t1, row, action, 0), times in s from the motion's start."""
+    from bt_lab.robot.timelaw import trajectory
+
+    arm = simulated_arm_defaults()
     path = motion.joint_path
     events = sorted((r, a) for r, a in motion.events if 0 <= r < len(path))
-    timed = path_timing(path, panda.v_max, PANDA_A_MAX * SPEED_SCALE, SPEED_SCALE,
-                        stop_rows=sorted({r for r, _ in events}), robot=panda, tool_speed=TOOL_SPEED_M_S,
-                        tool_turn_rate=TOOL_TURN_RATE)
+    traj = trajectory(path, model="panda", speed_scale=arm["speed_scale"], events=events, robot=panda,
+                      tool_speed=arm["tool_speed"])
+    grip_s = arm["gripper_time_s"]
+    grips: dict[int, list[str]] = {}
+    for row, action in events:
+        grips.setdefault(row, []).append(action)
     phases = []
-    row, t = 0, 0.0
-    for event_row, action in events + [(len(path) - 1, "")]:
-        if event_row > row:
-            t1 = t + float(timed.times[event_row] - timed.times[row])
-            phases.append(("move", t, t1, row, event_row))
-            row, t = event_row, t1
-        if action:
-            phases.append(("grip", t, t + GRIPPER_TIME_S, row, action))
-            t += GRIPPER_TIME_S
-    return timed, phases, t
+    pause = 0.0
+    for action in grips.get(0, []):  # events at the first row: the gripper acts before the arm moves
+        phases.append(("grip", pause, pause + grip_s, 0, action, 0.0))
+        pause += grip_s
+    for (m0, m1), (row0, row1) in zip(traj.pieces, traj.piece_rows):
+        if row1 > row0:
+            phases.append(("move", pause + m0, pause + m1, row0, row1, m0))
+        for action in grips.get(row1, []) if row1 > 0 else []:
+            phases.append(("grip", pause + m1, pause + m1 + grip_s, row1, action, 0.0))
+            pause += grip_s
+    return traj, phases, pause + traj.duration
 
 
 def _finger_after(action: str) -> float:
@@ -280,7 +296,7 @@ def motion_frames(panda, motion: RunMotion, fps: int = FRAME_RATE, finger0: floa
 
     The modelled time law is stretched to the journal's duration when the motion finished; a failed
     motion is cut at the journal's duration (the arm stopped there)."""
-    timed, phases, modelled = _motion_time_law(panda, motion)
+    traj, phases, modelled = _motion_time_law(panda, motion)
     journal = None if motion.end_s is None else max(motion.end_s - motion.start_s, 0.0)
     scale, duration = 1.0, modelled
     if journal is not None and motion.ok and modelled > 0 and journal > 0:
@@ -288,7 +304,7 @@ def motion_frames(panda, motion: RunMotion, fps: int = FRAME_RATE, finger0: floa
     elif journal is not None and motion.ok is False:
         duration = min(journal, modelled)
     n = int(math.ceil(duration * fps - 1e-9)) + 1
-    path = timed.joint_path
+    path = traj.joint_path
     q = np.zeros((n, 7))
     finger = np.zeros(n)
     grips: list[tuple[int, str]] = []
@@ -297,7 +313,7 @@ def motion_frames(panda, motion: RunMotion, fps: int = FRAME_RATE, finger0: floa
     for k in range(n):
         t = min(k / fps, duration) / scale  # time on the modelled law
         width, qk, grips_done = finger0, path[0], 0
-        for kind, t0, t1, a, b in phases:
+        for kind, t0, t1, a, b, m0 in phases:
             if t >= t1:  # this phase is over
                 if kind == "grip":
                     width = _finger_after(b)
@@ -307,7 +323,7 @@ def motion_frames(panda, motion: RunMotion, fps: int = FRAME_RATE, finger0: floa
                     qk = path[b]
                 continue
             if kind == "move":
-                qk = timed.q_at_row(min(max(timed.row_at(float(timed.times[a]) + (t - t0)), a), b))
+                qk = traj.q_at(m0 + (t - t0))
             else:
                 frac = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
                 width, qk = width + frac * (_finger_after(b) - width), path[a]
@@ -559,103 +575,10 @@ def _animation(vis, frames: list[_MotionFrames], kin: _Kinematics, carried: dict
 # The page
 
 
-_LOADER_JS = r"""
-(function () {
-  var data = document.getElementById("bt-lab-commands");
-  var manifest = JSON.parse(document.getElementById("bt-lab-manifest").textContent);
-  var status = document.getElementById("bt-lab-status");
-  var commands = JSON.parse(data.textContent);
-  function bytes(b64) {
-    var s = atob(b64), out = new Uint8Array(s.length);
-    for (var i = 0; i < s.length; i++) out[i] = s.charCodeAt(i);
-    return out;
-  }
-  async function inflate(u8) {
-    var stream = new Blob([u8]).stream().pipeThrough(new DecompressionStream("gzip"));
-    return new Uint8Array(await new Response(stream).arrayBuffer());
-  }
-  async function load(viewer) {
-    if (manifest.gzip && typeof DecompressionStream === "undefined") {
-      status.textContent = "This browser cannot unpack the scene (no DecompressionStream): use a current " +
-        "Chrome, Edge, Firefox (113+) or Safari (16.4+).";
-      return;
-    }
-    for (var i = 0; i < commands.length; i++) {
-      var u8 = bytes(commands[i]);
-      if (manifest.gzip) u8 = await inflate(u8);
-      viewer.handle_command_bytearray(u8);
-    }
-    status.textContent = "";
-  }
-  function hms(t) {
-    var h = Math.floor(t / 3600), m = Math.floor(t % 3600 / 60), s = (t % 60).toFixed(1);
-    return h + ":" + (m < 10 ? "0" : "") + m + ":" + (s < 10 ? "0" : "") + s;
-  }
-  function follow(viewer) {
-    var now = document.getElementById("bt-lab-now");
-    setInterval(function () {
-      var a = viewer.animator;
-      if (!a) return;
-      var frame = a.time * manifest.fps, current = null;
-      for (var i = 0; i < manifest.motions.length; i++) {
-        var m = manifest.motions[i];
-        if (frame >= m.frame_start - 0.5) current = m;
-      }
-      if (!current) return;
-      var inside = frame <= current.frame_end + 0.5;
-      var t = current.run_clock_start_s + Math.min(Math.max(frame - current.frame_start, 0) / manifest.fps,
-                                                   current.duration_s);
-      now.textContent = "motion " + (current.index + 1) + "/" + manifest.motions.length + ": " +
-        current.skill + " " + current.object + "   run clock " + hms(t) + (inside ? "" : "   (waiting)");
-    }, 100);
-  }
-  window.btLabLoad = function (viewer) { follow(viewer); return load(viewer); };
-})();
-"""
 
-_PAGE = """<!DOCTYPE html>
-<html>
-<head>
-<meta charset="utf-8">
-<title>{title}</title>
-<style>
-body {{ margin: 0; font-family: sans-serif; }}
-#meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-#bt-lab-overlay {{ position: absolute; left: 8px; top: 8px; max-width: 46em; background: rgba(255,255,255,0.85);
-  padding: 6px 10px; border-radius: 4px; font-size: 13px; }}
-#bt-lab-overlay h1 {{ font-size: 15px; margin: 0 0 4px 0; }}
-#bt-lab-now {{ font-family: monospace; }}
-#bt-lab-overlay table {{ border-collapse: collapse; font-size: 12px; }}
-#bt-lab-overlay td {{ padding: 0 6px; }}
-</style>
-</head>
-<body>
-<div id="meshcat-pane"></div>
-<div id="bt-lab-overlay">
-<h1>{heading}</h1>
-<div>{summary}</div>
-<div id="bt-lab-status">loading the scene...</div>
-<div id="bt-lab-now"></div>
-<details><summary>motions</summary>
-<table><tr><th>#</th><th>skill</th><th>object</th><th>run clock (s)</th><th>animation (s)</th></tr>
-{rows}
-</table></details>
-</div>
-<script>
-{meshcat_js}
-</script>
-<script type="application/json" id="bt-lab-manifest">{manifest}</script>
-<script type="application/json" id="bt-lab-commands">{commands}</script>
-<script>
-{loader_js}
-</script>
-<script>
-var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-window.btLabLoad(viewer);
-</script>
-</body>
-</html>
-"""
+def _template(name: str) -> str:
+    """A template of the page (package data: ``bt_lab/run/templates/``)."""
+    return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
 
 
 def _meshcat_js() -> str:
@@ -769,10 +692,10 @@ def write_scene(folder, lab=None, *, fps: int = FRAME_RATE, compress: bool = Tru
     summary = (f"{len(motions)} motions, {total_s:.1f} s of arm motion played back to back; the run clock between "
                f"them ({max(span_s - total_s, 0.0):.0f} s of {span_s:.0f} s) is compressed to {GAP_S} s pauses. "
                "Play, pause and scrub under Animations (the controls at the top right).")
-    page = _PAGE.format(
+    page = Template(_template("view.html")).substitute(
         title=html.escape(title), heading=html.escape(f"{protocol}: {folder.name}"), summary=html.escape(summary),
         rows=rows, meshcat_js=_meshcat_js(), manifest=_json_in_script(manifest),
-        commands=_json_in_script(packed), loader_js=_LOADER_JS)
+        commands=_json_in_script(packed), loader_js=_template("view_loader.js"))
     out = folder / SCENE_FILE
     tmp = out.with_suffix(".html.tmp")
     tmp.write_text(page, encoding="utf-8")
@@ -787,7 +710,8 @@ def scene_is_stale(folder) -> bool:
     if not scene.is_file():
         return True
     made = scene.stat().st_mtime
-    sources = [folder / "journal.jsonl", Path(__file__)] + list((folder / "data" / "motions").glob("*.csv"))
+    sources = [folder / "journal.jsonl", Path(__file__)] + list((folder / "data" / "motions").glob("*.csv")) \
+        + list((Path(__file__).parent / "templates").glob("view*"))
     lab = _run_started(folder).get("lab")
     if lab:
         sources.append(Path(lab))
@@ -818,24 +742,17 @@ def read_scene_commands(path) -> tuple[dict, list[dict]]:
 # bt-lab view
 
 
-def main_view(argv: Sequence[str] | None = None, out=None, err=None) -> int:
-    """``bt-lab view DIR [--open] [--lab FILE] [--force]``: write DIR/scene.html when it is missing or stale,
-    print its path; exit 2 (a message on stderr) when DIR is not a run folder or holds no motions."""
+def view_command(folder, open_browser: bool = False, lab=None, force: bool = False, out=None, err=None) -> int:
+    """``bt-lab view DIR [--open] [--lab FILE] [--force]``: write DIR/scene.html when it is missing or stale
+    (always with ``force`` or a ``lab``), print its path, and open it in the web browser with
+    ``open_browser``. 0 when done; 2 (a message on ``err``, no traceback) when DIR is not a run folder,
+    holds no motions, or a motion or lab file is bad."""
     out = out or sys.stdout
     err = err or sys.stderr
-    ap = argparse.ArgumentParser(prog="bt-lab view", description="Write and open the run's 3D view (scene.html).")
-    ap.add_argument("dir", help="a run folder (bt-lab run --out DIR)")
-    ap.add_argument("--open", action="store_true", help="open the page in the web browser")
-    ap.add_argument("--lab", help="the lab file (default: the one the run's journal names)")
-    ap.add_argument("--force", action="store_true", help="write scene.html even when it is up to date")
+    folder = Path(folder)
     try:
-        args = ap.parse_args(list(argv) if argv is not None else None)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    folder = Path(args.dir)
-    try:
-        if args.force or args.lab or scene_is_stale(folder):
-            path = write_scene(folder, lab=args.lab)
+        if force or lab or scene_is_stale(folder):
+            path = write_scene(folder, lab=lab)
         else:
             read_motions(folder)  # still a run folder with motions?
             path = folder / SCENE_FILE
@@ -843,9 +760,45 @@ def main_view(argv: Sequence[str] | None = None, out=None, err=None) -> int:
         print(f"bt-lab view: error: {exc}", file=err)
         return 2
     print(path, file=out)
-    if args.open:
+    if open_browser:
         webbrowser.open(path.resolve().as_uri())
     return 0
+
+
+_VIEW_USAGE = "usage: bt-lab view DIR [--open] [--lab FILE] [--force]"
+
+
+def main_view(argv: Sequence[str] | None = None, out=None, err=None) -> int:
+    """The old ``bt-lab view`` entry (``argv``: ``DIR [--open] [--lab FILE] [--force]``), kept for
+    ``cli.py`` until it parses the arguments itself and calls ``view_command``. Exit 2 with the usage
+    line for anything else."""
+    out = out or sys.stdout
+    err = err or sys.stderr
+    args = list(sys.argv[1:] if argv is None else argv)
+    options: dict = {"open_browser": False, "lab": None, "force": False}
+    folders = []
+    while args:
+        arg = args.pop(0)
+        if arg in ("-h", "--help"):
+            print(_VIEW_USAGE + "\n\nWrite and open the run's 3D view (scene.html).", file=out)
+            return 0
+        if arg == "--open":
+            options["open_browser"] = True
+        elif arg == "--force":
+            options["force"] = True
+        elif arg == "--lab" and args:
+            options["lab"] = args.pop(0)
+        elif arg.startswith("--lab="):
+            options["lab"] = arg[len("--lab="):]
+        elif arg.startswith("-"):
+            print(f"{_VIEW_USAGE}\nbt-lab view: error: unrecognised argument {arg}", file=err)
+            return 2
+        else:
+            folders.append(arg)
+    if len(folders) != 1:
+        print(f"{_VIEW_USAGE}\nbt-lab view: error: expected one run folder DIR", file=err)
+        return 2
+    return view_command(folders[0], out=out, err=err, **options)
 
 
 # ------------------------------------------------------------------------------------------------
