@@ -19,9 +19,23 @@ from pathlib import Path
 from string import Template
 
 from .outcomes import Outcome, TreeNode, build_tree, node_outcomes
-from .plots import DELTA_E_LABEL, KIND_COLOURS, colour_svg, temperature_svg, time_unit, timeline_svg, titration_svg
+from .plots import (
+    DELTA_E_LABEL,
+    KIND_COLOURS,
+    colour_svg,
+    temperature_svg,
+    time_unit,
+    timeline_svg,
+    titration_svg,
+)
 from .reading import RunFolder, as_float, read_run
-from .summary import images, relay_spans, run_status, summarise_results, temperature_series
+from .summary import (
+    images,
+    relay_spans,
+    run_status,
+    summarise_results,
+    temperature_series,
+)
 
 __all__ = ["render_report", "write_report", "thumbnail_data_uri", "REPORT_FILE"]
 

@@ -21,7 +21,14 @@ import io
 import re
 
 from .reading import RunFolder
-from .summary import actions, analyse_titration, colour_series, relay_spans, temperature_series, titrant
+from .summary import (
+    actions,
+    analyse_titration,
+    colour_series,
+    relay_spans,
+    temperature_series,
+    titrant,
+)
 
 __all__ = ["titration_svg", "colour_svg", "temperature_svg", "timeline_svg", "time_unit", "KIND_COLOURS",
            "DELTA_E_LABEL"]
@@ -53,7 +60,6 @@ def _safe(text) -> str:
 
 def _figure(height_in: float):
     import matplotlib
-
     from matplotlib.figure import Figure
 
     with matplotlib.rc_context(_RC):
@@ -64,7 +70,6 @@ def _figure(height_in: float):
 def _svg(fig, cls: str, label: str, titles: dict[str, str] | None = None) -> str:
     """The figure as an inline ``<svg class="plot CLS">`` element, with ``<title>`` tooltips by gid."""
     import matplotlib
-
     from matplotlib.backends.backend_svg import FigureCanvasSVG
 
     FigureCanvasSVG(fig)
