@@ -337,9 +337,14 @@ def lab_from_yaml(root: YNode, path: str, problems: Problems) -> Lab | None:
 
 
 def default_lab_path() -> str:
-    """``devices/sim_lab.yaml`` of this checkout (the default simulated lab)."""
-    here = os.path.dirname(os.path.abspath(__file__))
-    return os.path.normpath(os.path.join(here, "..", "..", "devices", "sim_lab.yaml"))
+    """The default simulated lab: ``./devices/sim_lab.yaml`` when the working directory has one (a project
+    made by ``bt-lab init``), else the shipped one (the checkout's, or the installed package's)."""
+    from bt_lab.shipped import shipped_path
+
+    here = os.path.join(os.getcwd(), "devices", "sim_lab.yaml")
+    if os.path.isfile(here):
+        return os.path.normpath(here)
+    return str(shipped_path("devices") / "sim_lab.yaml")
 
 
 class _LabReader:

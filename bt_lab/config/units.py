@@ -24,20 +24,35 @@ from __future__ import annotations
 
 import math
 import re
+from functools import lru_cache
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
-import pint
+if TYPE_CHECKING:
+    import pint
 
-ureg = pint.UnitRegistry()
-"""The project's single unit registry; quantities from different registries do not mix."""
+# pint is imported, and its full registry built, only when a text needs it: importing pint costs about
+# 0.2 s and building the registry 0.15 s more, which ``bt-lab validate`` should not pay for "10 mL".
+# The units protocols use every day are read from ``FAST_UNITS`` instead; a test holds every entry to
+# pint's own result, bit for bit (tests/test_units.py). Anything else (a wrong dimension, another unit,
+# an error message) goes through pint as before.
 
-Q_ = ureg.Quantity
+
+def __getattr__(name: str) -> Any:
+    """``ureg`` (the project's single pint ``UnitRegistry``; quantities from different registries do not
+    mix) and ``Q_`` (its ``Quantity``), made on first use."""
+    if name == "ureg":
+        return _pint().ureg
+    if name == "Q_":
+        return _pint().ureg.Quantity
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class QuantityError(ValueError):
     """A quantity that cannot be used; ``str()`` is a message fit for the chemist."""
 
 
-# dimension name -> (canonical unit, example, pint dimensionality or None for angle)
+# dimension name -> (canonical unit, example)
 DIMENSIONS: dict[str, tuple[str, str]] = {
     "volume": ("mL", "10 mL"),
     "duration": ("s", "30 s"),
@@ -48,17 +63,18 @@ DIMENSIONS: dict[str, tuple[str, str]] = {
     "length": ("m", "12 cm"),
 }
 
-_DIMENSIONALITY = {
-    "volume": ureg.parse_units("mL").dimensionality,
-    "duration": ureg.parse_units("s").dimensionality,
-    "temperature": ureg.parse_units("K").dimensionality,
-    "angle": ureg.parse_units("rad").dimensionality,
-    "flow": ureg.parse_units("mL/s").dimensionality,
-    "concentration": ureg.parse_units("mM").dimensionality,
-    "length": ureg.parse_units("m").dimensionality,
+#: unit text -> (dimension, factor, offset): the magnitude in the dimension's canonical unit is
+#: ``number * factor + offset``, exactly as pint computes it (checked against pint by the tests)
+FAST_UNITS: dict[str, tuple[str, float, float]] = {
+    "mL": ("volume", 1.0, 0.0), "L": ("volume", 1000.0, 0.0), "uL": ("volume", 0.001, 0.0),
+    "µL": ("volume", 0.001, 0.0),
+    "s": ("duration", 1.0, 0.0), "min": ("duration", 60.0, 0.0), "h": ("duration", 3600.0, 0.0),
+    "degC": ("temperature", 1.0, 0.0), "K": ("temperature", 1.0, -273.15),
+    "rad": ("angle", 1.0, 0.0), "deg": ("angle", math.pi / 180.0, 0.0),
+    "mL/s": ("flow", 1.0, 0.0), "mL/min": ("flow", 1.0 / 60.0, 0.0),
+    "mM": ("concentration", 1.0, 0.0), "M": ("concentration", 1000.0, 0.0),
+    "m": ("length", 1.0, 0.0), "cm": ("length", 0.01, 0.0), "mm": ("length", 0.001, 0.0),
 }
-
-_ANGLE_UNITS = {ureg.parse_units(u) for u in ("rad", "deg", "turn", "arcmin", "arcsec", "grad")}
 
 # what a wrong quantity is, in words (for "got '10 s' (a duration)")
 _KNOWN = [
@@ -68,7 +84,23 @@ _KNOWN = [
     ("an area", "m**2"), ("a speed", "m/s"), ("a pressure", "Pa"), ("an electric potential", "V"),
     ("a current", "A"), ("a power", "W"), ("an energy", "J"),
 ]
-_KNOWN_DIMS = [(ureg.parse_units(u).dimensionality, words) for words, u in _KNOWN]
+_ANGLES = ("rad", "deg", "turn", "arcmin", "arcsec", "grad")
+
+
+@lru_cache(maxsize=1)
+def _pint() -> SimpleNamespace:
+    """pint, its registry and the dimensionalities read from it (once, on first need)."""
+    import pint
+
+    ureg = pint.UnitRegistry()
+    dims = {name: ureg.parse_units(u).dimensionality
+            for name, u in (("volume", "mL"), ("duration", "s"), ("temperature", "K"), ("angle", "rad"),
+                            ("flow", "mL/s"), ("concentration", "mM"), ("length", "m"))}
+    return SimpleNamespace(
+        pint=pint, ureg=ureg, dimensionality=dims,
+        angle_units={ureg.parse_units(u) for u in _ANGLES},
+        known_dims=[(ureg.parse_units(u).dimensionality, words) for words, u in _KNOWN])
+
 
 _NUMBER_UNIT = re.compile(
     r"\s*(?P<number>[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(?P<unit>.*?)\s*\Z", re.S)
@@ -90,12 +122,13 @@ def canonical_unit(dimension: str) -> str:
 
 def what_is(quantity: pint.Quantity) -> str:
     """In words what kind of quantity this is: ``'a duration'``, ``'a volume'``..."""
+    p = _pint()
     dims = quantity.dimensionality
     if not dims:
-        if quantity.units in _ANGLE_UNITS:
+        if quantity.units in p.angle_units:
             return "an angle"
         return "a plain number"
-    for known, words in _KNOWN_DIMS:
+    for known, words in p.known_dims:
         if dims == known:
             return words
     return f"units of {dims}"
@@ -134,17 +167,27 @@ def parse_quantity(text, dimension: str) -> float:
         raise QuantityError(f"{expected}: a number needs its unit ({hint}?), got '{text}'")
     if not _UNIT_CHARS.match(unit_text):
         raise QuantityError(f"{expected}, got '{text}' (unknown unit '{unit_text}')")
+    fast = FAST_UNITS.get(unit_text)
+    if fast is not None and fast[0] == dimension:
+        _, factor, offset = fast
+        value = number * factor if factor != 1.0 else number
+        if offset:
+            value = value + offset
+        if not math.isfinite(value):
+            raise QuantityError(f"{expected}, got '{text}' (not a finite number)")
+        return value
+    p = _pint()
     try:
-        units = ureg.parse_units(unit_text)
-        quantity = Q_(number, units)
-    except pint.errors.UndefinedUnitError:
+        units = p.ureg.parse_units(unit_text)
+        quantity = p.ureg.Quantity(number, units)
+    except p.pint.errors.UndefinedUnitError:
         raise QuantityError(f"{expected}, got '{text}' (unknown unit '{unit_text}')") from None
     except Exception:  # pint raises assorted errors on odd unit expressions
         raise QuantityError(f"{expected}, got '{text}' (cannot read unit '{unit_text}')") from None
     if dimension == "angle":
-        ok = quantity.units in _ANGLE_UNITS
+        ok = quantity.units in p.angle_units
     else:
-        ok = quantity.dimensionality == _DIMENSIONALITY[dimension]
+        ok = quantity.dimensionality == p.dimensionality[dimension]
     if not ok:
         hint = ""
         if dimension == "duration" and unit_text.strip() == "m":

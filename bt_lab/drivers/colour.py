@@ -33,8 +33,10 @@ from __future__ import annotations
 
 from typing import Sequence, Tuple
 
-import cv2
 import numpy as np
+
+# OpenCV is imported by the functions that segment an image: the colour arithmetic (CIELAB, CIEDE2000)
+# that the simulated world and pre-flight use does not pull it in.
 
 Lab = Tuple[float, float, float]
 
@@ -209,6 +211,7 @@ def _check_image_and_seed(image_bgr, seed_xy) -> tuple[np.ndarray, int, int]:
 
 def _component_at(mask: np.ndarray, x: int, y: int) -> np.ndarray:
     """The 4-connected component of a boolean mask that holds (x, y), or an empty mask."""
+    import cv2
     if not mask[y, x]:
         return np.zeros_like(mask)
     _, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=4)
@@ -216,6 +219,8 @@ def _component_at(mask: np.ndarray, x: int, y: int) -> np.ndarray:
 
 
 def _grow_region(lab: np.ndarray, x: int, y: int, seed_lab: np.ndarray, tolerance: float) -> np.ndarray:
+    import cv2
+
     close = np.linalg.norm(lab - seed_lab, axis=-1) < tolerance
     opened = cv2.morphologyEx(close.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
     region = _component_at(opened, x, y)
@@ -225,6 +230,8 @@ def _grow_region(lab: np.ndarray, x: int, y: int, seed_lab: np.ndarray, toleranc
 
 
 def _grabcut_refine(image: np.ndarray, region: np.ndarray, x: int, y: int, iterations: int) -> np.ndarray:
+    import cv2
+
     h, w = region.shape
     ys, xs = np.nonzero(region)
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
@@ -270,6 +277,8 @@ def liquid_mask(
     accepts; ``refine`` runs GrabCut from the grown region. Raises ``ColourError`` for a bad
     image or a click point outside it, or when nothing around the click could be segmented.
     """
+    import cv2
+
     img, x, y = _check_image_and_seed(image_bgr, seed_xy)
     smooth = cv2.medianBlur(img, 5)
     lab = bgr8_to_lab(smooth)
@@ -302,6 +311,8 @@ def vial_colour(image_bgr: np.ndarray, seed_xy: Sequence[float]) -> Lab:
     liquid. The liquid is segmented with ``liquid_mask``; pixels whose colour lies far from the
     region's median (highlights, glints) are dropped before averaging. Raises ``ColourError``.
     """
+    import cv2
+
     mask = liquid_mask(image_bgr, seed_xy)
     smooth = cv2.medianBlur(np.ascontiguousarray(image_bgr), 5)
     pixels = bgr8_to_lab(smooth[mask])

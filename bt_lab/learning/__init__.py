@@ -1,34 +1,44 @@
-"""Learning skills from one demonstration: filtering, constant-screw segmentation, guiding poses, transfer."""
+"""Learning skills from one demonstration: filtering, constant-screw segmentation, guiding poses, transfer.
 
-from .demonstration import (
-    Demonstration,
-    DemonstrationError,
-    gripper_events_from_width,
-    load_demonstration,
-    object_pose,
-    read_pose_csv,
-    save_demonstration,
-    write_pose_csv,
-)
-from .library import SkillLibrary, default_skills_path
-from .segmentation import filter_poses, segment, segment_property
-from .skill import DEFAULT_SETTINGS, Skill, SkillError
+The names below are imported on first use (PEP 562): ``from bt_lab.learning.library import SkillLibrary``
+lists a library's skills without importing numpy's geometry or pinocchio (``bt-lab validate``).
+"""
 
-__all__ = [
-    "DEFAULT_SETTINGS",
-    "Demonstration",
-    "DemonstrationError",
-    "Skill",
-    "SkillError",
-    "SkillLibrary",
-    "filter_poses",
-    "gripper_events_from_width",
-    "load_demonstration",
-    "object_pose",
-    "read_pose_csv",
-    "save_demonstration",
-    "default_skills_path",
-    "segment",
-    "segment_property",
-    "write_pose_csv",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {
+    "Demonstration": "demonstration",
+    "DemonstrationError": "demonstration",
+    "gripper_events_from_width": "demonstration",
+    "load_demonstration": "demonstration",
+    "object_pose": "demonstration",
+    "read_pose_csv": "demonstration",
+    "save_demonstration": "demonstration",
+    "write_pose_csv": "demonstration",
+    "SkillLibrary": "library",
+    "default_skills_path": "library",
+    "filter_poses": "segmentation",
+    "segment": "segmentation",
+    "segment_property": "segmentation",
+    "DEFAULT_SETTINGS": "skill",
+    "Skill": "skill",
+    "SkillError": "skill",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

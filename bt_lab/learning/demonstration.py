@@ -29,9 +29,8 @@ __all__ = [
     "gripper_events_from_width",
 ]
 
-META = "demonstration.yaml"
-JOINTS = "demonstration.csv"
-POSES = "poses.csv"
+from .layout import JOINTS, META, POSES  # noqa: E402  (the skill folder's file names)
+
 JOINT_HEADER = ["time_s", "q1", "q2", "q3", "q4", "q5", "q6", "q7", "gripper"]
 #: A finger opening (m) below this counts as closed: half of the Panda hand's 0.08 m stroke.
 GRIPPER_HALF_OPEN = 0.04

@@ -3,19 +3,22 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .demonstration import JOINTS, META, POSES
-from .skill import SKILL_FILE, Skill, SkillError, demonstration_digest
+from .layout import JOINTS, META, POSES, SKILL_FILE
+
+if TYPE_CHECKING:
+    from .skill import Skill
 
 __all__ = ["SkillLibrary", "default_skills_path"]
 
 
 def default_skills_path() -> Path:
-    """``./skills`` when the working directory has one, else the checkout's ``skills/`` folder."""
-    here = Path.cwd() / "skills"
-    if here.is_dir():
-        return here
-    return Path(__file__).resolve().parents[2] / "skills"
+    """``./skills`` when the working directory has one, else the shipped ``skills/`` folder (the checkout's,
+    or the installed package's)."""
+    from bt_lab.shipped import project_path
+
+    return project_path("skills")
 
 
 class SkillLibrary:
@@ -51,6 +54,8 @@ class SkillLibrary:
     def __getitem__(self, name: str) -> Skill:
         if name in self._cache:
             return self._cache[name]
+        from .skill import Skill, SkillError, demonstration_digest  # numpy and pinocchio: only to load one
+
         if name not in self:
             known = ", ".join(self.names()) or "none"
             raise KeyError(f"no skill {name!r} in {self.path} (skills: {known})")

@@ -43,6 +43,7 @@ from bt_lab.config.lab import rotation_from_rpy
 from bt_lab.config.located import ConfigError, Mark, Problems, YMap, load_yaml
 from bt_lab.geometry import rotation_about, sclerp, se3_exp, transform, transform_inverse
 from bt_lab.robot import Panda, plan_screw_motion
+from bt_lab.shipped import shipped_path
 
 __all__ = [
     "SKILLS", "DEFAULT_SCENE", "DemoScene", "Waypoint", "Script", "Recording",
@@ -53,8 +54,7 @@ __all__ = [
 SKILLS = ("pick", "place", "pour", "predispense", "postdispense", "stirrer", "stirrer_magnetite", "view")
 OPEN = 0.08  # gripper opening (m) when open
 RATE_HZ = 200.0
-DEFAULT_SCENE = os.path.normpath(
-    os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "devices", "demo_scene.yaml"))
+DEFAULT_SCENE = str(shipped_path("devices") / "demo_scene.yaml")
 
 DESCRIPTIONS = {
     "pick": "pick a scintillation vial from the rack: approach above it, descend, close, lift",

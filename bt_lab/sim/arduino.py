@@ -40,6 +40,7 @@ from typing import Callable
 
 from bt_lab.clock import Clock, WallClock
 from bt_lab.drivers.arduino import crc8
+from bt_lab.shipped import shipped_path
 
 __all__ = [
     "ArduinoEmulator",
@@ -58,7 +59,7 @@ log = logging.getLogger(__name__)
 FIRMWARE_SOURCE_DIR = Path(
     os.environ.get(
         "BT_LAB_FIRMWARE_DIR",
-        Path(__file__).resolve().parents[2] / "devices" / "arduino" / "bt_lab_io",
+        shipped_path("devices") / "arduino" / "bt_lab_io",
     )
 )
 FIRMWARE_SOURCES = ("btio_protocol.h", "btio_protocol.cpp", "btio_device.h", "btio_device.cpp")
