@@ -1,12 +1,17 @@
 """``bt-lab``: the command line. Thin: every command is a call into the run, tree or learning layers.
 
-Exit status: 0 success, 1 a run that failed or was aborted, 2 bad input (with ``path:line:col``
-messages on stderr and never a traceback).
+This is the one argument parser of bt-lab: ``validate``, ``schema``, ``report`` and ``view`` are its
+subcommands like the others, and call plain functions. Exit status (docs/cli.md): 0 success, 1 a run that
+failed or was aborted (or a plan that failed), 2 bad input or usage (with ``path:line:col`` messages on
+stderr and never a traceback; ``bt-lab`` alone prints the usage and exits 2), 3 a resume that needs
+``--interrupted``. Imports are lazy: ``bt-lab validate`` loads neither pinocchio nor OpenCV
+(``benchmarks/validate_startup.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from bt_lab import __version__
@@ -88,13 +93,36 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--lab", metavar="LAB")
     plan.add_argument("--skills", metavar="DIR")
 
-    report = sub.add_parser("report", help="(re)write a run folder's report.html", add_help=False)
-    report.add_argument("rest", nargs=argparse.REMAINDER)
-    view = sub.add_parser("view", help="write and show a run's 3D view (scene.html)", add_help=False)
-    view.add_argument("rest", nargs=argparse.REMAINDER)
+    report = sub.add_parser("report", help="(re)write a run folder's report.html",
+                            description="(Re)write a run folder's report.html.")
+    report.add_argument("folder", metavar="DIR", help="a run folder (it holds journal.jsonl)")
+    view = sub.add_parser("view", help="write and show a run's 3D view (scene.html)",
+                          description="Write and open the run's 3D view (scene.html).")
+    view.add_argument("dir", metavar="DIR", help="a run folder (bt-lab run --out DIR)")
+    view.add_argument("--open", action="store_true", help="open the page in the web browser")
+    view.add_argument("--lab", metavar="LAB", help="the lab file (default: the one the run's journal names)")
+    view.add_argument("--force", action="store_true", help="write scene.html even when it is up to date")
 
-    sub.add_parser("validate", help="check protocol and lab files", add_help=False)
-    sub.add_parser("schema", help="print the JSON Schema of protocol files", add_help=False)
+    validate = sub.add_parser("validate", help="check protocol and lab files",
+                              description="Check protocol files (and lab files) and report every problem.")
+    validate.add_argument("files", nargs="+", metavar="FILE", help="protocol or lab files")
+    validate.add_argument("--lab", metavar="LAB", help="check names against this lab file")
+    validate.add_argument("--include-path", metavar="DIR", action="append", default=[],
+                          help="a folder includes may also read from (besides the protocol's own)")
+    validate.add_argument("--skills", metavar="DIR",
+                          help="check skill names against this library (default: skills/)")
+    schema = sub.add_parser("schema", help="print the JSON Schema of protocol files",
+                            description="Print the JSON Schema of protocol files.")
+    schema.add_argument("--lab", metavar="LAB", help="list the lab's names for completion")
+
+    init = sub.add_parser("init", help="write a starter project (a lab file, the skills, the trees) into DIR",
+                          description="Write a starter project into DIR: devices/sim_lab.yaml, skills/, "
+                                      "trees/ and a README. Inside DIR, bt-lab run trees/magnetite.yaml "
+                                      "uses them.")
+    init.add_argument("dir", metavar="DIR", help="the project folder (made when missing; must be empty)")
+    init.add_argument("--force", action="store_true",
+                      help="write the starter files into a folder that is not empty (over files of the "
+                           "same name; nothing else is touched)")
 
     show = sub.add_parser("show", help="print a protocol's tree")
     show.add_argument("file", metavar="FILE")
@@ -126,34 +154,24 @@ def _report(exc, err) -> int:
     return 2
 
 
-def main(argv=None) -> int:
+def main(argv=None, *, out=None, err=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    out, err = sys.stdout, sys.stderr
-    # validate and schema keep their own argument parsers (in the loader)
-    if argv and argv[0] in ("validate", "schema"):
-        from bt_lab.tree.loader import main_schema, main_validate
-
-        if argv[0] == "schema":
-            return main_schema(argv[1:])
-        from bt_lab.run.volumes import validate_volumes  # with --lab, the chemistry too
-
-        return main_validate(argv[1:], more_checks=validate_volumes)
-    if argv and argv[0] == "report":
-        from bt_lab.run.report import main_report
-
-        return main_report(argv[1:])
-    if argv and argv[0] == "view":
-        from bt_lab.run.view import main_view
-
-        return main_view(argv[1:])
+    out, err = out or sys.stdout, err or sys.stderr
     ap = _parser()
     try:
-        args = ap.parse_args(argv)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            args, extra = ap.parse_known_args(argv)
+            if args.command == "validate":  # files may come after the options: validate a.yaml --lab L b.yaml
+                args.files += [a for a in extra if not a.startswith("-")]
+                extra = [a for a in extra if a.startswith("-")]
+            if extra:
+                ap.error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:
         return 0 if exc.code in (0, None) else 2
     if args.command is None:
-        ap.print_help(out)
-        return 0
+        ap.print_usage(err)
+        print("bt-lab: error: say which command (bt-lab --help lists them)", file=err)
+        return 2
     try:
         return _dispatch(args, ap, out, err)
     except KeyboardInterrupt:
@@ -167,6 +185,36 @@ def main(argv=None) -> int:
 
 
 def _dispatch(args, ap, out, err) -> int:
+    if args.command == "validate":
+        from bt_lab.run.volumes import validate_volumes  # with --lab, the chemistry too
+        from bt_lab.tree.loader import validate_command
+
+        return validate_command(args.files, lab=args.lab, include_paths=args.include_path, skills=args.skills,
+                                stdout=out, stderr=err, more_checks=validate_volumes)
+    if args.command == "schema":
+        from bt_lab.tree.loader import schema_command
+
+        return schema_command(lab=args.lab, stdout=out, stderr=err)
+    if args.command == "report":
+        return _report_command(args.folder, out, err)
+    if args.command == "view":
+        return _view_command(args, out, err)
+    if args.command == "init":
+        from bt_lab.run.init import InitError, init_project
+
+        try:
+            written = init_project(args.dir, force=args.force)
+        except InitError as exc:
+            print(f"bt-lab init: {exc}", file=err)
+            return 2
+        except OSError as exc:
+            print(f"bt-lab init: {args.dir}: {exc.strerror or exc}", file=err)
+            return 2
+        print(f"a starter project in {args.dir}: {len(written)} files and folders "
+              "(devices/sim_lab.yaml, skills/, trees/, README.md)", file=out)
+        print(f"next: cd {args.dir} && bt-lab run trees/magnetite.yaml", file=out)
+        return 0
+
     from bt_lab.config.located import ConfigError
 
     if args.command in ("run", "resume"):
@@ -273,6 +321,47 @@ def _dispatch(args, ap, out, err) -> int:
         return main_devices(args, out, err)
     ap.print_help(err)
     return 2
+
+
+def _report_command(folder, out, err) -> int:
+    """``bt-lab report DIR``: 0 when written; 2 when DIR is not a run folder (a message, no traceback)."""
+    from bt_lab.run.report import NotARunFolder, write_report
+
+    try:
+        path = write_report(folder)
+    except NotARunFolder as exc:
+        print(f"bt-lab report: {exc}", file=err)
+        return 2
+    except OSError as exc:
+        print(f"bt-lab report: {folder}: {exc.strerror or exc}", file=err)
+        return 2
+    print(f"report -> {path}", file=out)
+    return 0
+
+
+def _view_command(args, out, err) -> int:
+    """``bt-lab view DIR``: write DIR/scene.html when missing or stale, print its path; 2 when DIR is not a
+    run folder or holds no motions."""
+    from pathlib import Path
+
+    from bt_lab.run.view import SCENE_FILE, ViewError, read_motions, scene_is_stale, write_scene
+
+    folder = Path(args.dir)
+    try:
+        if args.force or args.lab or scene_is_stale(folder):
+            path = write_scene(folder, lab=args.lab)
+        else:
+            read_motions(folder)  # still a run folder with motions?
+            path = folder / SCENE_FILE
+    except ViewError as exc:
+        print(f"bt-lab view: error: {exc}", file=err)
+        return 2
+    print(path, file=out)
+    if args.open:
+        import webbrowser
+
+        webbrowser.open(path.resolve().as_uri())
+    return 0
 
 
 def _display_tree(spec):

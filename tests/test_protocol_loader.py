@@ -13,8 +13,9 @@ import pytest
 from bt_lab.config.lab import load_lab
 from bt_lab.config.located import ConfigError
 from bt_lab.tree import registry
-from bt_lab.tree.loader import (NodeSpec, load_protocol, loads_protocol, main_schema,
-                                main_validate, protocol_schema, validate_files)
+from bt_lab.cli import main as cli_main
+from bt_lab.tree.loader import (NodeSpec, load_protocol, loads_protocol, protocol_schema, schema_command,
+                                validate_command, validate_files)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIM_LAB = os.path.join(ROOT, "devices", "sim_lab.yaml")
@@ -396,8 +397,11 @@ def test_an_included_file_may_not_have_a_tree(tmp_path):
 
 
 def run_validate(argv):
+    """``validate_command`` for ``FILE... [--lab LAB]`` (the command's arguments are bt_lab.cli's)."""
+    lab = argv[argv.index("--lab") + 1] if "--lab" in argv else None
+    files = [a for i, a in enumerate(argv) if a != "--lab" and (i == 0 or argv[i - 1] != "--lab")]
     out, err = io.StringIO(), io.StringIO()
-    code = main_validate(argv, stdout=out, stderr=err)
+    code = validate_command(files, lab=lab, stdout=out, stderr=err)
     return code, out.getvalue(), err.getvalue()
 
 
@@ -428,7 +432,7 @@ def test_main_validate_checks_lab_files_too():
 
 
 def test_main_validate_usage_errors_exit_2(capsys):
-    assert main_validate([]) == 2
+    assert cli_main(["validate"]) == 2
     assert "usage" in capsys.readouterr().err
 
 
@@ -483,11 +487,10 @@ def test_schema_with_a_lab_lists_its_names(lab):
 
 def test_main_schema_prints_json():
     out = io.StringIO()
-    assert main_schema([], stdout=out) == 0
+    assert schema_command(stdout=out) == 0
     assert "node_dispense" in json.loads(out.getvalue())["$defs"]
     err = io.StringIO()
-    assert main_schema(["--lab", os.path.join(BAD, "lab_errors.yaml")], stdout=io.StringIO(),
-                       stderr=err) == 2
+    assert schema_command(lab=os.path.join(BAD, "lab_errors.yaml"), stdout=io.StringIO(), stderr=err) == 2
     assert "lab_errors.yaml:" in err.getvalue()
 
 

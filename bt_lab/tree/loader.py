@@ -16,7 +16,6 @@ when given, every skill leaf's skill (its ``skill:`` or, by default, its type na
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -960,70 +959,53 @@ def protocol_schema(lab: Lab | None = None, skills=None) -> dict:
     return build(lab=lab, skills=skills)
 
 
-def main_validate(argv: Sequence[str] | None = None, stdout=None, stderr=None, more_checks=None) -> int:
-    """``bt-lab validate FILE... [--lab LAB]``: exit 0 when valid, 2 when not; each problem on
-    stderr as ``path:line:col: message``; never a traceback. ``more_checks(files, lab_path, stderr)``
-    (from a higher layer: the chemistry pre-flight) gives more problems once the files load."""
+def validate_command(files: Sequence[str], lab: str | None = None, include_paths: Sequence[str] = (),
+                     skills: str | None = None, stdout=None, stderr=None, more_checks=None) -> int:
+    """``bt-lab validate FILE... [--lab LAB]`` (its arguments parsed by ``bt_lab.cli``): exit 0 when valid,
+    2 when not; each problem on stderr as ``path:line:col: message``; never a traceback.
+    ``more_checks(files, lab_path, stderr)`` (from a higher layer: the chemistry pre-flight) gives more
+    problems once the files load."""
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
-    parser = argparse.ArgumentParser(
-        prog="bt-lab validate",
-        description="Check protocol files (and lab files) and report every problem.")
-    parser.add_argument("files", nargs="+", metavar="FILE", help="protocol or lab files")
-    parser.add_argument("--lab", metavar="LAB", help="check names against this lab file")
-    parser.add_argument("--include-path", metavar="DIR", action="append", default=[],
-                        help="a folder includes may also read from (besides the protocol's own)")
-    parser.add_argument("--skills", metavar="DIR", help="check skill names against this library "
-                                                         "(default: skills/)")
-    try:
-        args = parser.parse_intermixed_args(list(argv) if argv is not None else None)
-    except SystemExit as e:
-        return 0 if e.code in (0, None) else 2
-    add_include_paths(args.include_path)
+    files = list(files)
+    add_include_paths(include_paths)
     try:
         from bt_lab.learning.library import SkillLibrary
 
-        problems = validate_files(args.files, args.lab, skills=SkillLibrary(args.skills).names() or None)
+        problems = validate_files(files, lab, skills=SkillLibrary(skills).names() or None)
         if not problems and more_checks is not None:
-            problems = list(more_checks(args.files, args.lab, stderr))
+            problems = list(more_checks(files, lab, stderr))
     except Exception as e:  # last resort: validate_files already guards each file
-        problems = [Problem(args.files[0], 1, 1, f"internal error: {type(e).__name__}: {e}")]
+        problems = [Problem(files[0], 1, 1, f"internal error: {type(e).__name__}: {e}")]
     for p in problems:
         print(str(p), file=stderr)
     if problems:
         return 2
-    n = len(args.files)
+    n = len(files)
     print(f"valid: {n} file{'s' if n != 1 else ''}"
-          + (f" (checked against {args.lab})" if args.lab else ""), file=stdout)
+          + (f" (checked against {lab})" if lab else ""), file=stdout)
     return 0
 
 
-def main_schema(argv: Sequence[str] | None = None, stdout=None, stderr=None) -> int:
-    """``bt-lab schema [--lab LAB]``: print the protocol JSON Schema on stdout."""
+def schema_command(lab: str | None = None, stdout=None, stderr=None) -> int:
+    """``bt-lab schema [--lab LAB]``: print the protocol JSON Schema on stdout (2 on a bad lab file)."""
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
-    parser = argparse.ArgumentParser(prog="bt-lab schema",
-                                     description="Print the JSON Schema of protocol files.")
-    parser.add_argument("--lab", metavar="LAB", help="list the lab's names for completion")
-    try:
-        args = parser.parse_args(list(argv) if argv is not None else None)
-    except SystemExit as e:
-        return 0 if e.code in (0, None) else 2
-    lab = None
-    if args.lab:
+    lab_model = None
+    if lab:
         problems = Problems()
         try:
-            lab = read_lab(args.lab, problems)
+            lab_model = read_lab(lab, problems)
         except Exception as e:
-            problems.add(Mark(args.lab), f"internal error: {type(e).__name__}: {e}")
+            problems.add(Mark(lab), f"internal error: {type(e).__name__}: {e}")
         if problems:
             for p in problems.sorted():
                 print(str(p), file=stderr)
             return 2
-    print(json.dumps(protocol_schema(lab), indent=2), file=stdout)
+    print(json.dumps(protocol_schema(lab_model), indent=2), file=stdout)
     return 0
 
 
 __all__ = ["NodeSpec", "Protocol", "SubtreeDef", "load_protocol", "loads_protocol",
-           "read_protocol", "validate_files", "protocol_schema", "main_validate", "main_schema",
+           "read_protocol", "validate_files", "protocol_schema", "validate_command", "schema_command",
            "format_tree", "file_kind", "ConfigError"]
