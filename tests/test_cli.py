@@ -104,3 +104,82 @@ def test_validate_checks_skill_names_against_the_library(tmp_path, capsys):
     assert main(["validate", str(proto)]) == 2
     err = capsys.readouterr().err
     assert f"{proto}:3:" in err and "stirer_fast" in err and "stirrer" in err
+
+
+def test_bt_lab_alone_exits_2_with_usage(capsys):
+    assert main([]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: bt-lab") and "say which command" in err
+    r = run()
+    assert r.returncode == 2 and "usage: bt-lab" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_validate_schema_report_view_are_subcommands_of_the_one_parser(tmp_path, capsys):
+    for command in ("validate", "schema", "report", "view", "init"):
+        assert main([command, "--help"]) == 0
+        assert capsys.readouterr().out.startswith(f"usage: bt-lab {command}")
+    assert main(["validate"]) == 2 and "usage: bt-lab validate" in capsys.readouterr().err
+    assert main(["validate", "trees/magnetite.yaml", "--no-such-option"]) == 2
+    assert "unrecognized arguments: --no-such-option" in capsys.readouterr().err
+    # files after the options still count (as the old validate's intermixed parsing)
+    assert main(["validate", "trees/magnetite.yaml", "--lab", "devices/sim_lab.yaml", "trees/pick_pour_place.yaml"]) == 0
+    assert "valid: 2 files" in capsys.readouterr().out
+    assert main(["report", str(tmp_path)]) == 2 and "bt-lab report:" in capsys.readouterr().err
+    assert main(["view", str(tmp_path)]) == 2 and "not a run folder" in capsys.readouterr().err
+    assert main(["schema", "--lab", "devices/sim_lab.yaml"]) == 0
+    assert "node_pick" in json.loads(capsys.readouterr().out)["$defs"]
+
+
+HEAVY = ("pinocchio", "cv2", "coal", "ruckig", "matplotlib")
+
+
+def _imported_by(*argv):
+    code = ("import sys\nfrom bt_lab.cli import main\ncode = main(sys.argv[1:])\n"
+            f"print(' '.join(m for m in {HEAVY + ('pint',)!r} if m in sys.modules))\nsys.exit(code)\n")
+    r = subprocess.run([sys.executable, "-c", code, *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return set(r.stdout.split("\n")[-2].split())
+
+
+def test_validate_imports_no_heavy_module():
+    assert _imported_by("validate", "trees/magnetite.yaml") == set()  # pint neither: its units are FAST_UNITS
+    # with a lab the labware's overlap check needs coal; still no kinematics, vision or plotting
+    assert _imported_by("validate", "trees/gold_nanoparticles.yaml", "trees/magnetite.yaml",
+                        "trees/pick_pour_place.yaml", "--lab", "devices/sim_lab.yaml") <= {"coal"}
+    assert _imported_by("schema") == set()
+
+
+def test_init_writes_a_starter_project_and_refuses_a_non_empty_folder(tmp_path, capsys):
+    project = tmp_path / "proj"
+    assert main(["init", str(project)]) == 0
+    assert f"cd {project} && bt-lab run trees/magnetite.yaml" in capsys.readouterr().out
+    assert (project / "devices" / "sim_lab.yaml").read_bytes() == (ROOT / "devices" / "sim_lab.yaml").read_bytes()
+    assert sorted(p.name for p in (project / "trees").iterdir()) == sorted(p.name for p in (ROOT / "trees").glob("*.yaml"))
+    shipped = sorted(p.name for p in (ROOT / "skills").iterdir() if p.is_dir())
+    assert sorted(p.name for p in (project / "skills").iterdir()) == shipped
+    for skill in shipped:
+        assert (project / "skills" / skill / "skill.json").read_bytes() == (ROOT / "skills" / skill / "skill.json").read_bytes()
+    assert "bt-lab run trees/magnetite.yaml" in (project / "README.md").read_text()
+    # not empty: refused, exit 2, nothing changed; --force writes the starter files over, keeps the rest
+    (project / "trees" / "magnetite.yaml").write_text("edited")
+    (project / "notes.txt").write_text("mine")
+    assert main(["init", str(project)]) == 2
+    assert "not empty" in capsys.readouterr().err and (project / "trees" / "magnetite.yaml").read_text() == "edited"
+    assert main(["init", str(project), "--force"]) == 0
+    assert (project / "trees" / "magnetite.yaml").read_bytes() == (ROOT / "trees" / "magnetite.yaml").read_bytes()
+    assert (project / "notes.txt").read_text() == "mine"
+    (tmp_path / "file").write_text("x")
+    assert main(["init", str(tmp_path / "file")]) == 2 and "not a directory" in capsys.readouterr().err
+
+
+def test_a_project_made_by_init_runs_with_its_own_lab_and_skills(tmp_path):
+    project = tmp_path / "proj"
+    assert main(["init", str(project)]) == 0
+    lab = project / "devices" / "sim_lab.yaml"
+    lab.write_text(lab.read_text().replace("objects:", "objecs:", 1))  # the project's lab is the one read
+    r = subprocess.run(CLI + ["validate", "trees/pick_pour_place.yaml", "--lab", "devices/sim_lab.yaml"],
+                       cwd=project, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "devices/sim_lab.yaml:" in r.stderr and "objects" in r.stderr
+    r = subprocess.run(CLI + ["run", "trees/pick_pour_place.yaml", "--quiet"], cwd=project, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 2 and str(lab) in r.stderr, r.stderr  # the default lab is ./devices/sim_lab.yaml
