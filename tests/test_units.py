@@ -5,6 +5,7 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
+from bt_lab.config import units
 from bt_lab.config.units import QuantityError, format_quantity, parse_ph, parse_quantity, ureg
 
 
@@ -92,3 +93,16 @@ def test_volume_conversion_matches_pint(value, unit):
     text = f"{value!r} {unit}"
     assert parse_quantity(text, "volume") == pytest.approx(
         ureg.Quantity(value, unit).to("mL").magnitude, rel=1e-12, abs=1e-12)
+
+
+@given(st.floats(min_value=0, max_value=1e6, allow_nan=False), st.sampled_from(sorted(units.FAST_UNITS)))
+def test_fast_units_are_pints_own_results_bit_for_bit(value, unit):
+    dimension = units.FAST_UNITS[unit][0]
+    expected = float(ureg.Quantity(value, ureg.parse_units(unit)).to(units.canonical_unit(dimension)).magnitude)
+    assert parse_quantity(f"{value!r} {unit}", dimension) == expected
+
+
+def test_a_fast_unit_of_another_dimension_still_gets_pints_words():
+    with pytest.raises(QuantityError, match=r"got '3 min' \(a duration\)"):
+        parse_quantity("3 min", "volume")
+    assert parse_quantity("2 hour", "duration") == 7200.0  # not in the table: pint reads it

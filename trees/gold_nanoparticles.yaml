@@ -1,4 +1,4 @@
-# Gold nanoparticles (Au NP), after the paper (algorithms.md section 8):
+# Gold nanoparticles (Au NP), after the paper (Mahalingam et al., README.md):
 # two vials each get 4 mL of 0.4 mM KAuCl4 and 10 mL of 1 wt% polysorbate 80 (T-80);
 # vial A stands still, vial B stands on the stir plate and is stirred; each gets an opaque lid.
 # The vials are photographed at 1 h, 3 h and 5 h after the start.

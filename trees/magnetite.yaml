@@ -1,4 +1,4 @@
-# Magnetite nanoparticles, after the paper (algorithms.md section 8): 100 mL of 0.45 M FeSO4 is
+# Magnetite nanoparticles, after the paper (Mahalingam et al., README.md): 100 mL of 0.45 M FeSO4 is
 # poured into the 500 mL round-bottom flask, stirred and heated; at 45 degC it is titrated with
 # 0.45 M NaOH, 4 mL at a time, until pH 12; then the heater and the stir plate go off.
 protocol: magnetite
