@@ -183,3 +183,33 @@ def test_a_project_made_by_init_runs_with_its_own_lab_and_skills(tmp_path):
     r = subprocess.run(CLI + ["run", "trees/pick_pour_place.yaml", "--quiet"], cwd=project, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 2 and str(lab) in r.stderr, r.stderr  # the default lab is ./devices/sim_lab.yaml
+
+
+def test_resume_runs_at_the_simulated_clocks_full_speed_unless_speed_is_given_again(tmp_path):
+    """(Issue 13: a resume inherited the killed run's --speed, so a resumed simulated run slept.)"""
+    import signal
+    import time
+
+    from bt_lab.run.journal import read_journal
+
+    proto = tmp_path / "p.yaml"
+    proto.write_text("protocol: p\ntree:\n  sequence:\n    - relay: {name: heater, state: on}\n"
+                     "    - wait: 2 h\n    - relay: {name: heater, state: off}\n")
+    folder = tmp_path / "run"
+    proc = subprocess.Popen(CLI + ["run", str(proto), "--out", str(folder), "--speed", "1", "--quiet"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60 and not any(e["event"] == "action_finished" for e in read_journal(folder)):
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # at the inherited 1x the 2 h wait would outlast the timeout; at the simulated clock's speed it jumps
+    r = subprocess.run(CLI + ["resume", str(folder), "--quiet"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "success" and summary["durations"]["run_clock_s"] >= 7200

@@ -680,7 +680,7 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
         raise Interrupted(pending, events)
     started = replay.run_started
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
-                         speed=speed if speed is not None else started.get("speed"),
+                         speed=speed,  # not the killed run's: a simulated resume jumps unless --speed again
                          realtime=bool(started.get("realtime")), skills=started.get("skills"), quiet=quiet,
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
