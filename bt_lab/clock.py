@@ -71,29 +71,49 @@ class WallClock(Clock):
 
 
 class ScaledClock(Clock):
-    """Simulated time running at ``speed`` times real time. With ``held=True`` it stands still at
-    ``start`` until ``release()`` (a run holds it while the bench opens and pre-flight plans, so that
-    setting up costs no lab time)."""
+    """Simulated time running at ``speed`` times real time, on the runner's sleep schedule.
+
+    Lab time passes only while the runner sleeps: ``sleep_until(t)`` sleeps ``(t - now) / speed`` of wall
+    time, during which ``now()`` runs at ``speed`` (other threads see it move), and ends at exactly ``t``.
+    Between sleeps (the runner ticking, a leaf planning, a camera frame) the clock stands, so compute time
+    is never lab time: at ``--speed 600`` a tick's 5 ms would otherwise be 3 s of the protocol's time.
+    A sleep that overruns (the machine was busy) still ends at ``t``, never later.
+
+    With ``held=True`` the clock stands at ``start`` until ``release()``: the bench opening and pre-flight
+    cost no lab time (a held clock's ``sleep_until`` does not move it either)."""
 
     def __init__(self, speed: float, start: float = 0.0, held: bool = False):
         if not speed > 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self.speed = float(speed)
-        self._origin = time.monotonic()
-        self._start = float(start)
+        self._t = float(start)  # the time between sleeps
         self._held = held
+        self._sleep: tuple[float, float] | None = None  # (wall time it started, its target) while sleeping
+        self._lock = threading.Lock()
 
     def release(self) -> None:
-        if self._held:
-            self._held = False
-            self._origin = time.monotonic()
+        self._held = False
 
     def now(self) -> float:
-        if self._held:
-            return self._start
-        return self._start + (time.monotonic() - self._origin) * self.speed
+        with self._lock:
+            if self._sleep is None:
+                return self._t
+            wall0, target = self._sleep
+            return min(self._t + (time.monotonic() - wall0) * self.speed, target)
 
     def sleep_until(self, t: float) -> None:
-        dt = (t - self.now()) / self.speed
-        if dt > 0:
-            time.sleep(dt)
+        with self._lock:
+            if t <= self._t:
+                return
+            # held, or another thread's sleep moves the clock: wait the wall time, move nothing
+            moves = not self._held and self._sleep is None
+            wait = (t - self._t) / self.speed
+            if moves:
+                self._sleep = (time.monotonic(), float(t))
+        try:
+            time.sleep(wait)
+        finally:
+            if moves:
+                with self._lock:
+                    self._t = max(self._t, float(t))
+                    self._sleep = None

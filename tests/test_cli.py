@@ -213,3 +213,14 @@ def test_resume_runs_at_the_simulated_clocks_full_speed_unless_speed_is_given_ag
     assert r.returncode == 0, r.stderr
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "success" and summary["durations"]["run_clock_s"] >= 7200
+
+
+def test_a_scaled_run_counts_no_compute_time_as_lab_time(tmp_path):
+    """(Issue 13: at --speed 600 the gold run took 18390 s of lab time against 18032 s: the wall time of
+    planning and ticking counted 600-fold.) Two waits of 5 min are 600 s of lab time, exactly."""
+    proto = tmp_path / "p.yaml"
+    proto.write_text("protocol: p\ntree:\n  sequence:\n    - wait: 5 min\n    - wait: 5 min\n")
+    r = run("run", str(proto), "--out", str(tmp_path / "run"), "--speed", "600", "--quiet")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["durations"]["run_clock_s"] == 600.0
