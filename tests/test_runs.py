@@ -215,3 +215,30 @@ def test_ctrl_c_pauses_at_a_safe_point_then_goes_on(started):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "aborted"
     assert journal(out)[-1]["event"] == "safe_state"
+
+
+def test_a_camera_fail_window_ends_so_a_retry_succeeds(tmp_path):
+    """``camera-fail@T+D``: the camera fails from T for D, then works again (issue 13)."""
+    proto = tmp_path / "snap.yaml"
+    proto.write_text("protocol: snap\ntree:\n  sequence:\n    - wait: 10 min\n"
+                     "    - retry:\n        times: 5\n        pause: 1 min\n"
+                     "        do: {capture: {name: vial_a, vial: vial_a}}\n")
+    out = tmp_path / "run"
+    r = bt_lab("run", str(proto), "--out", str(out), "--quiet", "--fault", "camera-fail@9min+2.5 min")
+    assert r.returncode == 0, r.stderr
+    events = journal(out)
+    captures = [e for e in events if e["event"] == "action_finished" and e["kind"] == "image"]
+    assert [e["ok"] for e in captures] == [False, False, True]  # at 10 and 11 min inside the window, then 12
+    assert captures[-1]["time"] >= 9 * 60 + 150 > captures[-2]["time"]
+    assert all("CameraError" in e["reason"] for e in captures[:2])
+    assert (out / captures[-1]["file"]).is_file()
+    # without a duration the fault stays: every retry fails
+    r = bt_lab("run", str(proto), "--out", str(tmp_path / "run2"), "--quiet", "--fault", "camera-fail@9min")
+    assert r.returncode == 1
+
+
+def test_only_windowed_faults_take_a_duration(tmp_path):
+    r = bt_lab("run", "trees/magnetite.yaml", "--fault", "robot-stop@1h+2min")
+    assert r.returncode == 2 and "camera-fail" in r.stderr and "Traceback" not in r.stderr
+    r = bt_lab("run", "trees/magnetite.yaml", "--fault", "camera-fail@1h+")
+    assert r.returncode == 2 and "Traceback" not in r.stderr

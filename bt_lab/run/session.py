@@ -52,7 +52,7 @@ REST_MIN_ML = 0.01
 __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench", "prepare", "parse_fault",
            "Interrupted", "PreflightFailed"]
 
-from bt_lab.sim.lab import FAULTS  # noqa: E402  (the faults a simulated bench can inject)
+from bt_lab.sim.lab import FAULTS, WINDOWED_FAULTS  # noqa: E402  (the faults a simulated bench can inject)
 
 
 @dataclass
@@ -66,7 +66,7 @@ class RunOptions:
     skills: str | None = None
     quiet: bool = False
     seed: int = 0
-    faults: list[tuple[str, float]] = field(default_factory=list)
+    faults: list[tuple] = field(default_factory=list)  # (name, time_s) or (name, time_s, duration_s)
     preflight: bool = True
     viz: bool = False
 
@@ -127,19 +127,30 @@ def _what(event: dict) -> str:
     return event.get("name") or event.get("path", "")
 
 
-def parse_fault(text: str) -> tuple[str, float]:
-    """``NAME@TIME`` (``ph-dropout@20min``) -> (name, seconds); ValueError with a clear message."""
+def parse_fault(text: str) -> tuple:
+    """``NAME@TIME`` (``ph-dropout@20min``) -> (name, seconds); ``NAME@TIME+DURATION``
+    (``camera-fail@10min+2min``, a fault of ``WINDOWED_FAULTS`` that ends) -> (name, seconds, duration);
+    ValueError with a clear message."""
     name, sep, when = text.partition("@")
     if not sep or name not in FAULTS:
         raise ValueError(f"--fault {text!r}: expected NAME@TIME with NAME one of {', '.join(FAULTS)}, "
                          "e.g. ph-dropout@20min")
+    when, plus, lasting = when.partition("+")
+    if plus and name not in WINDOWED_FAULTS:
+        raise ValueError(f"--fault {text!r}: only {' and '.join(WINDOWED_FAULTS)} take a duration "
+                         "(NAME@TIME+DURATION)")
     try:
         seconds = parse_quantity(when.strip(), "duration")
+        duration = parse_quantity(lasting.strip(), "duration") if plus else None
     except QuantityError as exc:
         raise ValueError(f"--fault {text!r}: {exc}") from None
     if seconds < 0:
         raise ValueError(f"--fault {text!r}: the time is on the run's clock, which starts at 0")
-    return name, seconds
+    if duration is None:
+        return name, seconds
+    if not duration > 0:
+        raise ValueError(f"--fault {text!r}: the duration after '+' must be more than 0")
+    return name, seconds, duration
 
 
 def make_clock(speed: float | None, realtime: bool, start: float = 0.0):
@@ -247,12 +258,12 @@ class _FaultSchedule:
 
     def due(self, now: float) -> None:
         while self.pending and self.pending[0][1] <= now:
-            name, at = self.pending.pop(0)
+            name, at, *window = self.pending.pop(0)
             inject = self.bench.faults.get(name)
             if inject is None:
                 self.recorder.event("fault_unavailable", fault=name, reason="this bench cannot inject it")
                 continue
-            inject()
+            inject(*window)  # a windowed fault (camera-fail@T+D) takes its duration
             self.recorder.event("fault_injected", fault=name, at=at)
 
     def next_deadline(self) -> float | None:

@@ -17,8 +17,10 @@ Faults (``bench.faults``, zero-argument callables, for ``bt-lab run --fault NAME
 
 - ``serial-disconnect``: the board loses power and its pty closes; every output goes off and the driver
   raises ``ArduinoDisconnected`` from then on.
-- ``ph-dropout``: the pH probes give no reading (``ProbeError``) for ``ph_dropout_s`` clock seconds.
-- ``camera-fail``: ``capture()`` raises ``CameraError`` until ``bench.camera.repair()``.
+- ``ph-dropout``: the pH probes give no reading (``ProbeError``) for ``ph_dropout_s`` clock seconds (or the
+  duration it is given: ``ph-dropout@20min+5min``).
+- ``camera-fail``: ``capture()`` raises ``CameraError`` until ``bench.camera.repair()``, or, given a
+  duration (``camera-fail@10min+2min``), for that many clock seconds: then a retry can succeed.
 - ``robot-stop``: a reflex: a running motion fails "robot-stop", the arm holds and recovers at once.
 - ``missed-grasp``: the arm's next "close" closes on nothing (beside the thing); the pick fails with
   "missed grasp: width 0.0 mm, expected V mm".
@@ -52,11 +54,13 @@ from bt_lab.sim.probes import SimulatedPhProbe, SimulatedTemperatureProbe
 from bt_lab.sim.reservoir import GravityReservoir
 from bt_lab.sim.world import SimWorld
 
-__all__ = ["simulated_bench", "WorldArm", "WorldCamera", "FAULTS"]
+__all__ = ["simulated_bench", "WorldArm", "WorldCamera", "FAULTS", "WINDOWED_FAULTS"]
 
 log = logging.getLogger(__name__)
 
 FAULTS = ("serial-disconnect", "ph-dropout", "camera-fail", "robot-stop", "missed-grasp")
+#: the faults that take a duration (``bench.faults[name](duration_s)``; ``--fault NAME@TIME+DURATION``)
+WINDOWED_FAULTS = ("camera-fail", "ph-dropout")
 MAX_CHANNELS = 8  # the emulator's (and the shield's) limit per kind
 
 
@@ -187,8 +191,8 @@ def grasp_width_held(world: SimWorld, nothing_m: float = 0.0) -> float:
 class WorldCamera(Camera):
     """The wrist camera of the simulated lab: renders (``SimulatedCamera``) the lab vial nearest the
     camera's view point for the arm's pose now, coloured as its contents are, or an empty bench.
-    ``fail()`` makes every capture raise ``CameraError`` until ``repair()``. ``last_subject`` names the
-    vial in the last image (None: none)."""
+    ``fail()`` makes every capture raise ``CameraError`` until ``repair()``; ``fail(duration_s)`` for that
+    many clock seconds only. ``last_subject`` names the vial in the last image (None: none)."""
 
     def __init__(self, world: SimWorld, renderer: SimulatedCamera, name: str = "camera"):
         self.world = world
@@ -196,6 +200,7 @@ class WorldCamera(Camera):
         self.name = name
         self.width, self.height = renderer.width, renderer.height
         self.failing = False
+        self.failing_until: Optional[float] = None  # the clock time a windowed failure ends
         self.last_subject: Optional[str] = None
         self._view = renderer.view
         self._closed = False
@@ -204,16 +209,20 @@ class WorldCamera(Camera):
     def settings(self) -> dict:
         return {"name": self.name, **self.renderer.settings, "brightness_drift": self.brightness_drift}
 
-    def fail(self) -> None:
-        self.failing = True
+    def fail(self, duration_s: Optional[float] = None) -> None:
+        if duration_s is None:
+            self.failing = True
+        else:
+            self.failing_until = self.world.clock.now() + float(duration_s)
 
     def repair(self) -> None:
         self.failing = False
+        self.failing_until = None
 
     def capture(self) -> np.ndarray:
         if self._closed:
             raise CameraError(f"simulated camera {self.name!r}: closed")
-        if self.failing:
+        if self.failing or (self.failing_until is not None and self.world.clock.now() < self.failing_until):
             raise CameraError(f"simulated camera {self.name!r}: no frame (the camera stopped streaming)")
         pose = self.world.tool_pose_now() if self.world.tool_pose_now is not None else None
         subject = self.world.in_view(pose) if pose is not None else None
@@ -347,13 +356,16 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         world.note("fault", fault="serial-disconnect")
         emulator.stop()
 
-    def ph_dropout() -> None:
-        world.ph_dropout(ph_dropout_s)
+    def ph_dropout(duration_s: float | None = None) -> None:
+        world.ph_dropout(ph_dropout_s if duration_s is None else duration_s)
 
-    def camera_fail() -> None:
-        world.note("fault", fault="camera-fail")
+    def camera_fail(duration_s: float | None = None) -> None:
+        if duration_s is None:
+            world.note("fault", fault="camera-fail")
+        else:
+            world.note("fault", fault="camera-fail", duration_s=float(duration_s))
         if camera is not None:
-            camera.fail()
+            camera.fail(duration_s)
 
     def robot_stop() -> None:
         world.note("fault", fault="robot-stop")
