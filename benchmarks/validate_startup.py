@@ -42,7 +42,8 @@ def main(repeats: int = 15) -> None:
         ("bt-lab validate trees/magnetite.yaml", [py, "-c", "import sys; " + VALIDATE, "trees/magnetite.yaml"],
          ["trees/magnetite.yaml"]),
         ("bt-lab validate trees/*.yaml --lab devices/sim_lab.yaml",
-         [py, "-c", "import sys; " + VALIDATE] + sorted(str(p.relative_to(ROOT)) for p in (ROOT / "trees").glob("*.yaml"))
+         [py, "-c", "import sys; " + VALIDATE]
+         + sorted(str(p.relative_to(ROOT)) for p in (ROOT / "trees").glob("*.yaml"))
          + ["--lab", "devices/sim_lab.yaml"], None),
     ]
     bare = None

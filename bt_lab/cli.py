@@ -68,7 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_seed, default=0, help="seed of the simulated lab's noise (0 to 2^32-1)")
     run.add_argument("--fault", metavar="NAME@TIME", action="append", default=[],
                      help="inject a fault in the simulated lab at a run-clock time: serial-disconnect, "
-                          "ph-dropout, camera-fail or robot-stop, e.g. ph-dropout@20min (repeatable)")
+                          "ph-dropout, camera-fail, robot-stop or missed-grasp, e.g. ph-dropout@20min; "
+                          "camera-fail and ph-dropout take a duration: camera-fail@10min+2min (repeatable)")
     run.add_argument("--include-path", metavar="DIR", action="append", default=[],
                      help="a folder the protocol's includes may also read from (repeatable)")
     run.add_argument("--viz", action="store_true", help="show the run live in meshcat (127.0.0.1 only)")

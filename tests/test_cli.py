@@ -122,7 +122,8 @@ def test_validate_schema_report_view_are_subcommands_of_the_one_parser(tmp_path,
     assert main(["validate", "trees/magnetite.yaml", "--no-such-option"]) == 2
     assert "unrecognized arguments: --no-such-option" in capsys.readouterr().err
     # files after the options still count (as the old validate's intermixed parsing)
-    assert main(["validate", "trees/magnetite.yaml", "--lab", "devices/sim_lab.yaml", "trees/pick_pour_place.yaml"]) == 0
+    assert main(["validate", "trees/magnetite.yaml", "--lab", "devices/sim_lab.yaml",
+                 "trees/pick_pour_place.yaml"]) == 0
     assert "valid: 2 files" in capsys.readouterr().out
     assert main(["report", str(tmp_path)]) == 2 and "bt-lab report:" in capsys.readouterr().err
     assert main(["view", str(tmp_path)]) == 2 and "not a run folder" in capsys.readouterr().err
@@ -154,17 +155,20 @@ def test_init_writes_a_starter_project_and_refuses_a_non_empty_folder(tmp_path, 
     assert main(["init", str(project)]) == 0
     assert f"cd {project} && bt-lab run trees/magnetite.yaml" in capsys.readouterr().out
     assert (project / "devices" / "sim_lab.yaml").read_bytes() == (ROOT / "devices" / "sim_lab.yaml").read_bytes()
-    assert sorted(p.name for p in (project / "trees").iterdir()) == sorted(p.name for p in (ROOT / "trees").glob("*.yaml"))
+    assert sorted(p.name for p in (project / "trees").iterdir()) == sorted(
+        p.name for p in (ROOT / "trees").glob("*.yaml"))
     shipped = sorted(p.name for p in (ROOT / "skills").iterdir() if p.is_dir())
     assert sorted(p.name for p in (project / "skills").iterdir()) == shipped
     for skill in shipped:
-        assert (project / "skills" / skill / "skill.json").read_bytes() == (ROOT / "skills" / skill / "skill.json").read_bytes()
+        shipped_skill = (ROOT / "skills" / skill / "skill.json").read_bytes()
+        assert (project / "skills" / skill / "skill.json").read_bytes() == shipped_skill
     assert "bt-lab run trees/magnetite.yaml" in (project / "README.md").read_text()
     # not empty: refused, exit 2, nothing changed; --force writes the starter files over, keeps the rest
     (project / "trees" / "magnetite.yaml").write_text("edited")
     (project / "notes.txt").write_text("mine")
     assert main(["init", str(project)]) == 2
-    assert "not empty" in capsys.readouterr().err and (project / "trees" / "magnetite.yaml").read_text() == "edited"
+    assert "not empty" in capsys.readouterr().err
+    assert (project / "trees" / "magnetite.yaml").read_text() == "edited"
     assert main(["init", str(project), "--force"]) == 0
     assert (project / "trees" / "magnetite.yaml").read_bytes() == (ROOT / "trees" / "magnetite.yaml").read_bytes()
     assert (project / "notes.txt").read_text() == "mine"

@@ -92,7 +92,7 @@ def _pint() -> SimpleNamespace:
     """pint, its registry and the dimensionalities read from it (once, on first need)."""
     import pint
 
-    ureg = pint.UnitRegistry()
+    ureg: pint.UnitRegistry = pint.UnitRegistry()
     dims = {name: ureg.parse_units(u).dimensionality
             for name, u in (("volume", "mL"), ("duration", "s"), ("temperature", "K"), ("angle", "rad"),
                             ("flow", "mL/s"), ("concentration", "mM"), ("length", "m"))}
