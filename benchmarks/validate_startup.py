@@ -9,6 +9,7 @@ The aim (issue 12): validate under 0.2 s beyond ``python -c pass``, importing ne
 ruckig, OpenCV nor matplotlib (nor pint, for the units the shipped trees use).
 """
 
+import resource
 import statistics
 import subprocess
 import sys
@@ -27,12 +28,16 @@ ENV = None
 
 
 def wall(args, repeats):
-    times = []
+    """Median and best wall time, and the median CPU time (user + sys: steadier on a busy machine)."""
+    times, cpu = [], []
     for _ in range(repeats):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False, env=ENV)
         times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return statistics.median(times), min(times), statistics.median(cpu)
 
 
 def main(repeats: int = 15) -> None:
@@ -48,16 +53,17 @@ def main(repeats: int = 15) -> None:
     ]
     bare = None
     for name, args, _ in cases:
-        median, best = wall(args, repeats)
+        median, best, cpu = wall(args, repeats)
         if bare is None:
-            bare = median
-            print(f"{name:58s} median {1e3 * median:6.0f} ms  (best {1e3 * best:4.0f} ms)")
+            bare, bare_cpu = median, cpu
+            print(f"{name:58s} median {1e3 * median:6.0f} ms  (best {1e3 * best:4.0f} ms, cpu {1e3 * cpu:4.0f} ms)")
             continue
         probe = subprocess.run([py, "-c", REPORT + "import sys; " + VALIDATE] + args[3:], cwd=ROOT,
                                capture_output=True, text=True, check=False, env=ENV)
         imported = [line for line in probe.stderr.splitlines() if line.startswith("imported:")]
-        print(f"{name:58s} median {1e3 * median:6.0f} ms  (best {1e3 * best:4.0f} ms), "
-              f"{1e3 * (median - bare):+5.0f} ms beyond bare Python; exit {probe.returncode}; "
+        print(f"{name:58s} median {1e3 * median:6.0f} ms  (best {1e3 * best:4.0f} ms, cpu {1e3 * cpu:4.0f} ms), "
+              f"{1e3 * (median - bare):+5.0f} ms beyond bare Python (cpu {1e3 * (cpu - bare_cpu):+5.0f} ms); "
+              f"exit {probe.returncode}; "
               f"{imported[-1] if imported else 'imported: ?'}")
 
 
