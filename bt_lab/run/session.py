@@ -53,7 +53,7 @@ __all__ = ["RunOptions", "run_protocol", "resume_run", "make_clock", "open_bench
            "Interrupted", "PreflightFailed"]
 
 from bt_lab.sim import persistence  # noqa: E402
-from bt_lab.sim.lab import FAULTS, SimBench  # noqa: E402  (the faults a simulated bench can inject)
+from bt_lab.sim.lab import FAULTS, WINDOWED_FAULTS, SimBench  # noqa: E402  (the faults a simulated bench can inject)
 
 
 @dataclass
@@ -67,7 +67,7 @@ class RunOptions:
     skills: str | None = None
     quiet: bool = False
     seed: int = 0
-    faults: list[tuple[str, float]] = field(default_factory=list)
+    faults: list[tuple] = field(default_factory=list)  # (name, time_s) or (name, time_s, duration_s)
     preflight: bool = True
     viz: bool = False
 
@@ -128,19 +128,30 @@ def _what(event: dict) -> str:
     return event.get("name") or event.get("path", "")
 
 
-def parse_fault(text: str) -> tuple[str, float]:
-    """``NAME@TIME`` (``ph-dropout@20min``) -> (name, seconds); ValueError with a clear message."""
+def parse_fault(text: str) -> tuple:
+    """``NAME@TIME`` (``ph-dropout@20min``) -> (name, seconds); ``NAME@TIME+DURATION``
+    (``camera-fail@10min+2min``, a fault of ``WINDOWED_FAULTS`` that ends) -> (name, seconds, duration);
+    ValueError with a clear message."""
     name, sep, when = text.partition("@")
     if not sep or name not in FAULTS:
         raise ValueError(f"--fault {text!r}: expected NAME@TIME with NAME one of {', '.join(FAULTS)}, "
                          "e.g. ph-dropout@20min")
+    when, plus, lasting = when.partition("+")
+    if plus and name not in WINDOWED_FAULTS:
+        raise ValueError(f"--fault {text!r}: only {' and '.join(WINDOWED_FAULTS)} take a duration "
+                         "(NAME@TIME+DURATION)")
     try:
         seconds = parse_quantity(when.strip(), "duration")
+        duration = parse_quantity(lasting.strip(), "duration") if plus else None
     except QuantityError as exc:
         raise ValueError(f"--fault {text!r}: {exc}") from None
     if seconds < 0:
         raise ValueError(f"--fault {text!r}: the time is on the run's clock, which starts at 0")
-    return name, seconds
+    if duration is None:
+        return name, seconds
+    if not duration > 0:
+        raise ValueError(f"--fault {text!r}: the duration after '+' must be more than 0")
+    return name, seconds, duration
 
 
 def make_clock(speed: float | None, realtime: bool, start: float = 0.0):
@@ -248,12 +259,12 @@ class _FaultSchedule:
 
     def due(self, now: float) -> None:
         while self.pending and self.pending[0][1] <= now:
-            name, at = self.pending.pop(0)
+            name, at, *window = self.pending.pop(0)
             inject = self.bench.faults.get(name) if isinstance(self.bench, SimBench) else None
             if inject is None:
                 self.recorder.event("fault_unavailable", fault=name, reason="this bench cannot inject it")
                 continue
-            inject()
+            inject(*window)  # a windowed fault (camera-fail@T+D) takes its duration
             self.recorder.event("fault_injected", fault=name, at=at)
 
     def next_deadline(self) -> float | None:
@@ -677,7 +688,7 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
         raise Interrupted(pending, events)
     started = replay.run_started
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
-                         speed=speed if speed is not None else started.get("speed"),
+                         speed=speed,  # not the killed run's: a simulated resume jumps unless --speed again
                          realtime=bool(started.get("realtime")), skills=started.get("skills"), quiet=quiet,
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
