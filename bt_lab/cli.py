@@ -276,24 +276,11 @@ def _dispatch(args, ap, out, err) -> int:
 
 
 def _display_tree(spec):
-    """A py_trees tree of plain behaviours with the protocol's structure and names, for display only
-    (no bench is opened)."""
-    import py_trees
+    """The protocol's py_trees tree, built by the one builder with no bench opened (nothing is ticked)."""
+    from bt_lab.tree.builder import build_tree
+    from bt_lab.tree.context import RunContext
 
-    def build(node):
-        kids = [build(c) for c in node.children]
-        if node.type == "sequence":
-            return py_trees.composites.Sequence(node.name, memory=True, children=kids)
-        if node.type == "selector":
-            return py_trees.composites.Selector(node.name, memory=True, children=kids)
-        if node.type == "parallel":
-            return py_trees.composites.Parallel(node.name, policy=py_trees.common.ParallelPolicy.SuccessOnAll(),
-                                                children=kids)
-        if node.kind == "decorator":
-            return py_trees.decorators.PassThrough(name=f"{node.type}: {node.name}", child=kids[0])
-        return py_trees.behaviours.Dummy(name=node.name)
-
-    return build(spec)
+    return build_tree(spec, RunContext(bench=None, skills=None, panda=None))
 
 
 if __name__ == "__main__":

@@ -98,6 +98,17 @@ class JournalRecorder(Recorder):
         return fh, writer
 
     # -- Recorder -----------------------------------------------------------------------------------------
+    def node_finished(self, **fields: Any) -> None:
+        """Held in the file's buffer until the next ``flush()`` (the runner's, once per tick) or the next
+        other event, whichever comes first; nothing else is held back."""
+        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished"}
+        line.update({k: _plain(v) for k, v in fields.items()})
+        self.events.append(line)
+        self._journal.write(json.dumps(line, default=str) + "\n")
+
+    def flush(self) -> None:
+        self._journal.flush()
+
     def event(self, event: str, **fields: Any) -> None:
         line = {"time": round(float(self.clock.now()), 6), "event": event}
         line.update({k: _plain(v) for k, v in fields.items()})

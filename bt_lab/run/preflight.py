@@ -14,6 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bt_lab.tree.leaves import plan_skill, skill_of
+from bt_lab.tree.registry import children_on_success_path
+
 __all__ = ["MotionCheck", "preflight", "skill_leaves_in_order"]
 
 
@@ -85,10 +88,7 @@ def skill_leaves_in_order(spec):
     if spec.kind == "skill":
         yield spec
         return
-    children = spec.children
-    if spec.type == "selector":
-        children = children[:1]
-    for child in children:
+    for child in children_on_success_path(spec):
         yield from skill_leaves_in_order(child)
 
 
@@ -99,14 +99,11 @@ def preflight(protocol, lab, skills, panda, q_start, geometry: bool = True) -> l
     checks = []
     q = np.asarray(q_start, dtype=float)
     for spec in skill_leaves_in_order(protocol.root):
-        skill_name = spec.params.get("skill") or spec.type
+        skill_name = skill_of(spec)
         obj = spec.params.get("object")
         where = f"{spec.source.path}:{spec.source.line}:{spec.source.col}"
         try:
-            skill = skills[skill_name]
-            if len(skill.object_order) != 1:
-                raise ValueError(f"skill {skill_name!r} involves {', '.join(skill.object_order)}; a leaf names one")
-            plan = skill.plan(panda, q, {skill.object_order[0]: lab.objects[obj].pose})
+            plan = plan_skill(skills, panda, lab, spec, q)
         except Exception as exc:  # a skill that cannot be read or applied is a failed motion, reported
             from bt_lab.robot import Plan
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.tree.context import next_deadline_of
 from bt_lab.tree.control import deepest_reason
 
 __all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
@@ -34,12 +35,31 @@ def running_leaves(root) -> list:
     return [b for b in root.iterate() if b.status == Status.RUNNING and not b.children]
 
 
-def _deadline(node):
-    # a leaf that has not started its work (deferred by a pause, or done before a resume) has none
-    if getattr(node, "_deferred", False) or getattr(node, "_replayed", False):
-        return None
-    fn = getattr(node, "next_deadline", None)
-    return fn() if callable(fn) else None
+@dataclass
+class _Scan:
+    """What one walk over the tree after a tick found: the running leaves, the earliest deadline of the
+    running behaviours (a decorator's held condition is in its own deadline), and whether one waits on
+    real time (a worker thread)."""
+
+    leaves: list
+    deadline: float | None
+    on_wall: bool
+
+
+def _scan(root) -> _Scan:
+    leaves, best, on_wall = [], None, False
+    for node in root.iterate():
+        if node.status != Status.RUNNING:
+            continue
+        if not node.children:
+            leaves.append(node)
+        d = next_deadline_of(node)
+        if d is not None and (best is None or d < best):
+            best = d
+        waiting = getattr(node, "waiting_on_wall", None)
+        if waiting is not None and waiting():
+            on_wall = True
+    return _Scan(leaves, best, on_wall)
 
 
 def failure_reason(root) -> str:
@@ -55,7 +75,7 @@ class Runner:
     """Ticks ``root`` until it succeeds or fails. ``progress`` (a callable) is told after every tick."""
 
     def __init__(self, root, clock, *, idle_step: float = 0.05, wall_nap: float = 0.2, progress=None,
-                 stop_requested=lambda: False, extra_deadline=None, before_tick=None):
+                 stop_requested=lambda: False, extra_deadline=None, before_tick=None, flush=None):
         self.root = root
         self.clock = clock
         self.idle_step = idle_step
@@ -65,20 +85,19 @@ class Runner:
         self.extra_deadline = extra_deadline  # e.g. a scheduled fault: the clock stops there too
         self.before_tick = before_tick  # called with the clock time before every tick
         self.pause_control = None  # called before every tick; may hold the run at a safe point
+        self.flush = flush  # called after every tick (the journal writes out what it held back)
         self.ticks = 0
+        self._scan: _Scan | None = None
+
+    def scan(self) -> _Scan:
+        """The tree as the last tick left it (walked once per tick)."""
+        if self._scan is None:
+            self._scan = _scan(self.root)
+        return self._scan
 
     def next_deadline(self) -> float | None:
         """The earliest deadline among the running behaviours (decorators and held conditions included)."""
-        best = None
-        for node in self.root.iterate():
-            if node.status != Status.RUNNING:
-                continue
-            for n in (node, getattr(node, "condition", None)):
-                if n is None or n.status != Status.RUNNING:
-                    continue
-                d = _deadline(n)
-                if d is not None and (best is None or d < best):
-                    best = d
+        best = self.scan().deadline
         if self.extra_deadline is not None:
             d = self.extra_deadline()
             if d is not None and (best is None or d < best):
@@ -88,15 +107,17 @@ class Runner:
     def tick(self) -> Status:
         if self.before_tick is not None:
             self.before_tick(self.clock.now())
+        self._scan = None
         self.root.tick_once()
         self.ticks += 1
+        if self.flush is not None:
+            self.flush()  # the journal's held-back node_finished lines: written once per tick
         if self.progress is not None:
             self.progress(self)
         return self.root.status
 
     def waiting_on_wall(self) -> bool:
-        return any(node.status == Status.RUNNING and getattr(node, "waiting_on_wall", lambda: False)()
-                   for node in self.root.iterate())
+        return self.scan().on_wall
 
     def wait(self) -> None:
         if self.waiting_on_wall():  # a worker thread (a camera frame) takes real time: the clock stands
@@ -149,7 +170,7 @@ class Progress:
 
     def __call__(self, runner: Runner) -> None:
         now = self.clock.now()
-        leaves = running_leaves(runner.root)
+        leaves = runner.scan().leaves
         for leaf in leaves:
             if id(leaf) not in self._seen:
                 self._seen.add(id(leaf))
@@ -160,7 +181,7 @@ class Progress:
             current = leaves[0] if leaves else None
             left = ""
             if current is not None:
-                d = _deadline(current)
+                d = next_deadline_of(current)
                 if d is not None and d > now:
                     left = f", {self.hms(d - now)} left"
             text = f"  t={self.hms(now)}  {current.name if current else ''}{left}"

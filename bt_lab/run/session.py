@@ -401,7 +401,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
                     viz.show(bench.robot.q(), clock.now(), bench.robot.gripper_width())
 
             runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
-                            extra_deadline=schedule.next_deadline, before_tick=schedule.due,
+                            extra_deadline=schedule.next_deadline, before_tick=schedule.due, flush=recorder.flush,
                             wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, out)
             if hasattr(clock, "release"):

@@ -44,7 +44,8 @@ def make_context(bench, skills=None, recorder=None):
     from bt_lab.tree.context import Recorder, RunContext
 
     if skills is None:
-        skills = MockSkillLibrary({n: MockSkill(n) for n in (
-            "pick", "place", "pour", "predispense", "postdispense", "stirrer", "stirrer_magnetite", "view")})
+        from bt_lab.tree.registry import library_skill_names
+
+        skills = MockSkillLibrary({n: MockSkill(n) for n in library_skill_names()})
     return RunContext(bench=bench, skills=skills, panda=None, recorder=recorder or Recorder(),
                       start_time=bench.clock.now())

@@ -48,6 +48,14 @@ class MotionStub:
     state: str
     reason: str = ""
 
+    @property
+    def running(self) -> bool:  # as robot.backend.MotionStatus
+        return self.state == "running"
+
+    @property
+    def done(self) -> bool:
+        return self.state == "done"
+
 
 class MockRobot(_Recording):
     """A robot backend: a motion takes ``seconds_per_row`` of clock time per joint-path row; ``fail_with``

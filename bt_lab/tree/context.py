@@ -9,9 +9,9 @@ journal implements it; ``Recorder`` itself only keeps them in memory (handy for 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Recorder", "RunContext"]
+__all__ = ["Recorder", "RunContext", "Built", "Placed", "HasDeadline", "next_deadline_of"]
 
 
 class Recorder:
@@ -22,6 +22,14 @@ class Recorder:
 
     def event(self, event: str, **fields: Any) -> None:
         self.events.append({"event": event, **fields})
+
+    def node_finished(self, **fields: Any) -> None:
+        """A node ended (SUCCESS/FAILURE). Not a world change: a journal may hold these lines back until
+        ``flush()``, which the runner calls after every tick."""
+        self.event("node_finished", **fields)
+
+    def flush(self) -> None:
+        """Write out whatever is held back (see ``node_finished``)."""
 
     def action_started(self, action_id: str, kind: str, **fields: Any) -> None:
         self.event("action_started", action_id=action_id, kind=kind, **fields)
@@ -41,6 +49,51 @@ class Recorder:
         """Store an image; returns where it went (None when it is not stored)."""
         self.event("image", name=name, **fields)
         return None
+
+
+@runtime_checkable
+class HasDeadline(Protocol):
+    """A behaviour that knows when it next needs a tick (a wait's end, a valve's closing, a probe's answer);
+    None: no deadline of its own. The runner jumps a simulated clock to the earliest one."""
+
+    def next_deadline(self) -> float | None: ...
+
+
+def next_deadline_of(node) -> float | None:
+    """``node``'s deadline when it has one (``HasDeadline``), else None."""
+    return node.next_deadline() if isinstance(node, HasDeadline) else None
+
+
+@dataclass(frozen=True)
+class Placed:
+    """Where a behaviour stands in the protocol: its node (a ``NodeSpec``) and the paths of the loops
+    around it (for its stable id)."""
+
+    spec: Any
+    loops: tuple[str, ...]
+
+
+class Built:
+    """The behaviours built for a protocol's nodes (held conditions included), each with its ``Placed``."""
+
+    def __init__(self) -> None:
+        self._placed: dict[int, tuple[Any, Placed]] = {}
+
+    def add(self, node, spec, loops) -> None:
+        self._placed[id(node)] = (node, Placed(spec, tuple(loops)))
+
+    def of(self, node) -> Placed | None:
+        entry = self._placed.get(id(node))
+        return entry[1] if entry is not None else None
+
+    def __iter__(self):
+        return iter(self._placed.values())
+
+    def __len__(self) -> int:
+        return len(self._placed)
+
+    def by_path(self) -> dict[str, Any]:
+        return {placed.spec.path: node for node, placed in self._placed.values()}
 
 
 @dataclass
@@ -63,6 +116,9 @@ class RunContext:
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
     #: checks a motion a leaf re-plans at run time: ``guard(path, plan, object)`` -> None or the refusal
     geometry_guard: Any = None
+    #: every behaviour the builder made for a node of the protocol, with its spec and loops
+    built: Built = field(default_factory=Built)
+    instrumented: set[int] = field(default_factory=set)  # ids of the behaviours that journal their outcome
 
     @property
     def clock(self):

@@ -174,10 +174,12 @@ class _WithCondition(py_trees.decorators.Decorator):
 class RepeatUntil(_WithCondition):
     """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more."""
 
-    def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None):
+    def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None,
+                 loops: tuple[str, ...] = ()):
         super().__init__(name, child, ctx, condition)
         self.path = path
         self.at_most = at_most
+        self.loops = tuple(loops)  # the loops around this one (the check's id carries their rounds)
         self.round = 0
         self._checking = True
 
@@ -195,21 +197,10 @@ class RepeatUntil(_WithCondition):
                     self.status = Status.RUNNING
                     yield self
                     return
-                if held == Status.SUCCESS:
-                    self.feedback_message = f"condition held after {self.round} rounds"
-                    self.stop(Status.SUCCESS)
-                    yield self
-                    return
                 reason = getattr(self.condition, "reason", None)
-                if reason:
-                    self.feedback_message = f"cannot check the condition: {reason}"
-                    self.stop(Status.FAILURE)
-                    yield self
-                    return
-                if self.at_most is not None and self.round >= self.at_most:
-                    self.feedback_message = f"condition not met after {self.at_most} rounds"
-                    self.stop(Status.FAILURE)
-                    yield self
+                ending = self._ending(held, reason)
+                if ending is not None:
+                    yield from self._end(*ending)
                     return
                 self._checking = False
                 self.ctx.rounds[self.path] = self.round
@@ -221,17 +212,31 @@ class RepeatUntil(_WithCondition):
                 yield self
                 return
             if status == Status.FAILURE:
-                self.feedback_message = f"round {self.round + 1} failed: {deepest_reason(self.decorated)}"
-                self.stop(Status.FAILURE)
-                yield self
+                yield from self._end(Status.FAILURE,
+                                     f"round {self.round + 1} failed: {deepest_reason(self.decorated)}")
                 return
             self.round += 1
             self._checking = True
 
+    def _ending(self, held: Status, reason: str | None) -> tuple[Status, str] | None:
+        """How a check before a round ends the loop (status, message), or None: run the round."""
+        if held == Status.SUCCESS:
+            return Status.SUCCESS, f"condition held after {self.round} rounds"
+        if reason:
+            return Status.FAILURE, f"cannot check the condition: {reason}"
+        if self.at_most is not None and self.round >= self.at_most:
+            return Status.FAILURE, f"condition not met after {self.at_most} rounds"
+        return None
+
+    def _end(self, status: Status, message: str):
+        self.feedback_message = message
+        self.stop(status)
+        yield self
+
     def _check_round(self) -> Status:
         """The condition before round ``self.round``: its recorded outcome when a resumed run replays
         this round, else a live check (recorded when it ends)."""
-        check_id = self.ctx.action_id(self.path + "/until", tuple(getattr(self, "bt_loops", ())) + (self.path,))
+        check_id = self.ctx.action_id(self.path + "/until", self.loops + (self.path,))
         replay = getattr(self.ctx, "replay", None)
         if replay is not None and check_id in replay.checks:
             return Status[replay.checks[check_id]]

@@ -32,6 +32,8 @@ __all__ = [
     "ElapsedCondition",
     "ThresholdCondition",
     "ColourChanged",
+    "plan_skill",
+    "skill_of",
 ]
 
 
@@ -58,6 +60,8 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         self.reason: str | None = None
         self._error: str | None = None
         self._action_open = False
+        self._replayed = False
+        self._deferred = False
 
     # -- py_trees hooks -----------------------------------------------------------------------------------
     def initialise(self) -> None:
@@ -123,6 +127,14 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         pass
 
     def next_deadline(self) -> float | None:
+        """When the leaf next needs a tick (``context.HasDeadline``): its work's deadline, none while it has
+        not started its work (deferred by a pause, or done before a resume)."""
+        if self._replayed or self._deferred:
+            return None
+        return self.work_deadline()
+
+    def work_deadline(self) -> float | None:
+        """To implement: when the work under way next needs a poll (None: no deadline)."""
         return None
 
     def cut_fields(self) -> dict:
@@ -187,6 +199,21 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
 # Skills
 
 
+def skill_of(spec) -> str:
+    """The library skill a skill node uses: its ``skill``, else the one named like its type."""
+    return spec.params.get("skill") or spec.type
+
+
+def plan_skill(skills, panda, lab, spec, q_start):
+    """The motion of the skill node ``spec`` from joints ``q_start``: its library skill applied to the lab
+    object it names, at that object's pose today (the leaf at run time and pre-flight both plan so)."""
+    name, obj = skill_of(spec), spec.params.get("object")
+    skill = skills[name]
+    if len(skill.object_order) != 1:
+        raise ValueError(f"skill {name!r} involves {', '.join(skill.object_order)}; a leaf names one object ({obj})")
+    return skill.plan(panda, q_start, {skill.object_order[0]: lab.objects[obj].pose})
+
+
 class SkillLeaf(BenchLeaf):
     """A learned skill (pick, place, pour, predispense, postdispense, stirrer, view) for a lab object.
 
@@ -198,20 +225,12 @@ class SkillLeaf(BenchLeaf):
 
     def __init__(self, spec, ctx, loops=()):
         super().__init__(spec, ctx, loops)
-        self.skill_name = spec.params.get("skill") or spec.type
+        self.skill_name = skill_of(spec)
         self.object = spec.params.get("object")
         self.plan = None
 
-    def task_instance(self, skill) -> dict[str, np.ndarray]:
-        """The skill's object, by its name in the demonstration, at the lab object's pose today."""
-        if len(skill.object_order) != 1:
-            raise ValueError(f"skill {self.skill_name!r} involves {', '.join(skill.object_order)}; "
-                             f"a leaf names one object ({self.object})")
-        return {skill.object_order[0]: self.bench.lab.objects[self.object].pose}
-
     def make_plan(self, q_start):
-        skill = self.ctx.skills[self.skill_name]
-        return skill.plan(self.ctx.panda, q_start, self.task_instance(skill))
+        return plan_skill(self.ctx.skills, self.ctx.panda, self.bench.lab, self.spec, q_start)
 
     def start(self) -> None:
         robot = self.bench.robot
@@ -241,22 +260,19 @@ class SkillLeaf(BenchLeaf):
 
     def poll(self) -> Status:
         status = self.bench.robot.poll()
-        state = getattr(status, "state", status)
-        state = getattr(state, "name", state)
-        state = str(state).lower()
-        if state == "running":
+        if status.running:
             return Status.RUNNING
-        if state == "done":
+        if status.done:
             self.finish_action(skill=self.skill_name, object=self.object,
                                q_end=np.asarray(self.bench.robot.q()).round(6).tolist())
             spill = self.spilled()
             return Status.SUCCESS if spill is None else self.fail(f"{self.skill_name} at {self.object}: {spill}")
-        return self.fail(f"{self.skill_name} at {self.object}: the arm reported {getattr(status, 'reason', state)}")
+        return self.fail(f"{self.skill_name} at {self.object}: the arm reported {status.reason}")
 
     def cancel(self) -> None:
         self.bench.robot.stop()
 
-    def next_deadline(self) -> float | None:
+    def work_deadline(self) -> float | None:
         return self.bench.robot.next_deadline()
 
 
@@ -350,7 +366,7 @@ class DispenseLeaf(BenchLeaf):
     def cut_fields(self) -> dict:
         return dict(self._cut) if getattr(self, "_cut", None) else {}
 
-    def next_deadline(self) -> float | None:
+    def work_deadline(self) -> float | None:
         return self.dispenser.next_deadline()
 
 
@@ -435,7 +451,7 @@ class CaptureLeaf(BenchLeaf):
         worker = getattr(self, "_worker", None)
         return bool(worker is not None and worker.is_alive())
 
-    def next_deadline(self) -> float | None:
+    def work_deadline(self) -> float | None:
         return self.ctx.now()  # the worker's result is wanted at once: no time passes for it
 
 
@@ -481,7 +497,7 @@ class WaitLeaf(BenchLeaf):
         if self.condition is not None and self.condition.status == Status.RUNNING:
             self.condition.stop(Status.INVALID)
 
-    def next_deadline(self) -> float | None:
+    def work_deadline(self) -> float | None:
         if self.condition is None:
             return self.deadline
         if self.condition.status == Status.RUNNING:
@@ -515,7 +531,7 @@ class _ProbeRead(BenchLeaf):
     def cancel(self) -> None:
         self.probe.cancel()
 
-    def next_deadline(self) -> float | None:
+    def work_deadline(self) -> float | None:
         deadline = getattr(self.probe, "next_deadline", None)
         t = deadline() if callable(deadline) else None
         return t if t is not None else self.requested_at + self.probe_timeout_s
@@ -578,8 +594,8 @@ class ThresholdCondition(_ProbeRead):
         if self.fresh is None:
             super().cancel()
 
-    def next_deadline(self) -> float | None:
-        return None if self.fresh is not None else super().next_deadline()
+    def work_deadline(self) -> float | None:
+        return None if self.fresh is not None else super().work_deadline()
 
     def poll(self) -> Status:
         if self.fresh is not None:

@@ -30,7 +30,7 @@ from bt_lab.config.lab import TOP_KEYS as LAB_TOP_KEYS
 from bt_lab.config.lab import Lab, lab_from_yaml, read_lab
 from bt_lab.config.located import (ConfigError, Mark, Problem, Problems, YMap, YNode, YRefused,
                                    YScalar, YSeq, describe_value, key_text, load_yaml)
-from bt_lab.config.units import example_for, format_quantity
+from bt_lab.config.units import example_for
 from bt_lab.tree import registry
 from bt_lab.tree.registry import LABEL, NodeType, Param
 
@@ -651,7 +651,7 @@ class _Loader:
                 c is PLACEHOLDER for c in children):
             children = [c for c in children if c is not PLACEHOLDER]
         return NodeSpec(type=t.name, kind=t.kind, params=params, children=tuple(children),
-                        name=label or _default_name(t, params), path=path, source=key.mark,
+                        name=label or t.display_name(params), path=path, source=key.mark,
                         label=label)
 
     def children(self, t, v, path, depth, calls):
@@ -780,6 +780,10 @@ class _Loader:
                 self.check_skill(key, t.name)
             elif self.lab is None:
                 continue
+            elif p.default_from == "reagent-spout":  # the spout of the reagent's dispenser
+                reagent = params.get("reagent")
+                if isinstance(reagent, str) and reagent in self.lab.dispensers:
+                    params[p.name] = self.lab.dispensers[reagent].at
             elif p.default_from == "lab-camera":
                 if self.lab.camera is None:
                     self.problems.add(key, f"{t.name} needs a camera, and the lab "
@@ -798,10 +802,6 @@ class _Loader:
                     self.problems.add(key, f"the lab has several {words} probes "
                                            f"({', '.join(pr.name for pr in probes)}); name one "
                                            f"with 'probe:'")
-        if t.name in ("predispense", "postdispense") and self.lab is not None:
-            reagent = params.get("reagent")
-            if isinstance(reagent, str) and reagent in self.lab.dispensers:
-                params["object"] = self.lab.dispensers[reagent].at
 
     # -- subtree calls ------------------------------------------------------------------------
 
@@ -886,56 +886,6 @@ def _plain(node: YNode):
         return to_plain(node)
     except TypeError:
         return None
-
-
-def _default_name(t: NodeType, params: Mapping[str, Any]) -> str:
-    def q(name, dim):
-        v = params.get(name)
-        return format_quantity(v, dim) if isinstance(v, float) else "?"
-
-    n = t.name
-    if t.kind == "skill":
-        target = params.get("object") or params.get("reagent") or "?"
-        skill = params.get("skill")
-        extra = f" [{skill}]" if skill and skill != n else ""
-        return f"{n} {target}{extra}"
-    if n == "dispense":
-        return f"dispense {q('volume', 'volume')} {params.get('reagent')}"
-    if n == "relay":
-        return f"{params.get('name')} {'on' if params.get('state') else 'off'}"
-    if n == "capture":
-        return f"capture {params.get('name')}"
-    if n == "measure":
-        return f"measure {params.get('probe')}"
-    if n == "wait":
-        if isinstance(params.get("until"), NodeSpec):
-            return f"wait until {params['until'].name}"
-        return f"wait {q('duration', 'duration')}"
-    if n == "elapsed":
-        return f"elapsed >= {q('at_least', 'duration')}"
-    if n.startswith("temperature_"):
-        op = ">=" if n.endswith("at_least") else "<"
-        return f"temperature {op} {q('value', 'temperature')}"
-    if n.startswith("ph_"):
-        op = ">=" if n.endswith("at_least") else "<"
-        v = params.get("value")
-        return f"pH {op} {v:g}" if isinstance(v, float) else f"pH {op} ?"
-    if n == "colour_changed":
-        return f"colour of {params.get('vial')} changed (dE >= {params.get('delta_e')})"
-    if n == "retry":
-        return f"retry x{params.get('times')}"
-    if n == "timeout":
-        return f"timeout {q('duration', 'duration')}"
-    if n == "repeat":
-        if isinstance(params.get("until"), NodeSpec):
-            return f"repeat until {params['until'].name}"
-        return f"repeat x{params.get('times')}"
-    if n == "guard":
-        w = params.get("while")
-        return f"guard while {w.name}" if isinstance(w, NodeSpec) else "guard"
-    if n == "parallel":
-        return f"parallel ({params.get('policy')})"
-    return n
 
 
 def format_tree(node: NodeSpec, indent: str = "") -> str:

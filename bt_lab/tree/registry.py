@@ -27,7 +27,9 @@ Every node also takes ``label`` (a text shown in displays and journals).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Mapping, Union
+
+from . import factories
 
 KINDS = ("composite", "decorator", "action", "condition", "skill")
 
@@ -54,7 +56,8 @@ class Param:
     bound numbers and quantities. ``probe_kind`` restricts a probe parameter to 'ph' or
     'temperature' probes (``maximum`` bounds from above: counts, durations, volumes have sane
     limits, ``MAX_ROUNDS``, ``MAX_DURATION_S``, ``MAX_VOLUME_ML``); ``default_from`` says how a missing value is filled when a lab is
-    known ('lab-camera', 'lab-probe', 'node-type').
+    known ('lab-camera', 'lab-probe', 'node-type', 'reagent-spout': the spout object of the
+    dispenser named by the node's ``reagent``).
     """
 
     name: str
@@ -89,6 +92,24 @@ class NodeType:
     one_of: tuple[tuple[str, ...], ...] = ()
     aliases: tuple[str, ...] = ()
     only_with: tuple[tuple[str, str], ...] = field(default=())  # (param, requires param)
+    #: ``build(spec, ctx, loops, build_child) -> behaviour`` (see ``bt_lab.tree.factories``)
+    build: Build | None = None
+    #: the display name of a node without a label: a template over its parameters (``"measure {probe}"``:
+    #: quantities written with their unit, conditions by their name, switches as on/off, a missing value
+    #: as ``?``), or a callable ``describe(params) -> str``; None: the type's name
+    describe: Describe | None = None
+    #: a fallback: its children are alternatives, and a successful run normally meets only the first
+    fallback: bool = False
+    #: the library skills shipped for a skill node type (its default skill first)
+    library_skills: tuple[str, ...] = ()
+
+    def display_name(self, params: Mapping[str, Any]) -> str:
+        """The name a node of this type is shown with when it has no label."""
+        if self.describe is None:
+            return self.name
+        if callable(self.describe):
+            return self.describe(params)
+        return self.describe.format_map(_Shown(self, params))
 
     def param(self, name: str) -> Param | None:
         for p in self.params:
@@ -101,12 +122,61 @@ class NodeType:
         return tuple(p.name for p in self.params) + (LABEL,)
 
 
+Build = Callable[..., Any]
+Describe = Union[str, Callable[[Mapping[str, Any]], str]]
+
+
+class _Shown(dict):
+    """A node's parameters as a display template reads them."""
+
+    def __init__(self, t: NodeType, params: Mapping[str, Any]):
+        super().__init__()
+        self.t, self.params = t, params
+
+    def __missing__(self, key: str) -> str:
+        return shown(self.params.get(key), self.t.param(key))
+
+
+def shown(value: Any, p: Param | None) -> str:
+    """One parameter value as a display name writes it."""
+    if value is None:
+        return "?"
+    if hasattr(value, "path") and hasattr(value, "name"):  # a condition (a NodeSpec)
+        return str(value.name)
+    if p is not None and p.type in QUANTITY_TYPES:
+        from bt_lab.config.units import format_quantity
+
+        return format_quantity(value, p.type) if isinstance(value, float) else "?"
+    if p is not None and p.type == "switch":
+        return "on" if value else "off"
+    if p is not None and p.type == "ph":
+        return f"{value:g}" if isinstance(value, float) else "?"
+    return str(value)
+
+
+def children_on_success_path(spec) -> tuple:
+    """The children of ``spec`` that a successful run reaches: a fallback's first child (its later
+    children are alternatives for when it fails), every child of anything else. Pre-flight's order
+    of motions and the report's reading of a tree both walk a tree with this."""
+    t = node_type(spec.type)
+    children = tuple(spec.children)
+    return children[:1] if t is not None and t.fallback else children
+
+
+def library_skill_names() -> tuple[str, ...]:
+    """Every skill the shipped library has for the skill node types, in registration order."""
+    return tuple(s for t in REGISTRY.values() if t.kind == "skill" for s in (t.library_skills or (t.name,)))
+
+
 REGISTRY: dict[str, NodeType] = {}
 ALIASES: dict[str, str] = {}
 
 
 def register(node_type: NodeType) -> NodeType:
-    """Add a node type (and its aliases); a clash with a known type is an error."""
+    """Add a node type (and its aliases); a clash with a known type is an error. A type without a
+    ``build`` cannot run, so it is refused."""
+    if node_type.build is None or not callable(node_type.build):
+        raise ValueError(f"node type {node_type.name!r} has no build factory")
     if node_type.kind not in KINDS:
         raise ValueError(f"unknown kind {node_type.kind!r}")
     for p in node_type.params:
@@ -149,7 +219,7 @@ _CHILDREN = Param("children", "children", required=True, doc="the child nodes, i
 register(NodeType(
     "sequence", "composite",
     "Runs its children in order. SUCCESS when all succeed; FAILURE as soon as one fails.",
-    (_CHILDREN, _MEMORY), shorthand="children",
+    (_CHILDREN, _MEMORY), shorthand="children", build=factories.sequence, describe="sequence",
     example="sequence:\n  - pick: {object: beaker_pick}\n  - pour: {object: flask}\n"
             "  - place: {object: beaker_pick}\n"))
 
@@ -157,7 +227,8 @@ register(NodeType(
     "selector", "composite",
     "Fallback: tries its children in order until one succeeds. SUCCESS at the first child that "
     "succeeds; FAILURE when all fail.",
-    (_CHILDREN, _MEMORY), shorthand="children", aliases=("fallback",),
+    (_CHILDREN, _MEMORY), shorthand="children", aliases=("fallback",), fallback=True,
+    build=factories.selector, describe="selector",
     example="selector:\n  - ph_at_least: 12\n  - dispense: {reagent: NaOH, volume: 4 mL}\n"))
 
 register(NodeType(
@@ -167,7 +238,7 @@ register(NodeType(
     "fails.",
     (_CHILDREN, Param("policy", "choice", default="all", choices=("all", "one"),
                       doc="all: every child must succeed; one: the first success ends it")),
-    shorthand="children",
+    shorthand="children", build=factories.parallel, describe="parallel ({policy})",
     example="parallel:\n  policy: all\n  children:\n    - relay: {name: heater, state: on}\n"
             "    - relay: {name: stir_plate, state: on}\n"))
 
@@ -183,6 +254,7 @@ register(NodeType(
     (Param("times", "int", required=True, minimum=1, maximum=MAX_ROUNDS, doc="attempts in all (at least 1)"),
      Param("pause", "duration", minimum=0, default=0.0, maximum=MAX_DURATION_S,
            doc="how long to wait after a failed attempt before the next (default: none)"), _DO),
+    build=factories.retry, describe="retry x{times}",
     example="retry:\n  times: 5\n  pause: 30 s\n  do:\n    measure: {probe: ph}\n"))
 
 register(NodeType(
@@ -191,6 +263,7 @@ register(NodeType(
     "run's clock, so a simulated run jumps ahead.",
     (Param("duration", "duration", required=True, positive=True, maximum=MAX_DURATION_S,
            doc="how long the child may run"), _DO),
+    build=factories.timeout, describe="timeout {duration}",
     example="timeout:\n  duration: 2 h\n  do:\n    wait:\n      until: {temperature_at_least: 45 degC}\n"))
 
 register(NodeType(
@@ -202,14 +275,16 @@ register(NodeType(
      Param("until", "condition", doc="stop (SUCCESS) when this condition holds"),
      Param("at_most", "int", minimum=1, maximum=MAX_ROUNDS, doc="with until: a safety limit on rounds"),
      _DO),
-    one_of=(("times", "until"),), only_with=(("at_most", "until"),),
+    one_of=(("times", "until"),), only_with=(("at_most", "until"),), build=factories.repeat,
+    describe=lambda p: f"repeat until {shown(p['until'], None)}" if p.get("until") is not None
+    else f"repeat x{p.get('times')}",
     example="repeat:\n  until: {ph_at_least: 12}\n  at_most: 60\n  do:\n"
             "    dispense: {reagent: NaOH, volume: 4 mL}\n"))
 
 register(NodeType(
     "invert", "decorator",
     "Runs the child and swaps SUCCESS and FAILURE.",
-    (_DO,),
+    (_DO,), build=factories.invert, describe="invert",
     example="invert:\n  do:\n    ph_below: 12\n"))
 
 register(NodeType(
@@ -217,6 +292,8 @@ register(NodeType(
     "Runs the child while watching a condition on every tick; if the condition fails, the child "
     "is stopped and the guard fails.",
     (Param("while", "condition", required=True, doc="must hold while the child runs"), _DO),
+    build=factories.guard,
+    describe=lambda p: f"guard while {shown(p['while'], None)}" if p.get("while") is not None else "guard",
     example="guard:\n  while: {temperature_below: 80 degC}\n  do:\n    wait: 10 min\n"))
 
 # --------------------------------------------------------------------------------------------
@@ -229,6 +306,7 @@ register(NodeType(
     (Param("reagent", "reagent", required=True, doc="a dispenser of the lab, by reagent"),
      Param("volume", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
            doc="volume to deliver (mL)")),
+    build=factories.leaf("DispenseLeaf"), describe="dispense {volume} {reagent}",
     example="dispense: {reagent: KAuCl4, volume: 4 mL}\n"))
 
 register(NodeType(
@@ -236,6 +314,7 @@ register(NodeType(
     "Switches a relay of the lab (heater, stir plate) on or off.",
     (Param("name", "relay", required=True, doc="a relay of the lab"),
      Param("state", "switch", required=True, doc="on or off")),
+    build=factories.leaf("RelayLeaf"), describe="{name} {state}",
     example="relay: {name: heater, state: on}\n"))
 
 register(NodeType(
@@ -246,6 +325,7 @@ register(NodeType(
            doc="a camera of the lab; default: the lab's camera"),
      Param("name", "name", required=True, doc="a file-safe name for the image"),
      Param("vial", "vial", doc="the vial in view, for colour measurement")),
+    build=factories.leaf("CaptureLeaf"), describe="capture {name}",
     example="capture: {camera: wrist, name: vial_a, vial: vial_a}\n"))
 
 register(NodeType(
@@ -254,14 +334,16 @@ register(NodeType(
     "simulated run jumps the clock.",
     (Param("duration", "duration", minimum=0, maximum=MAX_DURATION_S, doc="how long to wait"),
      Param("until", "condition", doc="wait until this condition holds")),
-    shorthand="duration", one_of=(("duration", "until"),),
+    shorthand="duration", one_of=(("duration", "until"),), build=factories.wait,
+    describe=lambda p: f"wait until {shown(p['until'], None)}" if p.get("until") is not None
+    and hasattr(p["until"], "path") else f"wait {shown(p.get('duration'), Param('duration', 'duration'))}",
     example="wait: 30 s\n"))
 
 register(NodeType(
     "measure", "action",
     "Reads a probe once and records the value. FAILURE when the probe gives no valid reading.",
     (Param("probe", "probe", required=True, doc="a probe of the lab"),),
-    shorthand="probe",
+    shorthand="probe", build=factories.leaf("MeasureLeaf"), describe="measure {probe}",
     example="measure: {probe: ph}\n"))
 
 # --------------------------------------------------------------------------------------------
@@ -272,7 +354,7 @@ register(NodeType(
     "SUCCESS when at least `at_least` has passed since the run started, else FAILURE.",
     (Param("at_least", "duration", required=True, minimum=0, maximum=MAX_DURATION_S,
            doc="time since the run started"),),
-    shorthand="at_least",
+    shorthand="at_least", build=factories.leaf("ElapsedCondition"), describe="elapsed >= {at_least}",
     example="elapsed: {at_least: 1 h}\n"))
 
 for _name, _kind, _type, _cmp, _ex in (
@@ -291,7 +373,8 @@ for _name, _kind, _type, _cmp, _ex in (
                + (" (degC)" if _type == "temperature" else " (a bare number, 0 to 14)")),
          Param("probe", "probe", probe_kind=_kind, default_from="lab-probe",
                doc=f"a {_what} probe of the lab; default: the lab's only {_what} probe")),
-        shorthand="value",
+        shorthand="value", build=factories.leaf("ThresholdCondition"),
+        describe=f"{_what} {'>=' if _cmp == 'at least' else '<'} {{value}}",
         example=f"{_name}: {{probe: {'thermometer' if _kind == 'temperature' else 'ph'}, "
                 f"value: {_ex}}}\n"))
 
@@ -302,19 +385,19 @@ register(NodeType(
     (Param("vial", "vial", required=True, doc="a vial of the lab"),
      Param("delta_e", "number", required=True, positive=True,
            doc="threshold colour difference (CIE delta E, no unit)")),
-    aliases=("color_changed",),
+    aliases=("color_changed",), build=factories.leaf("ColourChanged"),
+    describe="colour of {vial} changed (dE >= {delta_e})",
     example="colour_changed: {vial: vial_b, delta_e: 10}\n"))
 
 # --------------------------------------------------------------------------------------------
 # Skills
 
-_SKILL_DOCS = {
-    "pick": ("Picks the object up (grasp at the object's pose).", "vial_a_pick"),
-    "place": ("Places the held object at the object's pose.", "vial_a_stand"),
-    "pour": ("Pours the held container into the object.", "flask"),
-    "stirrer": ("Turns the stir plate's knob.", "stir_plate"),
-    "view": ("Brings the object (a vial on its stand) before the wrist camera.", "vial_a_stand"),
-}
+def _describe_skill(name: str):
+    def describe(p: Mapping[str, Any]) -> str:
+        target = p.get("object") or p.get("reagent") or "?"
+        skill = p.get("skill")
+        return f"{name} {target}" + (f" [{skill}]" if skill and skill != name else "")
+    return describe
 
 
 def _skill_param(kind: str) -> Param:
@@ -322,26 +405,41 @@ def _skill_param(kind: str) -> Param:
                  doc=f"the library skill to use; default: {kind}")
 
 
-for _name, (_doc, _obj) in _SKILL_DOCS.items():
+_AT_SPOUT = {"predispense": "Moves the held vessel under a dispenser's spout.",
+             "postdispense": "Moves the held vessel away from a dispenser's spout."}
+#: The skill node types, in the order the library's generator makes their skills: (doc, example object,
+#: the library's skills for the type). These records are the one list of skill names.
+_SKILLS = {
+    "pick": ("Picks the object up (grasp at the object's pose).", "vial_a_pick", ()),
+    "place": ("Places the held object at the object's pose.", "vial_a_stand", ()),
+    "pour": ("Pours the held container into the object.", "flask", ()),
+    "predispense": (_AT_SPOUT["predispense"], None, ()),
+    "postdispense": (_AT_SPOUT["postdispense"], None, ()),
+    "stirrer": ("Turns the stir plate's knob.", "stir_plate", ("stirrer", "stirrer_magnetite")),
+    "view": ("Brings the object (a vial on its stand) before the wrist camera.", "vial_a_stand", ()),
+}
+
+for _name, (_doc, _obj, _library) in _SKILLS.items():
+    if _name in _AT_SPOUT:
+        register(NodeType(
+            _name, "skill",
+            _doc + " Give the reagent (its dispenser's `at` object is used) or the object itself.",
+            (Param("reagent", "reagent", doc="a dispenser of the lab, by reagent"),
+             Param("object", "object", default_from="reagent-spout",
+                   doc="the spout's object; filled from the reagent's dispenser when a lab is known"),
+             _skill_param(_name)),
+            one_of=(("reagent", "object"),), build=factories.leaf("SkillLeaf"),
+            describe=_describe_skill(_name), library_skills=_library or (_name,),
+            example=f"{_name}: {{reagent: KAuCl4}}\n"))
+        continue
     register(NodeType(
         _name, "skill",
         _doc + " SUCCESS when the planned motion ended; FAILURE when planning or motion failed.",
         (Param("object", "object", required=True, doc="the task-relevant object of the lab"),
          _skill_param(_name)),
-        shorthand="object",
+        shorthand="object", build=factories.leaf("SkillLeaf"), describe=_describe_skill(_name),
+        library_skills=_library or (_name,),
         example=(f"{_name}: {{object: {_obj}}}\n" if _name != "stirrer"
                  else "stirrer: {object: stir_plate, skill: stirrer_magnetite}\n")))
 
-for _name, _doc in (("predispense", "Moves the held vessel under a dispenser's spout."),
-                    ("postdispense", "Moves the held vessel away from a dispenser's spout.")):
-    register(NodeType(
-        _name, "skill",
-        _doc + " Give the reagent (its dispenser's `at` object is used) or the object itself.",
-        (Param("reagent", "reagent", doc="a dispenser of the lab, by reagent"),
-         Param("object", "object", doc="the spout's object; filled from the reagent's dispenser "
-                                       "when a lab is known"),
-         _skill_param(_name)),
-        one_of=(("reagent", "object"),),
-        example=f"{_name}: {{reagent: KAuCl4}}\n"))
-
-del _name, _kind, _type, _cmp, _ex, _what, _doc, _obj
+del _name, _kind, _type, _cmp, _ex, _what, _doc, _obj, _library

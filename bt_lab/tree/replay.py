@@ -87,18 +87,19 @@ class Replay:
 
 
 def node_id(node, ctx) -> str:
-    spec = node.bt_spec
-    return ctx.action_id(spec.path, tuple(getattr(node, "bt_loops", ())))
+    placed = ctx.built.of(node)
+    return ctx.action_id(placed.spec.path, placed.loops)
 
 
 def instrument(root, ctx) -> None:
     """Make every node of the tree journal its outcome, and skip nodes a resumed run already finished."""
-    for node in root.iterate():
-        if getattr(node, "bt_spec", None) is not None and not getattr(node, "_bt_instrumented", False):
-            _wrap(node, ctx)
+    for node, placed in list(ctx.built):
+        if id(node) not in ctx.instrumented:
+            ctx.instrumented.add(id(node))
+            _wrap(node, placed.spec, ctx)
 
 
-def _wrap(node, ctx) -> None:
+def _wrap(node, spec, ctx) -> None:
     original_tick = node.tick
     original_stop = node.stop
 
@@ -117,10 +118,8 @@ def _wrap(node, ctx) -> None:
         original_stop(new_status)
         if new_status in (Status.SUCCESS, Status.FAILURE):
             reason = getattr(node, "reason", None) or (node.feedback_message if new_status == Status.FAILURE else "")
-            ctx.recorder.event("node_finished", node_id=node_id(node, ctx), path=node.bt_spec.path,
-                               node=node.bt_spec.type, name=node.name, status=new_status.name,
-                               **({"reason": reason} if reason else {}))
+            ctx.recorder.node_finished(node_id=node_id(node, ctx), path=spec.path, node=spec.type, name=node.name,
+                                       status=new_status.name, **({"reason": reason} if reason else {}))
 
     node.tick = tick
     node.stop = stop
-    node._bt_instrumented = True

@@ -1,0 +1,98 @@
+"""How each built-in node type becomes a py_trees behaviour: the ``build`` of its registry record.
+
+A factory is ``build(spec, ctx, loops, build_child) -> behaviour``: ``spec`` is the node's ``NodeSpec``,
+``ctx`` the ``RunContext``, ``loops`` the paths of the enclosing loop nodes (for stable action ids), and
+``build_child(child_spec, loops)`` builds a child (or a condition) with the same context. The behaviour
+modules are imported when a tree is built, not when the registry is read (``bt-lab validate`` stays quick).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+__all__ = ["leaf", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait"]
+
+BuildChild = Callable[[Any, tuple], Any]
+
+
+def leaf(class_name: str):
+    """The factory of a leaf whose class, in ``bt_lab.tree.leaves``, takes ``(spec, ctx, loops)``."""
+
+    def build(spec, ctx, loops: tuple, build_child: BuildChild):
+        from . import leaves
+
+        return getattr(leaves, class_name)(spec, ctx, loops)
+
+    build.__qualname__ = f"leaf({class_name})"
+    return build
+
+
+def _kids(spec, loops, build_child):
+    return [build_child(c, loops) for c in spec.children]
+
+
+def sequence(spec, ctx, loops, build_child):
+    import py_trees
+
+    return py_trees.composites.Sequence(spec.name, memory=bool(spec.params.get("memory", True)),
+                                        children=_kids(spec, loops, build_child))
+
+
+def selector(spec, ctx, loops, build_child):
+    import py_trees
+
+    return py_trees.composites.Selector(spec.name, memory=bool(spec.params.get("memory", True)),
+                                        children=_kids(spec, loops, build_child))
+
+
+def parallel(spec, ctx, loops, build_child):
+    import py_trees
+
+    policy = (py_trees.common.ParallelPolicy.SuccessOnOne() if spec.params.get("policy") == "one"
+              else py_trees.common.ParallelPolicy.SuccessOnAll(synchronise=True))
+    return py_trees.composites.Parallel(spec.name, policy=policy, children=_kids(spec, loops, build_child))
+
+
+def retry(spec, ctx, loops, build_child):
+    from . import control
+
+    p = spec.params
+    return control.Retry(spec.name, build_child(spec.children[0], loops + (spec.path,)), ctx, spec.path,
+                         p["times"], p.get("pause") or 0.0)
+
+
+def repeat(spec, ctx, loops, build_child):
+    from . import control
+
+    p = spec.params
+    body = build_child(spec.children[0], loops + (spec.path,))
+    if p.get("until") is None:
+        return control.Repeat(spec.name, body, ctx, spec.path, p["times"])
+    return control.RepeatUntil(spec.name, body, ctx, build_child(p["until"], loops), spec.path,
+                               p.get("at_most"), loops=loops)
+
+
+def timeout(spec, ctx, loops, build_child):
+    from . import control
+
+    return control.ClockTimeout(spec.name, build_child(spec.children[0], loops), ctx, spec.params["duration"])
+
+
+def invert(spec, ctx, loops, build_child):
+    import py_trees
+
+    return py_trees.decorators.Inverter(spec.name, build_child(spec.children[0], loops))
+
+
+def guard(spec, ctx, loops, build_child):
+    from . import control
+
+    return control.Guard(spec.name, build_child(spec.children[0], loops), ctx,
+                         build_child(spec.params["while"], loops))
+
+
+def wait(spec, ctx, loops, build_child):
+    from . import leaves
+
+    cond = spec.params.get("until")
+    return leaves.WaitLeaf(spec, ctx, loops, condition=build_child(cond, loops) if cond else None)
