@@ -17,7 +17,9 @@ SCHEMA_URI = "https://json-schema.org/draft/2020-12/schema"
 
 _NUMBER = r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?"
 QUANTITY_PATTERN = rf"^\s*{_NUMBER}\s*[A-Za-zµμ°%][A-Za-z0-9µμ°%/*^ ._·()\-]*$"
-PARAM_REF_PATTERN = r"^\$(\{[A-Za-z_][A-Za-z0-9_]*\}|[A-Za-z_][A-Za-z0-9_]*)$"
+#: a text that uses a subtree parameter: ``$name``, ``${name}``, or one inside a text (``${vial}_pick``),
+#: as the loader substitutes them (``loader._REF``); the substituted value is checked when it loads
+PARAM_REF_PATTERN = r"\$(\{[A-Za-z_][A-Za-z0-9_]*\}|[A-Za-z_])"
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.+\-]*$"
 IDENT_PATTERN = r"^[A-Za-z_][A-Za-z0-9_]*$"
 

@@ -1,0 +1,102 @@
+"""A node type is one record: every registered type builds a behaviour, names itself and is in the schema."""
+
+import glob
+import io
+import json
+import os
+
+import jsonschema
+import py_trees
+import pytest
+import yaml
+
+from bt_lab.config.lab import load_lab
+from bt_lab.learning.synthetic import SKILLS as GENERATED_SKILLS
+from bt_lab.testing import make_context, mock_bench
+from bt_lab.tree import registry
+from bt_lab.tree.builder import build_tree
+from bt_lab.tree.context import HasDeadline, RunContext
+from bt_lab.tree.loader import loads_protocol, main_schema
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SIM_LAB = os.path.join(ROOT, "devices", "sim_lab.yaml")
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_lab(SIM_LAB)
+
+
+@pytest.mark.parametrize("name", sorted(registry.REGISTRY))
+def test_every_registered_type_builds_describes_itself_and_is_in_the_schema(name, lab):
+    t = registry.REGISTRY[name]
+    spec = loads_protocol("protocol: t\ntree:\n" + "".join("  " + line + "\n" for line in t.example.splitlines()),
+                          lab=lab).root
+    assert spec.type == name
+    ctx = RunContext(bench=None, skills=None, panda=None)
+    node = build_tree(spec, ctx)
+    assert isinstance(node, py_trees.behaviour.Behaviour)
+    if spec.kind in ("action", "condition", "skill"):
+        assert isinstance(node, HasDeadline)  # the runner asks every leaf when it next needs a tick
+    assert ctx.built.of(node).spec is spec and ctx.built.of(node).loops == ()
+    shown = t.display_name(spec.params)
+    assert shown and "?" not in shown and "None" not in shown
+    assert node.name == shown == spec.name  # no label: the record's description names the node
+    out = io.StringIO()
+    assert main_schema([], stdout=out) == 0
+    schema = json.loads(out.getvalue())
+    assert name in json.dumps(schema)
+
+
+def test_the_display_names_read_their_parameters(lab):
+    root = loads_protocol("protocol: t\ntree:\n  sequence:\n    - dispense: {reagent: NaOH, volume: 4 mL}\n"
+                          "    - relay: {name: heater, state: off}\n    - wait: 90 min\n"
+                          "    - repeat:\n        until: {ph_at_least: 12}\n        do: {measure: ph}\n"
+                          "    - predispense: {reagent: KAuCl4}\n", lab=lab).root
+    assert [c.name for c in root.children] == ["dispense 4 mL NaOH", "heater off", "wait 1.5 h",
+                                                "repeat until pH >= 12",
+                                                f"predispense {lab.dispensers['KAuCl4'].at}"]
+    assert root.children[4].params["object"] == lab.dispensers["KAuCl4"].at  # the record's reagent-spout
+
+
+def test_a_type_without_a_build_is_refused():
+    with pytest.raises(ValueError, match="no build factory"):
+        registry.register(registry.NodeType("no_build_here", "action", "nothing"))
+    assert "no_build_here" not in registry.REGISTRY
+
+
+def test_the_skill_names_have_one_source():
+    assert set(registry.library_skill_names()) == set(GENERATED_SKILLS)
+    assert registry.library_skill_names() == GENERATED_SKILLS  # the generator's seeds follow this order
+    ctx = make_context(mock_bench())
+    assert sorted(ctx.skills.names() if hasattr(ctx.skills, "names") else ctx.skills) == sorted(GENERATED_SKILLS)
+
+
+def test_a_fallback_reaches_only_its_first_child_on_success(lab):
+    root = loads_protocol("protocol: t\ntree:\n  selector:\n    - pick: {object: vial_a_pick}\n"
+                          "    - pick: {object: vial_b_pick}\n", lab=lab).root
+    assert registry.children_on_success_path(root) == root.children[:1]
+    seq = loads_protocol("protocol: t\ntree:\n  sequence:\n    - pick: {object: vial_a_pick}\n"
+                         "    - pick: {object: vial_b_pick}\n", lab=lab).root
+    assert registry.children_on_success_path(seq) == seq.children
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(ROOT, "trees", "*.yaml"))))
+def test_the_shipped_trees_validate_against_bt_lab_schema_with_jsonschema(path):
+    out = io.StringIO()
+    assert main_schema([], stdout=out) == 0
+    validator = jsonschema.Draft202012Validator(json.loads(out.getvalue()))
+    with open(path, encoding="utf-8") as fh:
+        errors = [e.message for e in validator.iter_errors(yaml.safe_load(fh))]
+    assert errors == []
+
+
+def test_the_schema_still_refuses_a_bad_name():
+    out = io.StringIO()
+    main_schema([], stdout=out)
+    validator = jsonschema.Draft202012Validator(json.loads(out.getvalue()))
+    bad = {"protocol": "t", "tree": {"pick": {"object": "has space"}}}
+    assert list(validator.iter_errors(bad))
+    ok = {"protocol": "t", "subtrees": {"s": {"params": ["vial"], "do": {"pick": {"object": "${vial}_pick"}}}},
+          "tree": {"s": {"vial": "vial_a"}}}
+    assert [e.message for e in validator.iter_errors(ok)] == []
