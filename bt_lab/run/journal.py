@@ -28,6 +28,9 @@ TITRATION_COLUMNS = ["total_dispensed_ml", "measured_pH", "pH_first_derivative",
 COLOUR_COLUMNS = ["time_s", "vial", "L", "a", "b", "delta_e"]
 
 
+_dumps = json.JSONEncoder(default=str).encode
+
+
 def _plain(value: Any):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -101,10 +104,9 @@ class JournalRecorder(Recorder):
     def node_finished(self, **fields: Any) -> None:
         """Held in the file's buffer until the next ``flush()`` (the runner's, once per tick) or the next
         other event, whichever comes first; nothing else is held back."""
-        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished"}
-        line.update({k: _plain(v) for k, v in fields.items()})
+        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished", **fields}  # plain texts
         self.events.append(line)
-        self._journal.write(json.dumps(line, default=str) + "\n")
+        self._journal.write(_dumps(line) + "\n")
 
     def flush(self) -> None:
         self._journal.flush()

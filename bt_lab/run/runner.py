@@ -47,11 +47,16 @@ class _Scan:
 
 
 def _scan(root) -> _Scan:
+    """One walk down the running part of the tree (a node that is not running has no running child)."""
     leaves, best, on_wall = [], None, False
-    for node in root.iterate():
+    stack = [root]
+    while stack:
+        node = stack.pop()
         if node.status != Status.RUNNING:
             continue
-        if not node.children:
+        if node.children:
+            stack.extend(reversed(node.children))
+        else:
             leaves.append(node)
         d = next_deadline_of(node)
         if d is not None and (best is None or d < best):
