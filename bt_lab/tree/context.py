@@ -110,7 +110,14 @@ class RunContext:
     colours: dict[str, list[tuple[float, tuple[float, float, float]]]] = field(default_factory=dict)
     dispensed_ml: dict[str, float] = field(default_factory=dict)
     readings: dict[str, tuple[float, float]] = field(default_factory=dict)  # probe -> (time, value)
+    #: The run's policy constants, set here only (a run's context; a test may pass its own):
+    #: a condition a ``wait``/``guard`` watches is read again every ``probe_poll_s`` seconds of the clock;
     probe_poll_s: float = 10.0
+    #: a probe that gives no reading within ``probe_timeout_s`` fails its leaf;
+    probe_timeout_s: float = 30.0
+    #: a reading taken since the last world change and at most ``reading_fresh_s`` old is used by a
+    #: condition as it is (the ``measure`` of a titration round), instead of reading the probe again
+    reading_fresh_s: float = 5.0
     last_change: float = float("-inf")  # clock time of the last action that changed the world
     replay: Any = None  # a tree.replay.Replay when the run is resumed
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions

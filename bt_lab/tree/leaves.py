@@ -508,8 +508,6 @@ class WaitLeaf(BenchLeaf):
 class _ProbeRead(BenchLeaf):
     """Requests a probe reading in ``initialise`` and waits for it."""
 
-    probe_timeout_s = 30.0
-
     def probe_name(self) -> str:
         return self.spec.params["probe"]
 
@@ -519,11 +517,11 @@ class _ProbeRead(BenchLeaf):
         self.probe.request()
 
     def reading(self):
-        """The reading, None while it is pending; raises after ``probe_timeout_s``."""
+        """The reading, None while it is pending; raises after ``ctx.probe_timeout_s``."""
         reading = self.probe.poll()
-        if reading is None and self.ctx.now() - self.requested_at > self.probe_timeout_s:
+        if reading is None and self.ctx.now() - self.requested_at > self.ctx.probe_timeout_s:
             self.probe.cancel()
-            raise TimeoutError(f"probe {self.probe_name()} gave no reading within {self.probe_timeout_s:g} s")
+            raise TimeoutError(f"probe {self.probe_name()} gave no reading within {self.ctx.probe_timeout_s:g} s")
         if reading is not None:
             self.ctx.readings[self.probe_name()] = (reading.time_s, reading.value)
         return reading
@@ -534,7 +532,7 @@ class _ProbeRead(BenchLeaf):
     def work_deadline(self) -> float | None:
         deadline = getattr(self.probe, "next_deadline", None)
         t = deadline() if callable(deadline) else None
-        return t if t is not None else self.requested_at + self.probe_timeout_s
+        return t if t is not None else self.requested_at + self.ctx.probe_timeout_s
 
 
 class MeasureLeaf(_ProbeRead):
@@ -572,20 +570,18 @@ class ThresholdCondition(_ProbeRead):
     (``reason`` stays None, so that it can be told apart from a probe error).
 
     The value is fresh: a reading taken since the last action that changed the world and at most
-    ``fresh_s`` ago (say, by the ``measure`` of a titration round, retried if the probe dropped out) is
+    ``ctx.reading_fresh_s`` ago (say, by the ``measure`` of a titration round, retried if the probe dropped out) is
     used as it is; otherwise the probe is read now."""
 
     def __init__(self, spec, ctx, loops=()):
         super().__init__(spec, ctx, loops)
         self.at_least = spec.type.endswith("_at_least")
 
-    #: a reading at most this old (s), taken since the last change, counts as fresh
-    fresh_s = 5.0
-
     def start(self) -> None:
         last = self.ctx.readings.get(self.probe_name())
         self.fresh = None
-        if last is not None and last[0] >= self.ctx.last_change and self.ctx.now() - last[0] <= self.fresh_s:
+        if last is not None and last[0] >= self.ctx.last_change \
+                and self.ctx.now() - last[0] <= self.ctx.reading_fresh_s:
             self.fresh = last[1]
         if self.fresh is None:
             super().start()
