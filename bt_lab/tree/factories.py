@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-__all__ = ["leaf", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait"]
+__all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait"]
 
 BuildChild = Callable[[Any, tuple], Any]
 
@@ -24,6 +24,16 @@ def leaf(class_name: str):
         return getattr(leaves, class_name)(spec, ctx, loops)
 
     build.__qualname__ = f"leaf({class_name})"
+    return build
+
+
+def leaf_class(cls):
+    """The factory of a leaf class of your own that takes ``(spec, ctx, loops)`` (a ``leaves.BenchLeaf``)."""
+
+    def build(spec, ctx, loops: tuple, build_child: BuildChild):
+        return cls(spec, ctx, loops)
+
+    build.__qualname__ = f"leaf_class({cls.__name__})"
     return build
 
 

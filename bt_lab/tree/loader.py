@@ -40,7 +40,7 @@ MAX_TREE_DEPTH = 128
 MAX_TREE_NODES = 20_000
 """Most nodes a protocol may expand to."""
 
-TOP_KEYS = ("protocol", "description", "include", "subtrees", "tree")
+TOP_KEYS = ("protocol", "description", "plugins", "include", "subtrees", "tree")
 LIBRARY_KEYS = ("protocol", "description", "include", "subtrees")
 SUBTREE_KEYS = ("params", "doc", "do")
 IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -310,6 +310,7 @@ class _Loader:
             os.path.splitext(os.path.basename(path))[0]
         description = self.r.string(top.get("description"), "description", allow_empty=True) \
             if "description" in top else ""
+        self.plugins(top, path)
         self.includes(top, path, (os.path.abspath(path),))
         self.subtree_defs(top, path)
         self.check_definitions()
@@ -325,6 +326,28 @@ class _Loader:
             return None
         return Protocol(name if name is not INVALID else "", description or "", path, spec,
                         {k: d.info for k, d in self.defs.items()}, tuple(self.files), self.lab)
+
+    def plugins(self, top: YMap, path: str) -> None:
+        """Node types of the user's own: the ``bt_lab.nodes`` entry points, then the modules the file
+        lists under ``plugins:`` (``bt_lab.tree.plugins``), before anything names a type."""
+        from bt_lab.tree import plugins
+
+        for entry_point, failure in plugins.load_entry_points().items():
+            if failure is not None:
+                self.problems.add(Mark(path), f"the node types of entry point '{entry_point}' "
+                                              f"({plugins.ENTRY_POINT_GROUP}) could not be loaded: {failure}")
+        node = top.get("plugins")
+        if node is None:
+            return
+        entries = node.items if isinstance(node, YSeq) else [node]
+        folder = os.path.dirname(os.path.abspath(path))
+        for entry in entries:
+            name = self.r.string(entry, "plugins (a Python module name)")
+            if name is INVALID:
+                continue
+            failure = plugins.import_plugin(name, folder)
+            if failure is not None:
+                self.problems.add(entry, failure)
 
     def includes(self, top: YMap, path: str, stack: tuple[str, ...]) -> None:
         node = top.get("include")
@@ -970,6 +993,9 @@ def main_schema(argv: Sequence[str] | None = None, stdout=None, stderr=None) -> 
             for p in problems.sorted():
                 print(str(p), file=stderr)
             return 2
+    from bt_lab.tree.plugins import load_entry_points
+
+    load_entry_points()  # the node types of installed distributions are in the schema too
     print(json.dumps(protocol_schema(lab), indent=2), file=stdout)
     return 0
 

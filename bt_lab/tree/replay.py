@@ -122,5 +122,6 @@ def _wrap(node, spec, ctx) -> None:
             ctx.recorder.node_finished(node_id=node_id(node, ctx), path=spec.path, node=spec.type, name=node.name,
                                        status=new_status.name, **({"reason": reason} if reason else {}))
 
-    node.tick = tick
+    if getattr(ctx, "replay", None) is not None:  # only a resumed run has recorded outcomes to take
+        node.tick = tick
     node.stop = stop

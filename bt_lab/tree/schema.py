@@ -177,6 +177,9 @@ def protocol_schema(lab=None, skills=None) -> dict:
         "properties": {
             "protocol": {"type": "string", "description": "the protocol's name"},
             "description": {"type": "string"},
+            "plugins": {"anyOf": [{"type": "string"},
+                                  {"type": "array", "items": {"type": "string"}}],
+                        "description": "Python modules that register node types of your own"},
             "include": {"anyOf": [{"type": "string"},
                                   {"type": "array", "items": {"type": "string"}}],
                         "description": "files whose subtrees this file uses (relative paths)"},

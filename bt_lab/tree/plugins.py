@@ -1,0 +1,72 @@
+"""User node types: Python modules that register ``NodeType`` records (``registry.register``).
+
+Two ways in, both read before a protocol's tree is checked:
+
+- an installed distribution declares an entry point in the group ``bt_lab.nodes``; the object it names is
+  loaded (importing its module registers the types; a ``NodeType``, or a list of them, that is not yet
+  registered is registered);
+- a protocol file lists modules under ``plugins:``; each is imported with the protocol's own folder first
+  on ``sys.path``. A module that is not found, fails to import or registers a type whose name is taken is
+  a located problem of the file (``path:line:col``, exit 2).
+
+Importing a module twice is a no-op (Python caches modules), so a protocol read again (``validate`` then
+``run``, or a resume) registers nothing twice.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from importlib import metadata
+
+from . import registry
+
+__all__ = ["ENTRY_POINT_GROUP", "load_entry_points", "import_plugin"]
+
+ENTRY_POINT_GROUP = "bt_lab.nodes"
+_loaded_entry_points: dict[str, str | None] = {}  # entry point name -> None or why it failed
+
+
+def _register_exported(obj) -> None:
+    items = obj if isinstance(obj, (list, tuple)) else [obj]
+    for item in items:
+        if isinstance(item, registry.NodeType) and registry.REGISTRY.get(item.name) is not item:
+            registry.register(item)
+
+
+def load_entry_points() -> dict[str, str | None]:
+    """Load every ``bt_lab.nodes`` entry point once per process; returns each one's failure (None: ok)."""
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        key = f"{ep.name} = {ep.value}"
+        if key in _loaded_entry_points:
+            continue
+        try:
+            _register_exported(ep.load())
+            _loaded_entry_points[key] = None
+        except Exception as exc:  # noqa: BLE001 - reported by the loader, located at the protocol
+            _loaded_entry_points[key] = f"{type(exc).__name__}: {exc}"
+    return dict(_loaded_entry_points)
+
+
+def import_plugin(name: str, folder: str) -> str | None:
+    """Import the plugin module ``name`` (``folder`` first on the path); returns why it failed, or None."""
+    if not all(part.isidentifier() for part in name.split(".")):
+        return f"plugin '{name}' is not a Python module name (such as my_nodes or lab.nodes)"
+    added = folder not in sys.path
+    if added:
+        sys.path.insert(0, folder)
+    try:
+        importlib.import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (name == exc.name or name.startswith(exc.name + ".")):
+            return (f"plugin module '{name}' not found (looked in {folder} and on the Python path)")
+        return f"plugin module '{name}' could not be imported: {type(exc).__name__}: {exc}"
+    except ValueError as exc:  # registry.register: a clash, an unknown kind or parameter type, no build
+        return f"plugin module '{name}': {exc}"
+    except Exception as exc:  # noqa: BLE001 - the user's module: whatever it raised, located
+        return f"plugin module '{name}' failed to import: {type(exc).__name__}: {exc}"
+    finally:
+        if added and os.path.abspath(folder) in (os.path.abspath(p) for p in sys.path[:1]):
+            sys.path.pop(0)
+    return None

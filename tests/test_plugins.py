@@ -1,0 +1,82 @@
+"""Node types of the user's own, from outside the package: a protocol's ``plugins:`` and the ``bt_lab.nodes``
+entry points. Each case runs ``bt-lab`` in a process of its own, so no test sees another's registrations."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
+EXAMPLE = ROOT / "docs" / "examples" / "pulse_nodes.py"
+
+PROTOCOL = """protocol: pulse the heater
+plugins: [pulse_nodes]
+tree:
+  sequence:
+    - pulse: {name: heater, duration: 5 min}
+    - relay: {name: stir_plate, state: off}
+"""
+
+
+def bt_lab(*args, env=None, cwd=ROOT):
+    return subprocess.run(CLI + list(args), cwd=cwd, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **(env or {})})
+
+
+def journal(folder: Path) -> list[dict]:
+    return [json.loads(line) for line in (folder / "journal.jsonl").read_text().splitlines()]
+
+
+def test_a_leaf_of_a_module_beside_the_protocol_runs_through_bt_lab_run(tmp_path):
+    shutil.copy(EXAMPLE, tmp_path / "pulse_nodes.py")
+    (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+    done = bt_lab("run", str(tmp_path / "pulse.yaml"), "--out", str(tmp_path / "run"), "--quiet")
+    assert done.returncode == 0, done.stderr
+    events = journal(tmp_path / "run")
+    started = [e for e in events if e["event"] == "action_started" and e["path"] == "root/0"]
+    finished = [e for e in events if e["event"] == "action_finished" and e["path"] == "root/0"]
+    assert started and finished and started[0]["on"] is True and finished[0]["on"] is False
+    assert finished[0]["time"] - started[0]["time"] >= 300.0  # the clock jumped to the leaf's deadline
+    names = {e["name"] for e in events if e["event"] == "node_finished"}
+    assert "pulse heater for 5 min" in names  # the record's describe names it
+
+
+def test_a_missing_plugin_module_is_a_located_problem_exit_2(tmp_path):
+    (tmp_path / "p.yaml").write_text(PROTOCOL.replace("[pulse_nodes]", "[pulse_nodes, no_such_nodes]"))
+    shutil.copy(EXAMPLE, tmp_path / "pulse_nodes.py")
+    done = bt_lab("validate", str(tmp_path / "p.yaml"))
+    assert done.returncode == 2
+    assert f"{tmp_path / 'p.yaml'}:2:24: plugin module 'no_such_nodes' not found" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_a_plugin_that_registers_a_taken_name_is_a_located_problem(tmp_path):
+    (tmp_path / "clash.py").write_text(EXAMPLE.read_text().replace('"pulse", "action"', '"dispense", "action"'))
+    (tmp_path / "p.yaml").write_text("protocol: p\nplugins: clash\ntree:\n  wait: 1 s\n")
+    done = bt_lab("validate", str(tmp_path / "p.yaml"))
+    assert done.returncode == 2
+    assert f"{tmp_path / 'p.yaml'}:2:10: plugin module 'clash': node type 'dispense' is already registered" \
+        in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_an_entry_point_registers_a_type_for_run_and_schema(tmp_path):
+    site = tmp_path / "site"
+    (site / "pulse_dist-1.0.dist-info").mkdir(parents=True)
+    (site / "pulse_dist-1.0.dist-info" / "METADATA").write_text("Metadata-Version: 2.1\nName: pulse-dist\n"
+                                                                "Version: 1.0\n")
+    (site / "pulse_dist-1.0.dist-info" / "entry_points.txt").write_text("[bt_lab.nodes]\n"
+                                                                        "pulse = pulse_nodes:PULSE\n")
+    shutil.copy(EXAMPLE, site / "pulse_nodes.py")
+    env = {"PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    schema = bt_lab("schema", env=env)
+    assert schema.returncode == 0 and '"pulse"' in schema.stdout
+    (tmp_path / "p.yaml").write_text(PROTOCOL.replace("plugins: [pulse_nodes]\n", ""))
+    done = bt_lab("run", str(tmp_path / "p.yaml"), "--out", str(tmp_path / "run"), "--quiet", env=env)
+    assert done.returncode == 0, done.stderr
+    assert any(e["event"] == "action_finished" and e["path"] == "root/0" for e in journal(tmp_path / "run"))
+    without = bt_lab("validate", str(tmp_path / "p.yaml"))  # not installed: the type is unknown
+    assert without.returncode == 2 and "pulse" in without.stderr
