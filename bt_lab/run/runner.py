@@ -17,7 +17,7 @@ import py_trees
 from py_trees.common import Status
 
 from bt_lab.tree.context import next_deadline_of
-from bt_lab.tree.control import deepest_reason
+from bt_lab.tree.control import Internal, deepest_reason
 
 __all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
 
@@ -32,7 +32,8 @@ class RunOutcome:
 
 
 def running_leaves(root) -> list:
-    return [b for b in root.iterate() if b.status == Status.RUNNING and not b.children]
+    return [b for b in root.iterate() if b.status == Status.RUNNING and not b.children
+            and not isinstance(b, Internal)]
 
 
 @dataclass
@@ -56,7 +57,7 @@ def _scan(root) -> _Scan:
             continue
         if node.children:
             stack.extend(reversed(node.children))
-        else:
+        elif not isinstance(node, Internal):  # a factory's gate is not a step of the protocol
             leaves.append(node)
         d = next_deadline_of(node)
         if d is not None and (best is None or d < best):

@@ -22,7 +22,7 @@ from py_trees.common import Status
 
 from .context import RunContext
 
-__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard"]
+__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "Internal"]
 
 
 def deepest_reason(node) -> str:
@@ -36,7 +36,7 @@ def deepest_reason(node) -> str:
     return best
 
 
-def _adopt_child(decorator):
+def _adopt_child(decorator):  # (Guard's: ticks the child and takes its status)
     """Tick a decorator's child and take its status (stopping the decorator when the child ended)."""
     for node in decorator.decorated.tick():
         yield node
@@ -69,27 +69,50 @@ class _Looping(py_trees.decorators.Decorator):
         return self.ctx.now() if self._between else None
 
 
+class Internal:
+    """A behaviour a factory adds inside a node (a gate, a time check): not a node of the protocol, so it
+    is neither journaled nor shown as the current step."""
+
+
+class _PauseOver(Internal, py_trees.behaviour.Behaviour):
+    """RUNNING until the retry's pause after a failed attempt is over (SUCCESS at once otherwise)."""
+
+    def __init__(self, retry: "Retry"):
+        super().__init__(name="pause")
+        self.retry = retry
+
+    def update(self) -> Status:
+        return Status.RUNNING if self.retry.ctx.now() < self.retry._not_before else Status.SUCCESS
+
+    def next_deadline(self) -> float | None:
+        return self.retry._not_before
+
+
 class Retry(_Looping):
     """SUCCESS when an attempt succeeds; FAILURE when ``times`` attempts failed. After a failed attempt
-    it waits ``pause`` seconds of the run's clock before the next (a probe's dropout takes a while)."""
+    it waits ``pause`` seconds of the run's clock before the next (a probe's dropout takes a while).
+
+    Its py_trees child is ``Sequence(memory=True)[pause over, attempt]``: the attempt is not ticked while
+    the pause runs. ``body`` is the attempt (the protocol's child)."""
 
     def __init__(self, name, child, ctx, path, times: int, pause: float = 0.0):
-        super().__init__(name, child, ctx, path)
+        self._not_before = 0.0
+        self.body = child
+        gate = py_trees.composites.Sequence("attempt after the pause", memory=True,
+                                            children=[_PauseOver(self), child])
+        super().__init__(name, gate, ctx, path)
         self.times = int(times)
         self.pause = float(pause or 0.0)
-        self._not_before = 0.0
 
-    def tick(self):
-        if self.status == Status.RUNNING and self._between and self.ctx.now() < self._not_before:
-            yield self  # waiting out the pause between attempts: the child is not ticked
-            return
-        yield from super().tick()
+    def initialise(self) -> None:
+        super().initialise()
+        self._not_before = 0.0
 
     def update(self) -> Status:
         status = self.decorated.status
         self._between = False
         if status == Status.FAILURE:
-            reason = deepest_reason(self.decorated)
+            reason = deepest_reason(self.body)
             if self.round + 1 >= self.times:
                 self.feedback_message = f"failed {self.times} attempts: {reason}"
                 return Status.FAILURE
@@ -124,30 +147,37 @@ class Repeat(_Looping):
         return status
 
 
-class ClockTimeout(py_trees.decorators.Decorator):
-    """FAILURE when the child is still running ``duration`` seconds (run clock) after it started."""
+class _Within(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS while the timeout's child may still run, FAILURE once its time is up (never RUNNING)."""
+
+    def __init__(self, timeout: "ClockTimeout"):
+        super().__init__(name="within the time")
+        self.timeout = timeout
+
+    def update(self) -> Status:
+        t = self.timeout
+        if t.ctx.now() - t.started >= t.duration:
+            self.feedback_message = t.feedback_message = f"timed out after {t.duration:g} s"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class ClockTimeout(py_trees.composites.Sequence):
+    """FAILURE when the child is still running ``duration`` seconds (run clock) after it started.
+
+    A ``Sequence(memory=False)[within the time, child]``: the time is checked before the child on every
+    tick, so once it is up the child is stopped (and cancels its device action) without being ticked."""
 
     def __init__(self, name, child, ctx: RunContext, duration: float):
-        super().__init__(name=name, child=child)
         self.ctx = ctx
         self.duration = float(duration)
         self.started = 0.0
+        self.body = child
+        super().__init__(name, memory=False, children=[_Within(self), child])
 
     def initialise(self) -> None:
         self.started = self.ctx.now()
-
-    def tick(self):
-        if self.status != Status.RUNNING:
-            self.initialise()
-        if self.ctx.now() - self.started >= self.duration:
-            self.feedback_message = f"timed out after {self.duration:g} s"
-            self.stop(Status.FAILURE)  # stops the running child, which cancels its action
-            yield self
-            return
-        yield from _adopt_child(self)
-
-    def update(self) -> Status:
-        return self.decorated.status
+        self.feedback_message = ""
 
     def next_deadline(self) -> float | None:
         return self.started + self.duration
