@@ -100,3 +100,40 @@ def test_the_schema_still_refuses_a_bad_name():
     ok = {"protocol": "t", "subtrees": {"s": {"params": ["vial"], "do": {"pick": {"object": "${vial}_pick"}}}},
           "tree": {"s": {"vial": "vial_a"}}}
     assert [e.message for e in validator.iter_errors(ok)] == []
+
+
+def test_timeout_and_retry_leave_tick_to_py_trees():
+    from bt_lab.tree import control
+
+    for cls in (control.ClockTimeout, control.Retry, control.Repeat):
+        assert "tick" not in vars(cls), f"{cls.__name__} overrides tick()"
+
+
+def test_a_retry_pause_holds_the_attempt_inside_a_timeout():
+    from py_trees.common import Status
+
+    from bt_lab.run.runner import Runner, running_leaves
+
+    bench = mock_bench()
+    ctx = make_context(bench)
+    spec = loads_protocol("protocol: t\ntree:\n  timeout:\n    duration: 100 s\n    do:\n"
+                          "      retry:\n        times: 3\n        pause: 30 s\n        do: {ph_at_least: 14}\n",
+                          lab=bench.lab).root
+    root = build_tree(spec, ctx)
+    runner = Runner(root, bench.clock)
+    reads = []
+    while runner.tick() == Status.RUNNING:
+        reads.append(sum(1 for e in ctx.recorder.events if e.get("source") == "condition"))
+        assert all(leaf.name != "pause" for leaf in running_leaves(root))  # a gate is not a step
+        runner.wait()
+    assert root.status == Status.FAILURE
+    # three attempts, 30 s apart, each a probe reading: the pause ticked no attempt
+    times = [e["time_s"] for e in ctx.recorder.events if e.get("source") == "condition"]
+    assert len(times) == 3 and all(b - a >= 30.0 for a, b in zip(times, times[1:]))
+    assert "failed 3 attempts" in runner_reason(root)
+
+
+def runner_reason(root):
+    from bt_lab.run.runner import failure_reason
+
+    return failure_reason(root)
