@@ -29,6 +29,7 @@ COLOUR_COLUMNS = ["time_s", "vial", "L", "a", "b", "delta_e"]
 
 
 _dumps = json.JSONEncoder(default=str).encode
+_text = json.encoder.encode_basestring_ascii  # a str as json.dumps writes it
 
 
 def _plain(value: Any):
@@ -104,9 +105,13 @@ class JournalRecorder(Recorder):
     def node_finished(self, **fields: Any) -> None:
         """Held in the file's buffer until the next ``flush()`` (the runner's, once per tick) or the next
         other event, whichever comes first; nothing else is held back."""
-        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished", **fields}  # plain texts
+        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished", **fields}
         self.events.append(line)
-        self._journal.write(_dumps(line) + "\n")
+        if all(type(v) is str for v in fields.values()):  # the usual case: written as json.dumps would
+            self._journal.write('{"time": ' + repr(line["time"]) + ', "event": "node_finished"' + "".join(
+                ", " + _text(k) + ": " + _text(v) for k, v in fields.items()) + "}\n")
+        else:
+            self._journal.write(_dumps({k: _plain(v) for k, v in line.items()}) + "\n")
 
     def flush(self) -> None:
         self._journal.flush()
