@@ -17,7 +17,7 @@ import py_trees
 from py_trees.common import Status
 
 from bt_lab.tree.context import next_deadline_of
-from bt_lab.tree.control import Internal, deepest_reason
+from bt_lab.tree.control import Internal, Step, deepest_reason
 
 __all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
 
@@ -32,8 +32,9 @@ class RunOutcome:
 
 
 def running_leaves(root) -> list:
-    return [b for b in root.iterate() if b.status == Status.RUNNING and not b.children
-            and not isinstance(b, Internal)]
+    """The running steps: the running leaves, a ``Step`` (a wait reading its condition) standing for what
+    runs below it, and no factory's internal gate."""
+    return _scan(root).leaves
 
 
 @dataclass
@@ -50,14 +51,17 @@ class _Scan:
 def _scan(root) -> _Scan:
     """One walk down the running part of the tree (a node that is not running has no running child)."""
     leaves, best, on_wall = [], None, False
-    stack = [root]
+    stack = [(root, False)]
     while stack:
-        node = stack.pop()
+        node, in_step = stack.pop()
         if node.status != Status.RUNNING:
             continue
+        if isinstance(node, Step) and not in_step:
+            leaves.append(node)
+            in_step = True
         if node.children:
-            stack.extend(reversed(node.children))
-        elif not isinstance(node, Internal):  # a factory's gate is not a step of the protocol
+            stack.extend((c, in_step) for c in reversed(node.children))
+        elif not in_step and not isinstance(node, Internal):  # a factory's gate is not a step
             leaves.append(node)
         d = next_deadline_of(node)
         if d is not None and (best is None or d < best):

@@ -20,19 +20,19 @@ from .context import Built, RunContext
 __all__ = ["build_tree", "Built"]
 
 
-def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built | None = None
-               ) -> py_trees.behaviour.Behaviour:
+def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built | None = None,
+               journaled: bool = True) -> py_trees.behaviour.Behaviour:
     """The behaviour for ``spec`` and everything below it. ``loops`` are the enclosing loop paths;
     ``index`` (when given) gets every behaviour built, with its spec and loops."""
     index = index if index is not None else ctx.built
 
-    def build_child(child, child_loops):
-        return build_tree(child, ctx, tuple(child_loops), index)
+    def build_child(child, child_loops, journaled: bool = True):
+        return build_tree(child, ctx, tuple(child_loops), index, journaled)
 
     t = registry.node_type(spec.type)
     if t is None or t.build is None:  # the loader only hands on registered types: a bug, not bad input
         raise NotImplementedError(f"no behaviour for node type {spec.type!r}")
     node = t.build(spec, ctx, tuple(loops), build_child)
     if index is not None:
-        index.add(node, spec, loops)
+        index.add(node, spec, loops, journaled)
     return node

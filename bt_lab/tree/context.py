@@ -71,6 +71,7 @@ class Placed:
 
     spec: Any
     loops: tuple[str, ...]
+    journaled: bool = True  # False: a condition a node holds (until/while), not journaled nor replayed
 
 
 class Built:
@@ -79,8 +80,8 @@ class Built:
     def __init__(self) -> None:
         self._placed: dict[int, tuple[Any, Placed]] = {}
 
-    def add(self, node, spec, loops) -> None:
-        self._placed[id(node)] = (node, Placed(spec, tuple(loops)))
+    def add(self, node, spec, loops, journaled: bool = True) -> None:
+        self._placed[id(node)] = (node, Placed(spec, tuple(loops), journaled))
 
     def of(self, node) -> Placed | None:
         entry = self._placed.get(id(node))

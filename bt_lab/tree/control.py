@@ -22,7 +22,7 @@ from py_trees.common import Status
 
 from .context import RunContext
 
-__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "Internal"]
+__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Step"]
 
 
 def deepest_reason(node) -> str:
@@ -72,6 +72,11 @@ class _Looping(py_trees.decorators.Decorator):
 class Internal:
     """A behaviour a factory adds inside a node (a gate, a time check): not a node of the protocol, so it
     is neither journaled nor shown as the current step."""
+
+
+class Step:
+    """A behaviour shown as one step of the protocol while it runs, whatever runs inside it (a wait
+    reading its condition): the runner's current step is it, not the leaves below it."""
 
 
 class _PauseOver(Internal, py_trees.behaviour.Behaviour):
@@ -311,3 +316,55 @@ class Guard(_WithCondition):
         if self.condition.status == Status.RUNNING:
             return self.condition.next_deadline()
         return getattr(self, "last_check", self.ctx.now()) + self.ctx.probe_poll_s
+
+
+class _CheckDue(Internal, py_trees.behaviour.Behaviour):
+    """RUNNING until the wait's next reading of its condition is due."""
+
+    def __init__(self, wait: "WaitUntil"):
+        super().__init__(name="until the next reading")
+        self.wait = wait
+
+    def update(self) -> Status:
+        return Status.RUNNING if self.wait.ctx.now() < self.wait.next_check else Status.SUCCESS
+
+    def next_deadline(self) -> float | None:
+        return self.wait.next_check
+
+
+class WaitUntil(Step, py_trees.decorators.Decorator):
+    """``wait: {until: condition}``: SUCCESS when the condition holds, read every ``ctx.probe_poll_s``
+    seconds of the run's clock; FAILURE when it cannot be evaluated (a device error: its ``reason``).
+
+    The condition is a real child, ticked by py_trees: ``Sequence(memory=True)[reading due, condition]``;
+    this decorator's ``update()`` reads the outcome and sets the next reading."""
+
+    def __init__(self, spec, ctx: RunContext, loops: tuple[str, ...], condition: py_trees.behaviour.Behaviour):
+        self.spec = spec
+        self.ctx = ctx
+        self.loops = tuple(loops)
+        self.condition = condition
+        self.reason: str | None = None
+        self.next_check = 0.0
+        gate = py_trees.composites.Sequence("read when due", memory=True, children=[_CheckDue(self), condition])
+        super().__init__(name=spec.name, child=gate)
+
+    def initialise(self) -> None:
+        self.reason = None
+        self.feedback_message = ""
+        self.next_check = self.ctx.now()  # the first reading at once
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        if status != Status.FAILURE:
+            return status
+        reason = getattr(self.condition, "reason", None)
+        if reason:  # the condition could not be evaluated: a device error
+            self.reason = self.feedback_message = reason
+            self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
+            return Status.FAILURE
+        self.next_check = self.ctx.now() + self.ctx.probe_poll_s
+        return Status.RUNNING
+
+    def next_deadline(self) -> float | None:
+        return None  # the reading's gate and the condition (children) carry the deadlines

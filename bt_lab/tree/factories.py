@@ -2,7 +2,9 @@
 
 A factory is ``build(spec, ctx, loops, build_child) -> behaviour``: ``spec`` is the node's ``NodeSpec``,
 ``ctx`` the ``RunContext``, ``loops`` the paths of the enclosing loop nodes (for stable action ids), and
-``build_child(child_spec, loops)`` builds a child (or a condition) with the same context. The behaviour
+``build_child(child_spec, loops, journaled=True)`` builds a child with the same context (a condition a
+node holds as a parameter, ``until``/``while``, is built with ``journaled=False``: its outcome is the
+node's business, not the journal's). The behaviour
 modules are imported when a tree is built, not when the registry is read (``bt-lab validate`` stays quick).
 """
 
@@ -78,7 +80,7 @@ def repeat(spec, ctx, loops, build_child):
     body = build_child(spec.children[0], loops + (spec.path,))
     if p.get("until") is None:
         return control.Repeat(spec.name, body, ctx, spec.path, p["times"])
-    return control.RepeatUntil(spec.name, body, ctx, build_child(p["until"], loops), spec.path,
+    return control.RepeatUntil(spec.name, body, ctx, build_child(p["until"], loops, journaled=False), spec.path,
                                p.get("at_most"), loops=loops)
 
 
@@ -98,11 +100,15 @@ def guard(spec, ctx, loops, build_child):
     from . import control
 
     return control.Guard(spec.name, build_child(spec.children[0], loops), ctx,
-                         build_child(spec.params["while"], loops))
+                         build_child(spec.params["while"], loops, journaled=False))
 
 
 def wait(spec, ctx, loops, build_child):
-    from . import leaves
-
     cond = spec.params.get("until")
-    return leaves.WaitLeaf(spec, ctx, loops, condition=build_child(cond, loops) if cond else None)
+    if cond is None:
+        from . import leaves
+
+        return leaves.WaitLeaf(spec, ctx, loops)
+    from . import control
+
+    return control.WaitUntil(spec, ctx, loops, build_child(cond, loops, journaled=False))

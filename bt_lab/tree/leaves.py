@@ -456,53 +456,24 @@ class CaptureLeaf(BenchLeaf):
 
 
 class WaitLeaf(BenchLeaf):
-    """Waits for ``duration`` on the run's clock, or until a condition holds (checked every
-    ``ctx.probe_poll_s`` seconds). Only waits: a simulated run jumps the clock to its deadline."""
-
-    def __init__(self, spec, ctx, loops=(), condition: "BenchLeaf | None" = None):
-        super().__init__(spec, ctx, loops)
-        self.condition = condition
+    """Waits for ``duration`` on the run's clock. Only waits: a simulated run jumps the clock to its
+    deadline. (``wait: {until: ...}`` is ``control.WaitUntil``, whose condition is a real child.)"""
 
     def start(self) -> None:
         now = self.ctx.now()
-        duration = self.spec.params.get("duration")
-        self.deadline = None
-        if duration is not None:
-            wait_id = self.action_id
-            replay = self.ctx.replay
-            if replay is not None and wait_id in replay.waits:
-                self.deadline = replay.waits[wait_id]  # a resumed run waits out the original deadline
-            else:
-                self.deadline = now + float(duration)
-                self.ctx.recorder.event("wait_started", wait_id=wait_id, deadline=self.deadline)
-        self.next_check = now
+        wait_id = self.action_id
+        replay = self.ctx.replay
+        if replay is not None and wait_id in replay.waits:
+            self.deadline = replay.waits[wait_id]  # a resumed run waits out the original deadline
+        else:
+            self.deadline = now + float(self.spec.params["duration"])
+            self.ctx.recorder.event("wait_started", wait_id=wait_id, deadline=self.deadline)
 
     def poll(self) -> Status:
-        now = self.ctx.now()
-        if self.condition is None:
-            return Status.SUCCESS if now >= self.deadline else Status.RUNNING
-        if self.condition.status != Status.RUNNING and now < self.next_check:
-            return Status.RUNNING
-        self.condition.tick_once()
-        status = self.condition.status
-        if status == Status.SUCCESS:
-            return Status.SUCCESS
-        if status == Status.FAILURE:
-            if self.condition.reason:  # the condition could not be evaluated: a device error
-                return self.fail(self.condition.reason)
-            self.next_check = now + self.ctx.probe_poll_s
-        return Status.RUNNING
-
-    def cancel(self) -> None:
-        if self.condition is not None and self.condition.status == Status.RUNNING:
-            self.condition.stop(Status.INVALID)
+        return Status.SUCCESS if self.ctx.now() >= self.deadline else Status.RUNNING
 
     def work_deadline(self) -> float | None:
-        if self.condition is None:
-            return self.deadline
-        if self.condition.status == Status.RUNNING:
-            return self.condition.next_deadline()
-        return self.next_check
+        return self.deadline
 
 
 class _ProbeRead(BenchLeaf):

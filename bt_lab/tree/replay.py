@@ -95,7 +95,7 @@ def instrument(root, ctx) -> None:
     """Make every node of the tree journal its outcome, and skip nodes a resumed run already finished."""
     for node in root.iterate():  # the tree's own nodes: a condition a decorator holds is not journaled
         placed = ctx.built.of(node)
-        if placed is not None and id(node) not in ctx.instrumented:
+        if placed is not None and placed.journaled and id(node) not in ctx.instrumented:
             ctx.instrumented.add(id(node))
             _wrap(node, placed.spec, ctx)
 
