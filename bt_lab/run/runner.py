@@ -59,9 +59,11 @@ def _scan(root) -> _Scan:
         if isinstance(node, Step) and not in_step:
             leaves.append(node)
             in_step = True
+        elif isinstance(node, Internal):  # a factory's gate or check: nothing below it is a step
+            in_step = True
         if node.children:
             stack.extend((c, in_step) for c in reversed(node.children))
-        elif not in_step and not isinstance(node, Internal):  # a factory's gate is not a step
+        elif not in_step and not isinstance(node, Internal):
             leaves.append(node)
         d = next_deadline_of(node)
         if d is not None and (best is None or d < best):

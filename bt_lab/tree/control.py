@@ -206,88 +206,127 @@ class _WithCondition(py_trees.decorators.Decorator):
         super().stop(new_status)
 
 
-class RepeatUntil(_WithCondition):
-    """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more."""
+class _Check(Internal, py_trees.decorators.Decorator):
+    """A repeat-until's live check of its condition (a real child): SUCCESS when the condition does not
+    hold yet (run the round), FAILURE when it holds or cannot be evaluated (``loop.outcome`` says which).
+    The outcome is journaled as a ``check`` event, so that a resumed run takes it instead of reading."""
+
+    def __init__(self, loop: "RepeatUntil", condition):
+        super().__init__(name="check", child=condition)
+        self.loop = loop
+
+    def update(self) -> Status:
+        loop, cond = self.loop, self.decorated
+        held = cond.status
+        if held == Status.RUNNING:
+            return Status.RUNNING
+        reason = getattr(cond, "reason", None)
+        if reason:
+            loop.outcome = "error"
+            return Status.FAILURE
+        loop.ctx.recorder.event("check", check_id=loop.check_id(), status=held.name, detail=cond.feedback_message)
+        if held == Status.SUCCESS:
+            loop.outcome = "held"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class _RecordedNotHeld(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS when a resumed run recorded this round's check as not holding (the condition is not read)."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="recorded: not held")
+        self.loop = loop
+
+    def update(self) -> Status:
+        return Status.SUCCESS if self.loop.recorded_check() == "FAILURE" else Status.FAILURE
+
+
+class _NotRecordedHeld(Internal, py_trees.behaviour.Behaviour):
+    """FAILURE (the loop ends: held) when a resumed run recorded this round's check as holding."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="recorded: held")
+        self.loop = loop
+
+    def update(self) -> Status:
+        if self.loop.recorded_check() == "SUCCESS":
+            self.loop.outcome = "held"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class _WithinRounds(Internal, py_trees.behaviour.Behaviour):
+    """FAILURE once ``at_most`` rounds ran (checked after the condition, before the round)."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="within at_most")
+        self.loop = loop
+
+    def update(self) -> Status:
+        loop = self.loop
+        if loop.at_most is not None and loop.round >= loop.at_most:
+            loop.outcome = "limit"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class RepeatUntil(_Looping):
+    """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more;
+    FAILURE when a round fails, when the condition cannot be evaluated, or after ``at_most`` rounds.
+
+    The condition and the body are real children, ticked by py_trees; a round is
+    ``Sequence(memory=True)[check, within at_most, body]`` where the check is the recorded outcome of a
+    resumed run's round, else the live condition:
+    ``Sequence(memory=False)[not recorded held, Selector(memory=False)[recorded not held, check(condition)]]``.
+    ``update()`` reads how the round ended and starts the next one."""
 
     def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None,
                  loops: tuple[str, ...] = ()):
-        super().__init__(name, child, ctx, condition)
-        self.path = path
+        self.body = child
+        self.condition = condition
         self.at_most = at_most
         self.loops = tuple(loops)  # the loops around this one (the check's id carries their rounds)
-        self.round = 0
-        self._checking = True
+        self.outcome: str | None = None
+        check = py_trees.composites.Sequence("check", memory=False, children=[
+            _NotRecordedHeld(self),
+            py_trees.composites.Selector("recorded or read", memory=False,
+                                         children=[_RecordedNotHeld(self), _Check(self, condition)])])
+        round_ = py_trees.composites.Sequence("round", memory=True, children=[check, _WithinRounds(self), child])
+        super().__init__(name, round_, ctx, path)
 
-    def tick(self):
-        if self.status != Status.RUNNING:
-            self.round = 0
-            self.ctx.rounds[self.path] = 0
-            self._checking = True
-            self.initialise()
-        while True:
-            if self._checking:
-                self.ctx.rounds[self.path] = self.round
-                held = self._check_round()
-                if held == Status.RUNNING:
-                    self.status = Status.RUNNING
-                    yield self
-                    return
-                reason = getattr(self.condition, "reason", None)
-                ending = self._ending(held, reason)
-                if ending is not None:
-                    yield from self._end(*ending)
-                    return
-                self._checking = False
-                self.ctx.rounds[self.path] = self.round
-            for node in self.decorated.tick():
-                yield node
-            status = self.decorated.status
-            if status == Status.RUNNING:
-                self.status = Status.RUNNING
-                yield self
-                return
-            if status == Status.FAILURE:
-                yield from self._end(Status.FAILURE,
-                                     f"round {self.round + 1} failed: {deepest_reason(self.decorated)}")
-                return
-            self.round += 1
-            self._checking = True
+    def initialise(self) -> None:
+        super().initialise()
+        self.outcome = None
 
-    def _ending(self, held: Status, reason: str | None) -> tuple[Status, str] | None:
-        """How a check before a round ends the loop (status, message), or None: run the round."""
-        if held == Status.SUCCESS:
-            return Status.SUCCESS, f"condition held after {self.round} rounds"
-        if reason:
-            return Status.FAILURE, f"cannot check the condition: {reason}"
-        if self.at_most is not None and self.round >= self.at_most:
-            return Status.FAILURE, f"condition not met after {self.at_most} rounds"
-        return None
+    def check_id(self) -> str:
+        return self.ctx.action_id(self.path + "/until", self.loops + (self.path,))
 
-    def _end(self, status: Status, message: str):
-        self.feedback_message = message
-        self.stop(status)
-        yield self
+    def recorded_check(self) -> str | None:
+        replay = self.ctx.replay
+        return replay.checks.get(self.check_id()) if replay is not None else None
 
-    def _check_round(self) -> Status:
-        """The condition before round ``self.round``: its recorded outcome when a resumed run replays
-        this round, else a live check (recorded when it ends)."""
-        check_id = self.ctx.action_id(self.path + "/until", self.loops + (self.path,))
-        replay = getattr(self.ctx, "replay", None)
-        if replay is not None and check_id in replay.checks:
-            return Status[replay.checks[check_id]]
-        held = self._check()
-        if held != Status.RUNNING and not getattr(self.condition, "reason", None):
-            self.ctx.recorder.event("check", check_id=check_id, status=held.name,
-                                    detail=self.condition.feedback_message)
-        return held
-
-    def update(self) -> Status:  # not used: tick() is the logic
-        return self.status
-
-    def next_deadline(self) -> float | None:
-        if self._checking and self.condition.status == Status.RUNNING:
-            return self.condition.next_deadline()
-        return None
+    def update(self) -> Status:
+        status = self.decorated.status
+        self._between = False
+        if status == Status.RUNNING:
+            return Status.RUNNING
+        if status == Status.SUCCESS:  # a round ran: check again before the next
+            self.set_round(self.round + 1)
+            self.outcome = None
+            self._between = True
+            return Status.RUNNING
+        outcome, self.outcome = self.outcome, None
+        if outcome == "held":
+            self.feedback_message = f"condition held after {self.round} rounds"
+            return Status.SUCCESS
+        if outcome == "error":
+            self.feedback_message = f"cannot check the condition: {getattr(self.condition, 'reason', '')}"
+        elif outcome == "limit":
+            self.feedback_message = f"condition not met after {self.at_most} rounds"
+        else:
+            self.feedback_message = f"round {self.round + 1} failed: {deepest_reason(self.body)}"
+        return Status.FAILURE
 
 
 class Guard(_WithCondition):
@@ -367,4 +406,6 @@ class WaitUntil(Step, py_trees.decorators.Decorator):
         return Status.RUNNING
 
     def next_deadline(self) -> float | None:
-        return None  # the reading's gate and the condition (children) carry the deadlines
+        """The next reading, while the gate that waits for it has not started yet (once it runs, the gate
+        and the condition, children, carry the deadlines)."""
+        return self.next_check if self.decorated.status != Status.RUNNING else None
