@@ -3,14 +3,22 @@
 py_trees' own ``Timeout`` reads wall time, and its ``Retry``/``Repeat`` keep their counters to themselves;
 a protocol needs both on the run's clock and in the journal, so these replace them:
 
-- ``ClockTimeout``: FAILURE when the child runs longer than ``duration`` seconds of the run's clock; the
-  child is stopped (so it cancels its device action) *without* being ticked once more.
-- ``Retry``: re-runs a failing child up to ``times`` attempts; the attempt number is a loop round.
+- ``ClockTimeout``: ``Sequence(memory=False)[within the time, child]``: FAILURE when the child runs longer
+  than ``duration`` seconds of the run's clock; the child is stopped (so it cancels its device action)
+  *without* being ticked once more.
+- ``Retry``: re-runs a failing child up to ``times`` attempts, ``pause`` apart (a gate before the attempt);
+  the attempt number is a loop round.
 - ``Repeat``: runs the child ``times`` times; the round number is a loop round.
-- ``RepeatUntil``: checks a condition before every round and stops (SUCCESS) when it holds; FAILURE if the
-  child fails, or after ``at_most`` rounds.
+- ``RepeatUntil``: checks a condition (a real child) before every round and stops (SUCCESS) when it holds;
+  FAILURE if the child fails, or after ``at_most`` rounds.
+- ``WaitUntil``: SUCCESS when a condition (a real child) holds, read every ``ctx.probe_poll_s``.
 - ``Guard``: ticks a condition on every tick while the child runs; stops the child and fails when the
-  condition fails.
+  condition fails. (The one decorator that still ticks its condition by hand, in ``tick()``: a pending
+  reading must count as holding without stopping the child.)
+
+The gates and checks these add inside themselves are ``Internal``: not nodes of the protocol, so neither
+journaled nor shown as the current step. ``update()`` does each decorator's work; none but ``Guard``
+overrides ``tick()``.
 
 Rounds go to ``ctx.rounds[path]`` so that the leaves inside build stable action ids from them.
 """
@@ -20,7 +28,7 @@ from __future__ import annotations
 import py_trees
 from py_trees.common import Status
 
-from .context import RunContext
+from .context import RunContext, next_deadline_of
 
 __all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Step"]
 
@@ -353,7 +361,7 @@ class Guard(_WithCondition):
     def next_deadline(self) -> float | None:
         """While the child runs, the condition is read again at least every ``ctx.probe_poll_s``."""
         if self.condition.status == Status.RUNNING:
-            return self.condition.next_deadline()
+            return next_deadline_of(self.condition)
         return getattr(self, "last_check", self.ctx.now()) + self.ctx.probe_poll_s
 
 
