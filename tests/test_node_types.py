@@ -102,11 +102,29 @@ def test_the_schema_still_refuses_a_bad_name():
     assert [e.message for e in validator.iter_errors(ok)] == []
 
 
-def test_timeout_and_retry_leave_tick_to_py_trees():
+def test_the_loops_timeouts_and_waits_leave_tick_to_py_trees():
     from bt_lab.tree import control
 
-    for cls in (control.ClockTimeout, control.Retry, control.Repeat):
-        assert "tick" not in vars(cls), f"{cls.__name__} overrides tick()"
+    for cls in (control.ClockTimeout, control.Retry, control.Repeat, control.RepeatUntil, control.WaitUntil):
+        assert all("tick" not in vars(k) for k in cls.__mro__ if k.__module__ == control.__name__), \
+            f"{cls.__name__} overrides tick()"
+
+
+@pytest.mark.parametrize("text", ["repeat:\n    until: {ph_at_least: 12}\n    at_most: 3\n    do: {measure: ph}\n",
+                                  "wait:\n    until: {temperature_at_least: 45 degC}\n"])
+def test_a_held_condition_is_a_real_child_and_is_not_journaled(text):
+    from bt_lab.tree.replay import instrument
+
+    bench = mock_bench()
+    ctx = make_context(bench)
+    spec = loads_protocol("protocol: t\ntree:\n  " + text, lab=bench.lab).root
+    root = build_tree(spec, ctx)
+    cond = spec.params["until"]
+    node = ctx.built.by_path()[cond.path]
+    assert node in list(root.iterate())  # ticked by py_trees, not by hand
+    assert ctx.built.of(node).journaled is False
+    instrument(root, ctx)
+    assert id(node) not in ctx.instrumented and id(root) in ctx.instrumented
 
 
 def test_a_retry_pause_holds_the_attempt_inside_a_timeout():
