@@ -12,13 +12,14 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
 EXAMPLE = ROOT / "docs" / "examples" / "pulse_nodes.py"
 
-PROTOCOL = """protocol: pulse the heater
-plugins: [pulse_nodes]
-tree:
-  sequence:
-    - pulse: {name: heater, duration: 5 min}
-    - relay: {name: stir_plate, state: off}
-"""
+def _doc_protocol() -> str:
+    """The example protocol of docs/protocols.md ("Node types of your own"): the test runs what the page shows."""
+    text = (ROOT / "docs" / "protocols.md").read_text(encoding="utf-8")
+    block = text.split("```yaml\n# pulse.yaml, beside pulse_nodes.py\n", 1)[1].split("```", 1)[0]
+    return block
+
+
+PROTOCOL = _doc_protocol()
 
 
 def bt_lab(*args, env=None, cwd=ROOT):
