@@ -28,6 +28,10 @@ TITRATION_COLUMNS = ["total_dispensed_ml", "measured_pH", "pH_first_derivative",
 COLOUR_COLUMNS = ["time_s", "vial", "L", "a", "b", "delta_e"]
 
 
+_dumps = json.JSONEncoder(default=str).encode
+_text = json.encoder.encode_basestring_ascii  # a str as json.dumps writes it
+
+
 def _plain(value: Any):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
@@ -98,6 +102,20 @@ class JournalRecorder(Recorder):
         return fh, writer
 
     # -- Recorder -----------------------------------------------------------------------------------------
+    def node_finished(self, **fields: Any) -> None:
+        """Held in the file's buffer until the next ``flush()`` (the runner's, once per tick) or the next
+        other event, whichever comes first; nothing else is held back."""
+        line = {"time": round(float(self.clock.now()), 6), "event": "node_finished", **fields}
+        self.events.append(line)
+        if all(type(v) is str for v in fields.values()):  # the usual case: written as json.dumps would
+            self._journal.write('{"time": ' + repr(line["time"]) + ', "event": "node_finished"' + "".join(
+                ", " + _text(k) + ": " + _text(v) for k, v in fields.items()) + "}\n")
+        else:
+            self._journal.write(_dumps({k: _plain(v) for k, v in line.items()}) + "\n")
+
+    def flush(self) -> None:
+        self._journal.flush()
+
     def event(self, event: str, **fields: Any) -> None:
         line = {"time": round(float(self.clock.now()), 6), "event": event}
         line.update({k: _plain(v) for k, v in fields.items()})

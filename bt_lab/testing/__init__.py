@@ -52,9 +52,10 @@ def make_context(bench, skills=None, recorder=None):
     from bt_lab.tree.context import Recorder, RunContext
 
     if skills is None:
+        from bt_lab.tree.registry import library_skill_names
+
         chemistry = getattr(bench, "chemistry", None)  # a mock bench's: the view skill tells it what is in view
         listener = chemistry.skill_planned if chemistry is not None else None
-        skills = MockSkillLibrary({n: MockSkill(n, listener=listener) for n in (
-            "pick", "place", "pour", "predispense", "postdispense", "stirrer", "stirrer_magnetite", "view")})
+        skills = MockSkillLibrary({n: MockSkill(n, listener=listener) for n in library_skill_names()})
     return RunContext(bench=bench, skills=skills, panda=None, recorder=recorder or Recorder(),
                       start_time=bench.clock.now())
