@@ -14,8 +14,8 @@ a parabola through the three slopes around it, and reads the pH there off the cu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import List, Sequence
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence
 
 import numpy as np
 
@@ -27,6 +27,33 @@ class Inflection:
     volume_ml: float
     ph: float
     slope_ph_per_ml: float
+
+
+@dataclass
+class TitrationCurve:
+    """A titration as it is measured, one addition at a time: ``rows`` of (total mL of titrant, pH) in
+    the order they were read, each with its slope from the row before (the data file's
+    ``pH_first_derivative``, a backward difference: known when the row is read, unlike
+    ``ph_first_derivative``'s central one). A titration's first row is the pH read before the first
+    addition, at 0 mL, when there was such a reading."""
+
+    rows: List[tuple] = field(default_factory=list)
+
+    def slope_to(self, total_ml: float, ph: float) -> Optional[float]:
+        """dpH/dV from the last row to (``total_ml``, ``ph``), pH/mL; None on the first row or when no
+        titrant was added since the last one."""
+        if not self.rows:
+            return None
+        v0, p0 = self.rows[-1]
+        if total_ml <= v0:
+            return None
+        return (ph - p0) / (total_ml - v0)
+
+    def add(self, total_ml: float, ph: float) -> Optional[float]:
+        """Append a row; returns its slope from the row before (``slope_to``)."""
+        slope = self.slope_to(total_ml, ph)
+        self.rows.append((float(total_ml), float(ph)))
+        return slope
 
 
 def _check_curve(volumes_ml, ph) -> tuple[np.ndarray, np.ndarray]:

@@ -1,18 +1,18 @@
-"""The run folder: an append-only journal and data files written as things happen.
+"""The run folder: an append-only journal, and the data files that follow it.
 
 ``JournalRecorder`` implements the leaves' ``Recorder``:
-- ``journal.jsonl``: one JSON object per line, each with ``time`` (the run's clock, s) and ``event``;
-  appended and flushed (and fsync'd for actions) as it happens, so a killed run loses nothing.
-- ``data/titration.csv``: ``total_dispensed_ml,measured_pH,pH_first_derivative,time_s,temperature_C``,
-  a row per pH reading (the paper's columns first).
-- ``data/colour.csv``: ``time_s,vial,L,a,b,delta_e``; the images in ``images/``.
+- ``journal.jsonl``: one JSON object per line, each with ``time`` (the run's clock, s) and ``event``: every
+  event is a type of ``run.events`` (the journal's schema), written by ``emit`` at the instruments'
+  resolution, appended and flushed (and fsync'd for the ``DURABLE`` ones: actions, valves, a cut dose, the
+  safe state) as it happens, so a killed run loses nothing;
+- then the event is published to the recorder's subscribers (``Recorder.subscribe``). The data files are
+  such subscribers (``run.datafiles``): ``data/titration.csv`` and ``data/colour.csv``; the images are in
+  ``images/``, the motions' joint paths in ``data/motions/``.
 """
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import os
 import re
 from pathlib import Path
@@ -22,20 +22,20 @@ import numpy as np
 
 from bt_lab.tree.context import Recorder
 
-__all__ = ["JournalRecorder", "read_journal", "well_formed"]
+from . import events as ev
+from .datafiles import COLOUR_COLUMNS, TITRATION_COLUMNS, ColourFile, Titration, TitrationFile
 
-TITRATION_COLUMNS = ["total_dispensed_ml", "measured_pH", "pH_first_derivative", "time_s", "temperature_C"]
-COLOUR_COLUMNS = ["time_s", "vial", "L", "a", "b", "delta_e"]
+__all__ = ["JournalRecorder", "read_journal", "read_events", "well_formed", "write_clean_journal",
+           "image_name", "TITRATION_COLUMNS", "COLOUR_COLUMNS"]
 
 
-def _plain(value: Any):
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    return value
+def image_name(name: str, action_id: str, taken_s: float) -> str:
+    """An image's file name: ``<name>_<action id>_<clock time>s.png``, the action id's ``/`` and ``#``
+    as ``-`` (``root/4/do/0#r2`` -> ``root-4-do-0-r2``: it keeps two captures of one name apart) and the
+    run clock's time in seconds, zero-padded to 7 digits with 0.1 s after an ``_`` (``0000012_5s``)."""
+    stamp = f"{float(taken_s):09.1f}".replace(".", "_")
+    where = re.sub(r"[^A-Za-z0-9]+", "-", str(action_id or "")).strip("-")
+    return f"{name}_{where}_{stamp}s.png"
 
 
 class JournalRecorder(Recorder):
@@ -49,95 +49,63 @@ class JournalRecorder(Recorder):
         (self.folder / "data").mkdir(parents=True, exist_ok=True)
         (self.folder / "images").mkdir(exist_ok=True)
         self.clock = clock
-        self.titrant = titrant
-        self._titration_rows: list[tuple[float, float]] = []
-        self._last_reagent: str | None = None
+        self.titration = Titration(titrant)
+        self.temperature_probe = None  # set by the runner: a callable giving the latest temperature
+        self._titration = TitrationFile(self.folder, self.titration, fresh=resume)
+        self._colour = ColourFile(self.folder, fresh=resume)
         if resume:
             self._rebuild_from_journal()
         self._journal = open(self.folder / "journal.jsonl", "a", encoding="utf-8")
-        self._titration = self._csv("titration.csv", TITRATION_COLUMNS)
-        self._colour = self._csv("colour.csv", COLOUR_COLUMNS)
-        self.temperature_probe = None  # set by the runner: a callable giving the latest temperature
+        self.subscribe(self._titration)
+        self.subscribe(self._colour)
+
+    @property
+    def titrant(self) -> str | None:
+        return self.titration.titrant
 
     def _rebuild_from_journal(self) -> None:
         """A resumed run: the journal is the truth. Drop a torn last line, and write the data files again
-        from it, so that they have neither the duplicate nor the missing row a kill can leave."""
+        from it (its events handed to them in order), so that they have neither the duplicate nor the
+        missing row a kill can leave."""
         path = self.folder / "journal.jsonl"
-        events = read_journal(self.folder)
+        lines = read_journal(self.folder)
         raw = path.read_text(encoding="utf-8") if path.exists() else ""
-        if raw and (not raw.endswith("\n") or len(raw.splitlines()) != len(events)):
-            write_clean_journal(self.folder, events)  # drop the torn line a kill left
-        titration, colour = [], []
-        for e in events:
-            if e.get("event") == "measurement" and e.get("kind") == "ph" and "total_dispensed_ml" in e:
-                titration.append([e["total_dispensed_ml"], e["value"], e.get("pH_first_derivative", ""),
-                                  e.get("time_s", e["time"]), e.get("temperature_C", "")])
-                self._titration_rows.append((float(e["total_dispensed_ml"]), float(e["value"])))
-            elif e.get("event") == "dispense_cancelled" and (e.get("volume_ml") or 0) > 0:
-                self._last_reagent = e.get("reagent")  # a cut dose (marked done, or its rest to come) counts
-            elif e.get("event") == "action_finished" and e.get("ok", True):
-                if e.get("kind") == "dispense":
-                    self._last_reagent = e.get("reagent")
-                if e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
-                    colour.append([e.get("time_s", e["time"]), e["vial"], e["L"], e["a"], e["b"], e["delta_e"]])
-        for name, columns, rows in (("titration.csv", TITRATION_COLUMNS, titration),
-                                    ("colour.csv", COLOUR_COLUMNS, colour)):
-            with open(self.folder / "data" / name, "w", newline="", encoding="utf-8") as fh:
-                writer = csv.writer(fh)
-                writer.writerow(columns)
-                writer.writerows(rows)
-
-    def _csv(self, name: str, columns: list[str]):
-        path = self.folder / "data" / name
-        new = not path.exists() or path.stat().st_size == 0
-        fh = open(path, "a", newline="", encoding="utf-8")
-        writer = csv.writer(fh)
-        if new:
-            writer.writerow(columns)
-            fh.flush()
-        return fh, writer
+        if raw and (not raw.endswith("\n") or len(raw.splitlines()) != len(lines)):
+            write_clean_journal(self.folder, lines)  # drop the torn line a kill left
+        for line in lines:
+            e = ev.parse(line)
+            self._titration(e)
+            self._colour(e)
 
     # -- Recorder -----------------------------------------------------------------------------------------
-    def event(self, event: str, **fields: Any) -> None:
-        line = {"time": round(float(self.clock.now()), 6), "event": event}
-        line.update({k: _plain(v) for k, v in fields.items()})
-        self.events.append(line)
+    def emit(self, event: ev.Event) -> ev.Event:
+        """Write ``event`` (stamped with the clock's time unless it has one, at the instruments'
+        resolution) as the journal's next line, then publish it; returns it as written."""
+        import dataclasses
+
+        if event.time is None:
+            event = dataclasses.replace(event, time=float(self.clock.now()))
+        event = ev.at_resolution(event)
+        line = event.to_json()
         self._journal.write(json.dumps(line, default=str) + "\n")
         self._journal.flush()
-        if event.startswith(("action_", "valve_")) or event in ("safe_state", "dispense_cancelled"):
+        if event.DURABLE:
             os.fsync(self._journal.fileno())
-        if event == "dispense_cancelled" and (fields.get("volume_ml") or 0) > 0:
-            self._last_reagent = fields.get("reagent")  # what a cut dose delivered is titrant too
-
-    def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
-        super().action_finished(action_id, kind, ok=ok, **fields)
-        if kind == "dispense" and ok:
-            self._last_reagent = fields.get("reagent")
+        self.events.append(line)
+        self.publish(event)
+        return event
 
     def measurement(self, kind: str, value: float, **fields: Any) -> None:
-        """A probe reading. A pH reading is also a titration row: the journal line carries the row's
-        fields (so a resumed run can write the file again from the journal), then the row is appended."""
+        """A probe reading. A pH reading of a ``measure`` is also a titration row: the journal line carries
+        the row's fields (``Titration.row_fields``), so a resumed run can write the file again from it."""
         dispensed = fields.pop("dispensed_ml", {}) or {}
         if kind != "ph" or fields.get("source") == "condition":
             # a condition's check is kept in the journal; the titration has a row per addition (measure)
             super().measurement(kind, value, **fields)
             return
-        reagent = self.titrant or self._last_reagent
-        total = round(float(dispensed.get(reagent, 0.0)) if reagent else 0.0, 4)
-        derivative = ""
-        if self._titration_rows:
-            v0, p0 = self._titration_rows[-1]
-            if total > v0:
-                derivative = round((value - p0) / (total - v0), 6)
-        self._titration_rows.append((total, value))
         temperature = self.temperature_probe() if self.temperature_probe else None
-        row = {"total_dispensed_ml": total, "pH_first_derivative": derivative, "titrant": reagent,
-               "temperature_C": "" if temperature is None else round(temperature, 3)}
+        row = self.titration.row_fields(value, dispensed, temperature)
         super().measurement(kind, value, **fields, **row)
-        fh, writer = self._titration
-        writer.writerow([total, round(value, 4), derivative, round(float(fields.get("time_s", self.clock.now())), 3),
-                         row["temperature_C"]])
-        fh.flush()
 
     def motion(self, action_id: str, joint_path, events=(), **fields: Any) -> str | None:
         """``data/motions/NNNN.csv``: the joint path (rad) sent to the arm, a row per waypoint."""
@@ -147,48 +115,51 @@ class JournalRecorder(Recorder):
         rel = Path("data") / "motions" / f"{n:04d}.csv"
         np.savetxt(self.folder / rel, np.asarray(joint_path), delimiter=",", fmt="%.6f",
                    header="q1,q2,q3,q4,q5,q6,q7", comments="")
-        self.event("motion_path", action_id=action_id, file=str(rel), rows=len(joint_path),
-                   events=[[int(r), a] for r, a in events], **fields)
+        self.emit(ev.MotionPath(action_id=action_id, file=str(rel), rows=len(joint_path),
+                                events=[[int(r), a] for r, a in events], **fields))
         return str(rel)
 
     def image(self, name: str, image, **fields: Any) -> str | None:
+        """``images/<name>_<action id>_<time>s.png`` (``image_name``); the colour row follows from the
+        image's ``action_finished``."""
         import cv2
 
         taken = float(fields.get("time_s", self.clock.now()))
-        stamp = f"{taken:09.1f}".replace(".", "_")
-        where = re.sub(r"[^A-Za-z0-9]+", "-", str(fields.get("action_id", ""))).strip("-")
-        rel = Path("images") / f"{name}_{where}_{stamp}s.png"  # the action id keeps two captures apart
+        rel = Path("images") / image_name(name, fields.get("action_id", ""), taken)
         cv2.imwrite(str(self.folder / rel), image)
-        if fields.get("vial") is not None and "L" in fields:
-            fh, writer = self._colour
-            writer.writerow([round(taken, 3), fields["vial"], round(fields["L"], 4),
-                             round(fields["a"], 4), round(fields["b"], 4), round(fields["delta_e"], 4)])
-            fh.flush()
         return str(rel)
 
     def close(self) -> None:
-        for fh in (self._journal, self._titration[0], self._colour[0]):
+        for f in (self._journal, self._titration, self._colour):
             try:
-                fh.close()
+                f.close()
             except Exception:
                 pass
 
 
-def write_clean_journal(folder, events: list[dict]) -> None:
-    """Replace a journal by ``events`` (complete lines only) atomically: a temp file, fsync, rename.
-    A kill during it leaves the old journal or the new one, never an empty one."""
+def write_clean_journal(folder, events: list) -> None:
+    """Replace a journal by ``events`` (complete lines: dicts or ``run.events`` events) atomically: a temp
+    file, fsync, rename. A kill during it leaves the old journal or the new one, never an empty one."""
     path = Path(folder) / "journal.jsonl"
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", encoding="utf-8") as fh:
         for e in events:
-            fh.write(json.dumps(e, default=str) + "\n")
+            line = ev.at_resolution(e).to_json() if isinstance(e, ev.Event) else e
+            fh.write(json.dumps(line, default=str) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
 
 
+def read_events(folder) -> list[ev.Event]:
+    """Every complete line of a run's journal as its typed event (``events.parse``); a torn last line
+    and a line of the wrong shape are skipped."""
+    return [ev.parse(line) for line in read_journal(folder)]
+
+
 def read_journal(folder) -> list[dict]:
-    """Every complete line of a run's journal (a torn last line, from a kill, is skipped)."""
+    """Every complete line of a run's journal as its dict (a torn last line, from a kill, is skipped, and
+    so is a line of the wrong shape: one ``events.parse`` refuses)."""
     out = []
     path = Path(folder) / "journal.jsonl"
     if not path.exists():
@@ -204,8 +175,10 @@ def read_journal(folder) -> list[dict]:
 
 
 def well_formed(event) -> bool:
-    """A journal line as the run writes it: an object with a string ``event`` and a finite ``time``."""
-    if not isinstance(event, dict) or not isinstance(event.get("event"), str):
+    """A journal line as the run writes it: what ``events.parse`` takes (an object with a string ``event``,
+    a finite ``time``, its event's required fields)."""
+    try:
+        ev.parse(event)
+    except ev.EventError:
         return False
-    t = event.get("time", 0.0)
-    return isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t)
+    return True

@@ -2,44 +2,81 @@
 
 ``Recorder`` is the leaves' one way to report: actions that change the world (a dispense, a relay
 switch, a motion, an image) start and finish with a stable ``action_id`` (the node's tree path plus the
-loop counters of the loops around it), and measurements are recorded as they are taken. The run layer's
-journal implements it; ``Recorder`` itself only keeps them in memory (handy for tests).
+loop counters of the loops around it), and measurements are recorded as they are taken. Every report is
+a typed journal event (``bt_lab.run.events``, the journal's schema) handed to ``emit``, which keeps it and
+publishes it to the recorder's subscribers (``subscribe``). The run layer's journal implements it;
+``Recorder`` itself only keeps them in memory (handy for tests).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
+
+from bt_lab.run import events as ev
 
 __all__ = ["Recorder", "RunContext"]
 
+#: a subscriber of the event stream: called with each event as it is recorded
+Subscriber = Callable[[ev.Event], None]
+
 
 class Recorder:
-    """Receives what a run does. Subclasses write it somewhere; this one keeps it in ``events``."""
+    """Receives what a run does. Subclasses write it somewhere; this one keeps it in ``events`` (each
+    event's JSON dict, as the journal would have it but without ``time``).
+
+    ``subscribe(callback)`` adds a subscriber to the event stream (Bluesky's documents, in spirit): every
+    event emitted is handed to every subscriber, in the order they subscribed, after it was recorded. It
+    returns the function that unsubscribes it. A subscriber that raises fails the call that emitted."""
 
     def __init__(self):
         self.events: list[dict] = []
+        self._subscribers: list[Subscriber] = []
+
+    # -- the stream ---------------------------------------------------------------------------------------
+    def subscribe(self, callback: Subscriber) -> Callable[[], None]:
+        self._subscribers.append(callback)
+
+        def unsubscribe() -> None:
+            if callback in self._subscribers:
+                self._subscribers.remove(callback)
+
+        return unsubscribe
+
+    def publish(self, event: ev.Event) -> None:
+        for callback in list(self._subscribers):
+            callback(event)
+
+    def emit(self, event: ev.Event) -> ev.Event:
+        """Record ``event`` and hand it to the subscribers; returns it as recorded."""
+        self.events.append(event.to_json())
+        self.publish(event)
+        return event
 
     def event(self, event: str, **fields: Any) -> None:
-        self.events.append({"event": event, **fields})
+        """The old way to record: the event named ``event`` with ``fields`` (``events.build``: an unknown
+        name or field raises ``events.EventError``). New code calls ``emit(events.X(...))``."""
+        self.emit(ev.build(event, **fields))
 
+    # -- what leaves report -------------------------------------------------------------------------------
     def action_started(self, action_id: str, kind: str, **fields: Any) -> None:
-        self.event("action_started", action_id=action_id, kind=kind, **fields)
+        self.emit(ev.build("action_started", action_id=action_id, kind=kind, **fields))
 
     def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
-        self.event("action_finished", action_id=action_id, kind=kind, ok=ok, **fields)
+        self.emit(ev.build("action_finished", action_id=action_id, kind=kind, ok=ok, **fields))
 
     def measurement(self, kind: str, value: float, **fields: Any) -> None:
-        self.event("measurement", kind=kind, value=value, **fields)
+        self.emit(ev.build("measurement", kind=kind, value=value, **fields))
 
     def motion(self, action_id: str, joint_path, events=(), **fields: Any) -> str | None:
         """Keep a motion's joint path (N, 7) as it is sent to the arm; returns where it went."""
-        self.event("motion_path", action_id=action_id, rows=len(joint_path), events=list(events), **fields)
+        self.emit(ev.build("motion_path", action_id=action_id, rows=len(joint_path), events=list(events),
+                           **fields))
         return None
 
     def image(self, name: str, image, **fields: Any) -> str | None:
         """Store an image; returns where it went (None when it is not stored)."""
-        self.event("image", name=name, **fields)
+        self.emit(ev.build("image", name=name, **fields))
         return None
 
 
