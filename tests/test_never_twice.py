@@ -64,7 +64,8 @@ def test_a_resume_while_the_run_goes_on_is_refused_and_writes_nothing(tmp_path):
     assert json.loads((folder / "summary.json").read_text())["status"] == "success"
     rows = (folder / "data" / "titration.csv").read_text().splitlines()
     assert rows[0].startswith("total_dispensed_ml") and sum(r.startswith("total") for r in rows) == 1
-    assert len(rows) - 1 == sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH" for e in events)
+    # the header, the 0 mL row, then a row per NaOH dose
+    assert len(rows) - 2 == sum(e["event"] == "action_finished" and e.get("reagent") == "NaOH" for e in events)
 
 
 #: bt-lab on a slow file system: opening the journal takes a second (so that two processes started
@@ -136,8 +137,11 @@ def summary_of(folder):
 
 
 def csv_total(folder):
+    """The titration's last total (mL) and its rows after a dose (the 0 mL row, the pH before the first
+    dose, is not one)."""
     rows = (folder / "data" / "titration.csv").read_text().splitlines()[1:]
-    return float(rows[-1].split(",")[0]) if rows else 0.0, len(rows)
+    dosed = [r for r in rows if float(r.split(",")[0]) > 0]
+    return float(rows[-1].split(",")[0]) if rows else 0.0, len(dosed)
 
 
 def world(folder):

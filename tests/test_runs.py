@@ -136,6 +136,13 @@ def test_titration_file_matches_the_journal(tmp_path):
     measured = [e for e in events if e["event"] == "measurement" and e["kind"] == "ph"
                 and e.get("source") != "condition"]  # a row per addition; checks stay in the journal
     rows = list(csv.DictReader(open(out / "data" / "titration.csv")))
+    # the 0 mL row first (issue 13): the last pH read before the first NaOH dose, the loop's first check
+    first_dose = next(i for i, e in enumerate(events) if e["event"] == "action_started"
+                      and e.get("reagent") == "NaOH")
+    before = [e for e in events[:first_dose] if e["event"] == "measurement" and e["kind"] == "ph"][-1]
+    assert before["source"] == "condition" and float(rows[0]["total_dispensed_ml"]) == 0.0
+    assert float(rows[0]["measured_pH"]) == pytest.approx(before["value"]) and rows[0]["pH_first_derivative"] == ""
+    rows = rows[1:]
     assert len(rows) == len(measured) > 40
     for row, e in zip(rows, measured):
         assert float(row["measured_pH"]) == pytest.approx(e["value"])

@@ -431,5 +431,5 @@ def test_a_magnetite_run_killed_in_its_titration_loop_resumes_and_finishes(tmp_p
     assert started == set(finished) | marked and not (set(finished) & marked)
     # one row per dose: strictly increasing volumes, no duplicate, no gap of more than one dose
     steps = np.diff([r["ml"] for r in rows])
-    assert rows[0]["ml"] == pytest.approx(DOSE_ML, abs=0.01)
+    assert rows[0]["ml"] == 0.0 and rows[1]["ml"] == pytest.approx(DOSE_ML, abs=0.01)  # the 0 mL row first
     assert np.all(steps > 0) and np.all(steps <= DOSE_ML + 0.01), steps

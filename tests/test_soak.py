@@ -148,6 +148,8 @@ def check_invariants(soak: Soak) -> dict:
         rows = list(csv.DictReader(fh))
     readings = [i for i, e in enumerate(events) if e["event"] == "measurement" and e.get("kind") == "ph"
                 and "total_dispensed_ml" in e]
+    assert float(rows[0]["total_dispensed_ml"]) == 0.0  # the 0 mL row: the pH read before the first dose
+    rows = rows[1:]
     assert len(rows) == len(readings)
     for row, i in zip(rows, readings):  # every row's total is the ledger's at that reading
         assert float(row["total_dispensed_ml"]) == pytest.approx(

@@ -121,11 +121,12 @@ def test_magnetite_titrates_at_45_degc_in_4_ml_doses_up_to_ph_12(magnetite):
     total = [float(r["total_dispensed_ml"]) for r in rows]
     ph = [float(r["measured_pH"]) for r in rows]
     assert len(rows) >= 40
-    # one row per 4 mL dose of NaOH
-    steps = [b - a for a, b in zip([0.0] + total[:-1], total)]
+    # the 0 mL row (the pH before the first dose), then one row per 4 mL dose of NaOH
+    assert total[0] == 0.0
+    steps = [b - a for a, b in zip(total[:-1], total[1:])]
     assert all(s == pytest.approx(4.0, abs=0.2) for s in steps), steps
     naoh = [e for e in magnetite.finished("dispense") if e["reagent"] == "NaOH"]
-    assert len(naoh) == len(rows)
+    assert len(naoh) == len(rows) - 1
     assert all(e["requested_ml"] == pytest.approx(4.0) for e in naoh)
     # it stops at the first reading of pH 12: the NaOH that 100 mL of 0.45 M FeSO4 takes (2 OH- per Fe),
     # which it only takes if the iron was poured into the flask

@@ -24,6 +24,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from . import events as ev
+
 __all__ = ["DeviceCheck", "check_devices", "format_table", "record_device_settings", "restore_camera_reference",
            "main_devices"]
 
@@ -244,11 +246,11 @@ def record_device_settings(bench, recorder) -> None:
     camera = getattr(bench, "camera", None)
     settings = getattr(camera, "settings", None) if camera is not None else None
     if settings:
-        recorder.event("camera_settings", **settings)
+        recorder.emit(ev.build("camera_settings", **settings))  # a camera may add its own keys (OPEN)
     for name, probe in getattr(bench, "probes", {}).items():
         device = getattr(probe, "device_name", None)
         if device:
-            recorder.event("probe_device", probe=name, device=device)
+            recorder.emit(ev.ProbeDevice(probe=name, device=device))
 
 
 def restore_camera_reference(bench, events: list[dict]) -> None:
@@ -258,10 +260,14 @@ def restore_camera_reference(bench, events: list[dict]) -> None:
     camera = getattr(bench, "camera", None)
     if camera is None or not hasattr(type(camera), "reference_brightness"):
         return
-    first = next((e for e in events if e.get("event") == "action_finished" and e.get("kind") == "image"
-                  and isinstance(e.get("brightness"), (int, float))), None)
-    if first is not None:
-        camera.reference_brightness = first["brightness"]
+    for line in events:
+        try:
+            e = ev.parse(line)
+        except ev.EventError:
+            continue
+        if isinstance(e, ev.ActionFinished) and e.kind == "image" and isinstance(e.brightness, (int, float)):
+            camera.reference_brightness = e.brightness
+            return
 
 
 def main_devices(args, out, err) -> int:

@@ -19,6 +19,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from . import events as ev
+
 __all__ = ["fingerprint", "identities", "path_map", "translate_events", "tree_diff", "changed_parts"]
 
 ID_FIELDS = ("action_id", "node_id", "check_id", "wait_id")
@@ -152,14 +154,28 @@ def _rename(value, mapping: dict[str, str | None]):
     return (new if new is not None else f"gone:{base}") + sep + rounds
 
 
+def _typed(e) -> ev.Event | None:
+    try:
+        return ev.parse(e)
+    except ev.EventError:
+        return None
+
+
+def _tree(e) -> list[dict] | None:
+    """The nodes of a ``tree`` event (an era of node ids starts there); None for any other event."""
+    t = _typed(e)
+    return t.nodes if isinstance(t, ev.Tree) and isinstance(t.nodes, list) else None
+
+
 def translate_events(events: list[dict], new_nodes: list[dict]) -> list[dict]:
     """The journal's events with every node and action id of an earlier tree renamed to the node of the
     same identity in ``new_nodes`` (ids of nodes that are gone become ``gone:...`` and match nothing).
     Each ``tree`` event starts an era; ids recorded in an era are carried through every later tree."""
     eras: list[tuple[list[dict] | None, list[dict]]] = []
     for e in events:
-        if e.get("event") == "tree" and isinstance(e.get("nodes"), list):
-            eras.append((e["nodes"], [e]))
+        tree = _tree(e)
+        if tree is not None:
+            eras.append((tree, [e]))
         elif eras:
             eras[-1][1].append(e)
         else:
@@ -175,7 +191,7 @@ def translate_events(events: list[dict], new_nodes: list[dict]) -> list[dict]:
             continue
         renamed = []
         for e in pending:
-            if e.get("event") == "tree":
+            if isinstance(_typed(e), ev.Tree):
                 renamed.append(e)
                 continue
             e = dict(e)

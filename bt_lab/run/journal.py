@@ -16,7 +16,7 @@ import json
 import os
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -29,13 +29,19 @@ __all__ = ["JournalRecorder", "read_journal", "read_events", "well_formed", "wri
            "image_name", "TITRATION_COLUMNS", "COLOUR_COLUMNS"]
 
 
-def image_name(name: str, action_id: str, taken_s: float) -> str:
-    """An image's file name: ``<name>_<action id>_<clock time>s.png``, the action id's ``/`` and ``#``
-    as ``-`` (``root/4/do/0#r2`` -> ``root-4-do-0-r2``: it keeps two captures of one name apart) and the
-    run clock's time in seconds, zero-padded to 7 digits with 0.1 s after an ``_`` (``0000012_5s``)."""
-    stamp = f"{float(taken_s):09.1f}".replace(".", "_")
-    where = re.sub(r"[^A-Za-z0-9]+", "-", str(action_id or "")).strip("-")
-    return f"{name}_{where}_{stamp}s.png"
+def image_name(name: str, taken_s: float, taken: Callable[[str], bool] = lambda _: False) -> str:
+    """An image's file name, as docs/runs.md gives it: ``<name>_<run clock>s.png``, the clock's seconds
+    zero-padded to 7 digits and its tenth after an ``_`` (``vial_a_0003612_8s.png``), so a folder's
+    images sort by vial, then by time. A name ``taken`` already (two captures of one name within 0.1 s)
+    gets ``_2``, ``_3``, ... before ``.png``. Anything but letters, digits and ``._-`` in ``name``
+    becomes ``-``."""
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "-", str(name)).strip("-") or "image"
+    base = f"{stem}_" + f"{float(taken_s):09.1f}".replace(".", "_") + "s"
+    candidate, n = base + ".png", 1
+    while taken(candidate):
+        n += 1
+        candidate = f"{base}_{n}.png"
+    return candidate
 
 
 class JournalRecorder(Recorder):
@@ -120,12 +126,12 @@ class JournalRecorder(Recorder):
         return str(rel)
 
     def image(self, name: str, image, **fields: Any) -> str | None:
-        """``images/<name>_<action id>_<time>s.png`` (``image_name``); the colour row follows from the
-        image's ``action_finished``."""
+        """``images/<name>_<time>s.png`` (``image_name``); the colour row follows from the image's
+        ``action_finished``."""
         import cv2
 
         taken = float(fields.get("time_s", self.clock.now()))
-        rel = Path("images") / image_name(name, fields.get("action_id", ""), taken)
+        rel = Path("images") / image_name(name, taken, lambda f: (self.folder / "images" / f).exists())
         cv2.imwrite(str(self.folder / rel), image)
         return str(rel)
 

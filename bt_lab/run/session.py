@@ -38,6 +38,8 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
+from . import events as ev
+from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
 from .lock import RunFolderLock
 from .volumes import refuse_bad_volumes
@@ -108,8 +110,8 @@ def _cut_volume(events: list[dict], started: dict) -> tuple[float, bool]:
     """What an interrupted dose delivered so far (all its attempts), and whether that is an estimate."""
     aid = started["action_id"]
     delivered = ledger.delivered_for(events, aid)
-    estimated = any(e.get("event") == "dispense_cancelled" and e.get("action_id") == aid and e.get("estimated")
-                    for e in events)
+    estimated = any(isinstance(e, ev.DispenseCancelled) and e.action_id == aid and e.estimated
+                    for e in _typed(events))
     bounds = ledger.cut_bounds(events, aid)
     if bounds is not None:  # killed with an opening sent: rebuilt from the journaled valve events
         delivered += bounds[0]
@@ -169,11 +171,22 @@ def prepare(options: RunOptions):
     return lab, skills, protocol
 
 
+def _typed(events) -> list[ev.Event]:
+    """Journal lines (dicts) or events as events (``events.parse``); a line of the wrong shape is skipped."""
+    out = []
+    for e in events:
+        try:
+            out.append(ev.parse(e))
+        except ev.EventError:
+            continue
+    return out
+
+
 def _cut_doses(events: list[dict]) -> str:
     """What the doses an abort cut delivered (this session's ``dispense_cancelled``), for the reason."""
-    cuts = [f"; {e.get('action_id')} cut: {float(e.get('volume_ml') or 0):.1f} of {e.get('requested_ml', '?'):g} "
-            f"mL {e.get('reagent')} delivered" for e in events if e.get("event") == "dispense_cancelled"
-            and isinstance(e.get("requested_ml"), (int, float))]
+    cuts = [f"; {e.action_id} cut: {float(e.volume_ml or 0):.1f} of {e.requested_ml:g} "
+            f"mL {e.get('reagent')} delivered" for e in _typed(events) if isinstance(e, ev.DispenseCancelled)
+            and isinstance(e.requested_ml, (int, float)) and not isinstance(e.requested_ml, bool)]
     return "".join(cuts)
 
 
@@ -250,10 +263,10 @@ class _FaultSchedule:
             name, at = self.pending.pop(0)
             inject = self.bench.faults.get(name)
             if inject is None:
-                self.recorder.event("fault_unavailable", fault=name, reason="this bench cannot inject it")
+                self.recorder.emit(ev.FaultUnavailable(fault=name, reason="this bench cannot inject it"))
                 continue
             inject()
-            self.recorder.event("fault_injected", fault=name, at=at)
+            self.recorder.emit(ev.FaultInjected(fault=name, at=at))
 
     def next_deadline(self) -> float | None:
         return self.pending[0][1] if self.pending else None
@@ -264,11 +277,11 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     checks = preflight(protocol, lab, skills, panda, q_start)
     problems = []
     for c in checks:
-        recorder.event("preflight", path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
-                       rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
-                       failure=c.failure,
-                       message="" if c.ok else (c.plan.message if not c.planned else c.problem),
-                       **geometry_fields(c))
+        recorder.emit(ev.Preflight(path=c.path, leaf=c.name, skill=c.skill, object=c.object, ok=c.ok,
+                                   rmrc_steps=c.plan.iterations, deviation_m=c.plan.max_deviation_m,
+                                   failure=c.failure,
+                                   message="" if c.ok else (c.plan.message if not c.planned else c.problem),
+                                   **geometry_fields(c)))
         if c.ok:
             ctx.plans[c.path] = c.plan
         else:
@@ -322,14 +335,14 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
         from .report import tree_snapshot
 
         snapshot = tree_snapshot(protocol.root)
-        recorder.event("run_started", protocol=str(Path(options.protocol).resolve()), lab=lab.path,
-                       backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
-                       realtime=options.realtime, seed=options.seed, skills=str(skills.path),
-                       fingerprint=fingerprint(protocol, lab, snapshot))
-        recorder.event("tree", **snapshot)
+        recorder.emit(ev.RunStarted(protocol=str(Path(options.protocol).resolve()), lab=lab.path,
+                                    backend=lab.backend, clock=type(clock).__name__, speed=options.speed,
+                                    realtime=options.realtime, seed=options.seed, skills=str(skills.path),
+                                    fingerprint=fingerprint(protocol, lab, snapshot)))
+        recorder.emit(ev.Tree(**snapshot))
         if volumes is not None:  # the chemistry pre-flight (run.volumes): its fills, levels and warnings
-            recorder.event("preflight_volumes", fills_ml=volumes.fills, reservoirs_low_ml=volumes.reservoirs,
-                           warnings=[str(w) for w in volumes.warnings])
+            recorder.emit(ev.PreflightVolumes(fills_ml=volumes.fills, reservoirs_low_ml=volumes.reservoirs,
+                                              warnings=[str(w) for w in volumes.warnings]))
             for w in volumes.warnings:
                 print(f"warning: {w}", file=err)
     else:
@@ -338,10 +351,10 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             from .report import tree_snapshot
 
             snapshot = tree_snapshot(protocol.root)
-            recorder.event("run_resumed", from_time=replay.last_time, accepted_changes=changes,
-                           fingerprint=fingerprint(protocol, lab, snapshot))  # (the tree event is written)
+            recorder.emit(ev.RunResumed(from_time=replay.last_time, accepted_changes=changes,
+                                        fingerprint=fingerprint(protocol, lab, snapshot)))  # (the tree event is written)
         else:
-            recorder.event("run_resumed", from_time=replay.last_time)
+            recorder.emit(ev.RunResumed(from_time=replay.last_time))
     bench = None
     outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
     progress = viz = None
@@ -359,7 +372,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
                 saved_world = folder / "sim_state.json"
                 if replay is not None and saved_world.exists():
                     world.restore_from_file(saved_world)
-                    recorder.event("restored", world=saved_world.name)
+                    recorder.emit(ev.Restored(world=saved_world.name))
                 world.persist_to(saved_world)
             panda = Panda(tcp=lab.robot.tcp)
             ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
@@ -385,8 +398,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
 
                 q_was = [round(float(x), 6) for x in bench.robot.q()]
                 if bring_to_start(bench.robot, panda.q_ready, guard=start_move_guard(lab, panda)):
-                    recorder.event("moved_to_start", q_from=q_was,
-                                   q_to=[round(float(x), 6) for x in panda.q_ready])
+                    recorder.emit(ev.MovedToStart(q_from=q_was, q_to=[round(float(x), 6) for x in panda.q_ready]))
             if options.viz:
                 viz = _live_view(lab, err)
                 if viz is not None and hasattr(bench.robot, "on_gripper"):
@@ -416,15 +428,15 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             outcome = RunOutcome("aborted", "interrupted", 0, outcome.started, clock.now())
         except Exception as exc:  # an exception must still leave the bench safe, with the reason recorded
             outcome = RunOutcome("failed", f"{type(exc).__name__}: {exc}", 0, outcome.started, clock.now())
-            recorder.event("error", reason=outcome.reason)
+            recorder.emit(ev.Error(reason=outcome.reason))
         finally:
             if progress is not None:
                 progress.close()
             if viz is not None:
                 viz.close()
             made_safe = bench.make_safe() if bench is not None else ["no device was opened"]
-            recorder.event("run_finished", status=outcome.status, reason=outcome.reason)
-            recorder.event("safe_state", made_safe=made_safe)
+            recorder.emit(ev.RunFinished(status=outcome.status, reason=outcome.reason))
+            recorder.emit(ev.SafeState(made_safe=made_safe))
             if bench is not None:
                 bench.close(make_safe=False)  # made safe just above
             _write_summary(folder, protocol, outcome, wall_start)
@@ -476,7 +488,7 @@ def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: floa
                       "this_session_clock_s": round(outcome.ended - outcome.started, 3),
                       "wall_s": round(wall + previous.get("durations", {}).get("wall_s", 0.0), 3)},
         "ticks": outcome.ticks,
-        "sessions": sum(e.get("event") in ("run_started", "run_resumed") for e in read_journal(folder)),
+        "sessions": sum(isinstance(e, (ev.RunStarted, ev.RunResumed)) for e in _typed(read_journal(folder))),
         "results": results,
     }
     path.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
@@ -515,7 +527,7 @@ class _PauseControl:
                 if leaf.status == Status.RUNNING and getattr(leaf, "_action_open", False)]
         if busy:
             return  # let the running action finish first
-        self.recorder.event("paused", reason="Ctrl-C")
+        self.recorder.emit(ev.Paused(reason="Ctrl-C"))
         tty = sys.stdin is not None and sys.stdin.isatty()
         print("paused at a safe point: " + ("press Enter to go on" if tty else "send SIGUSR1 to go on")
               + ", Ctrl-C again to abort", file=self.out, flush=True)
@@ -532,7 +544,7 @@ class _PauseControl:
         self.signals.pause = self.signals.resume = False
         self.ctx.pausing = False
         if self.signals.abort is None:
-            self.recorder.event("unpaused")
+            self.recorder.emit(ev.Unpaused())
 
 
 def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) -> None:
@@ -540,48 +552,53 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
     from .devices_check import restore_camera_reference
 
     restore_camera_reference(bench, replay.events)  # drift from the run's first image, not this session's
-    journal = [e for e in replay.events if not e.get("marked_done")]  # not the in-memory stand-ins
+    typed = _typed(replay.events)
+    journal = [e for e in typed if not e.get("marked_done")]  # not the in-memory stand-ins
     totals, _ = ledger.dispensed(journal)
     ctx.dispensed_ml.update(totals)  # the one function every total comes from (tree.ledger)
+
+    def used(e) -> None:  # what a dose took from its reservoir, when its fill was not journaled
+        dispenser = bench.dispensers.get(e.reagent or None)
+        if dispenser is None:
+            return
+        if e.get("fill_left_ml") is not None:
+            dispenser.fill_ml = float(e.fill_left_ml)
+        else:
+            dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
+
+    cut_ids = {e.action_id for e in journal if isinstance(e, ev.DispenseCancelled)}
     for e in journal:
-        kind = e.get("event")
-        if kind == "action_finished" and e.get("ok", True):
-            if e.get("kind") == "dispense":
-                dispenser = bench.dispensers.get(e.get("reagent"))
-                if dispenser is not None and e.get("fill_left_ml") is not None:
-                    dispenser.fill_ml = float(e["fill_left_ml"])
-                elif dispenser is not None:
+        if isinstance(e, ev.ActionFinished) and e.ok is not False:
+            if e.kind == "dispense":
+                used(e)
+            elif e.kind == "image" and e.vial is not None and e.vial is not ABSENT and e.L is not ABSENT:
+                when = e.time_s if e.time_s is not ABSENT else e.time
+                ctx.colours.setdefault(e.vial, []).append((when, (e.L, e.a, e.b)))
+            ctx.last_change = max(ctx.last_change, float(e.time or 0.0))
+        elif isinstance(e, ev.InterruptedMarkedDone):
+            if e.kind == "dispense" and e.delivered_ml is ABSENT:
+                dispenser = bench.dispensers.get(e.reagent or None)  # an older journal: the dose as asked
+                if dispenser is not None and e.action_id not in cut_ids:
                     dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
-            elif e.get("kind") == "image" and e.get("vial") is not None and "L" in e:
-                ctx.colours.setdefault(e["vial"], []).append((e.get("time_s", e["time"]), (e["L"], e["a"], e["b"])))
-            ctx.last_change = max(ctx.last_change, float(e["time"]))
-        elif kind == "interrupted_marked_done" and e.get("kind") == "dispense" and "delivered_ml" not in e:
-            dispenser = bench.dispensers.get(e.get("reagent"))  # an older journal: the dose as asked
-            if dispenser is not None and not any(c.get("event") == "dispense_cancelled"
-                                                 and c.get("action_id") == e.get("action_id") for c in journal):
-                dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
-        elif kind == "interrupted_marked_done":
-            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
-        elif kind == "dispense_cancelled":
-            dispenser = bench.dispensers.get(e.get("reagent"))
-            if dispenser is not None and e.get("fill_left_ml") is not None:
-                dispenser.fill_ml = float(e["fill_left_ml"])
-            elif dispenser is not None:  # what a cut dose delivered left the reservoir too
-                dispenser.fill_ml = max(0.0, dispenser.fill_ml - float(e.get("volume_ml", 0.0)))
-            ctx.last_change = max(ctx.last_change, float(e.get("time", 0.0)))
-        elif kind == "measurement" and e.get("probe"):
-            ctx.readings[e["probe"]] = (float(e.get("time_s", e["time"])), float(e["value"]))
+            else:
+                ctx.last_change = max(ctx.last_change, float(e.time or 0.0))
+        elif isinstance(e, ev.DispenseCancelled):
+            used(e)  # what a cut dose delivered left the reservoir too
+            ctx.last_change = max(ctx.last_change, float(e.time or 0.0))
+        elif isinstance(e, ev.Measurement) and e.probe:
+            when = e.time_s if e.time_s is not ABSENT else e.time
+            ctx.readings[e.probe] = (float(when or 0.0), float(e.value))
     # Relays as the protocol last set them (the firmware's watchdog switched everything off when the
     # host died): a heater that was on is switched on again, and the journal says so.
     relays = {}
-    for e in replay.events:
-        if e.get("event") in ("action_finished", "interrupted_marked_done") and e.get("kind") == "relay" \
-                and e.get("ok", True):
-            relays[e["relay"]] = bool(e["on"])
+    for e in typed:
+        if isinstance(e, (ev.ActionFinished, ev.InterruptedMarkedDone)) and e.kind == "relay" \
+                and e.ok is not False and e.relay:
+            relays[e.relay] = bool(e.on)
     for name, on in relays.items():
         if on and name in bench.relays:
             bench.relays[name].set(True)
-            recorder.event("restored", relay=name, on=True)
+            recorder.emit(ev.Restored(relay=name, on=True))
     world = getattr(bench, "world", None)
     if world is not None and hasattr(world, "restore_from_journal"):
         world.restore_from_journal(replay.events)
@@ -592,9 +609,10 @@ def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: 
     raises ConfigError (a short diff, located at the new nodes) unless ``accept``; then returns the new
     tree's nodes and the changes. None when nothing changed (or an older journal has no fingerprint)."""
     recorded = started.get("fingerprint")
-    for e in events:
-        if e.get("event") == "run_resumed" and isinstance(e.get("fingerprint"), dict):
-            recorded = e["fingerprint"]
+    typed = _typed(events)
+    for e in typed:
+        if isinstance(e, ev.RunResumed) and isinstance(e.fingerprint, dict):
+            recorded = e.fingerprint
     if not isinstance(recorded, dict):
         return None
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), skills=started.get("skills"))
@@ -606,8 +624,8 @@ def _check_fingerprint(folder: Path, events: list[dict], started: dict, accept: 
     parts = changed_parts(recorded, now)
     if not parts:
         return None
-    old_nodes = next((e["nodes"] for e in reversed(events) if e.get("event") == "tree"
-                      and isinstance(e.get("nodes"), list)), [])
+    old_nodes = next((e.nodes for e in reversed(typed) if isinstance(e, ev.Tree) and isinstance(e.nodes, list)),
+                     [])
     diff = tree_diff(old_nodes, snapshot["nodes"])
     if accept:
         # the changed tree passes the chemistry pre-flight a fresh run of it would (whole: conservative)
@@ -667,13 +685,15 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
         replay = Replay.from_events(events)
         replay.accepted_changes = accepted["changes"]
         # the new tree opens a new era of node ids in the journal, before any decision about them
-        head = [{"time": replay.last_time, "event": "tree", "nodes": accepted["nodes"]}]
-    ended = [e for e in events if e.get("event") == "run_finished"]
-    last_start = max(i for i, e in enumerate(events) if e.get("event") in ("run_started", "run_resumed"))
-    if ended and events.index(ended[-1]) > last_start and ended[-1].get("status") in ("success", "failed"):
+        head = [ev.Tree(time=replay.last_time, nodes=accepted["nodes"]).to_json()]
+    typed = [ev.parse(e) for e in events]  # read_journal gives only lines parse takes
+    ended = [i for i, e in enumerate(typed) if isinstance(e, ev.RunFinished)]
+    last_start = max(i for i, e in enumerate(typed) if isinstance(e, (ev.RunStarted, ev.RunResumed)))
+    last_end = typed[ended[-1]] if ended else None
+    if isinstance(last_end, ev.RunFinished) and ended[-1] > last_start and last_end.status in ("success", "failed"):
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1,
-                                   f"this run ended ({ended[-1]['status']}"
-                                   f"{': ' + ended[-1]['reason'] if ended[-1].get('reason') else ''}); "
+                                   f"this run ended ({last_end.status}"
+                                   f"{': ' + last_end.reason if last_end.reason else ''}); "
                                    "there is nothing to resume: start a new run")])
     pending = replay.interrupted
     if pending and interrupted is None:
@@ -692,10 +712,10 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 bounds = ledger.cut_bounds(events, aid)
                 if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
                     least, most = bounds  # an opening sent and never confirmed is not counted, but named
-                    cut = {"time": t, "event": "dispense_cancelled", "action_id": aid, "reagent": a.get("reagent"),
-                           "volume_ml": round(least, 6), "requested_ml": a.get("volume_ml"), "estimated": True,
-                           "unconfirmed_ml": round(most - least, 6),
-                           "reason": "the run died during the dose; rebuilt from its valve events"}
+                    cut = ev.at_resolution(ev.DispenseCancelled(
+                        time=t, action_id=aid, reagent=a.get("reagent"), volume_ml=least,
+                        requested_ml=a.get("volume_ml"), estimated=True, unconfirmed_ml=most - least,
+                        reason="the run died during the dose; rebuilt from its valve events")).to_json()
                     decisions.append(cut)
                     replay.events.append(cut)
             delivered = ledger.delivered_for(events + decisions, aid)
@@ -709,24 +729,24 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
             if choice == "done":
                 # as if it had finished: its effects (a relay's state) are restored with it; a dose counts
                 # what it delivered (its dispense_cancelled), never what it asked for
-                done = dict(a, event="action_finished", ok=True, marked_done=True)
+                done = ev.parse(dict(a, event="action_finished", ok=True, marked_done=True)).to_json()
                 replay.finished[aid] = done
                 replay.events.append(done)
                 decision = dict(done, event="interrupted_marked_done", time=t)
                 if a.get("kind") == "dispense":  # counted by its dispense_cancelled, not again here
-                    decision.update(delivered_ml=round(delivered, 6), requested_ml=asked)
+                    decision.update(delivered_ml=delivered, requested_ml=asked)
                     decision.pop("volume_ml", None)
-                decisions.append(decision)
+                decisions.append(ev.at_resolution(ev.parse(decision)).to_json())
             elif choice == "rest" and a.get("kind") == "dispense":
                 replay.finished.pop(aid, None)
                 replay.rest[aid] = round(asked - delivered, 6)
-                decisions.append({"time": t, "event": "interrupted_rest", "action_id": aid, "kind": "dispense",
-                                  "reagent": a.get("reagent"), "delivered_ml": round(delivered, 6),
-                                  "rest_ml": replay.rest[aid]})
+                decisions.append(ev.at_resolution(ev.InterruptedRest(
+                    time=t, action_id=aid, kind="dispense", reagent=a.get("reagent"), delivered_ml=delivered,
+                    rest_ml=replay.rest[aid])).to_json())
             else:  # redo (and rest of an action that is not a dose: it is done again)
                 replay.finished.pop(aid, None)
                 replay.rest.pop(aid, None)
-                decisions.append({"time": t, "event": "interrupted_redo", "action_id": aid, "kind": a.get("kind")})
+                decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=a.get("kind")).to_json())
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, raw + head + decisions)
     elif head:

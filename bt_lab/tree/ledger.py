@@ -27,6 +27,10 @@ runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any 
 from __future__ import annotations
 
 import math
+from typing import Iterable
+
+from bt_lab.run import events as ev
+from bt_lab.run.events import ABSENT
 
 __all__ = ["dispensed", "cut_bounds", "cut_estimate", "delivered_for", "requested_for"]
 
@@ -39,36 +43,58 @@ def _num(x) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _typed(events: Iterable) -> list[ev.Event]:
+    """The events as types (``events.parse``: journal dicts or events); a line of the wrong shape is
+    skipped, as the journal's reader skips it."""
+    out = []
+    for e in events:
+        try:
+            out.append(ev.parse(e))
+        except ev.EventError:
+            continue
+    return out
+
+
+def _is_dose(e: ev.Event) -> bool:
+    """A dose that finished: its ``volume_ml`` is what it delivered."""
+    return isinstance(e, ev.ActionFinished) and e.kind == "dispense" and bool(e.ok)
+
+
 def dispensed(events) -> tuple[dict[str, float], dict[str, int]]:
     """mL per reagent and the number of doses (finished, cut or marked done) per reagent."""
     totals: dict[str, float] = {}
     doses: dict[str, int] = {}
-    started: dict[str, dict] = {}
+    started: dict[str, ev.ActionStarted] = {}
     cut_ids: set[str] = set()
-    counted_dose: set[str] = set()
-    for e in events:
-        if not isinstance(e, dict):
+    counted_dose: set[tuple] = set()
+    for e in _typed(events):
+        if isinstance(e, ev.ActionStarted):
+            if e.kind == "dispense":
+                started.setdefault(str(e.action_id), e)
             continue
-        name = e.get("event")
-        if name == "action_started" and e.get("kind") == "dispense":
-            started.setdefault(str(e.get("action_id")), e)
+        if not isinstance(e, (ev.ActionFinished, ev.DispenseCancelled, ev.InterruptedMarkedDone)):
             continue
-        reagent, volume, aid = e.get("reagent"), _num(e.get("volume_ml")), str(e.get("action_id"))
-        if name == "action_finished" and e.get("kind") == "dispense" and e.get("ok"):
-            pass
-        elif name == "dispense_cancelled":
+        aid = str(e.action_id)
+        reagent = e.reagent or None
+        volume = _num(e.volume_ml)
+        if isinstance(e, ev.ActionFinished):
+            if not _is_dose(e):
+                continue
+        elif isinstance(e, ev.DispenseCancelled):
             cut_ids.add(aid)
-        elif name == "interrupted_marked_done" and e.get("kind") == "dispense":
-            if "delivered_ml" in e or aid in cut_ids:
+            if volume is None or volume <= 0:
+                continue
+        else:  # interrupted_marked_done
+            if e.kind != "dispense":
+                continue
+            start = started.get(aid)
+            if e.delivered_ml is not ABSENT or aid in cut_ids:
                 volume = 0.0  # its cut volume is counted already
             else:  # a journal from before valve events: the dose counts as asked
-                volume = _num(e.get("volume_ml", started.get(aid, {}).get("volume_ml")))
-            reagent = reagent or started.get(aid, {}).get("reagent")
-        else:
-            continue
+                volume = _num(e.volume_ml if e.volume_ml is not ABSENT else
+                              (start.volume_ml if start is not None else None))
+            reagent = reagent or (start.reagent if start is not None else None) or None
         if reagent is None or volume is None:
-            continue
-        if name == "dispense_cancelled" and volume <= 0:
             continue
         totals[reagent] = totals.get(reagent, 0.0) + volume
         if (reagent, aid) not in counted_dose:  # a dose is one dose however many cuts and resumes it took
@@ -80,20 +106,17 @@ def dispensed(events) -> tuple[dict[str, float], dict[str, int]]:
 def delivered_for(events, action_id: str) -> float:
     """What the doses of one action delivered so far (finished and cut), mL."""
     total = 0.0
-    for e in events:
-        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
-            continue
-        if (e.get("event") == "action_finished" and e.get("kind") == "dispense" and e.get("ok")) \
-                or e.get("event") == "dispense_cancelled":
+    for e in _typed(events):
+        if (_is_dose(e) or isinstance(e, ev.DispenseCancelled)) and str(e.get("action_id")) == action_id:
             total += _num(e.get("volume_ml")) or 0.0
     return total
 
 
 def requested_for(events, action_id: str) -> float | None:
     """The volume the protocol asks of a dispense action (its node's volume), mL."""
-    for e in events:
-        if isinstance(e, dict) and e.get("event") == "action_started" and str(e.get("action_id")) == action_id:
-            return _num(e.get("requested_ml", e.get("volume_ml")))
+    for e in _typed(events):
+        if isinstance(e, ev.ActionStarted) and str(e.action_id) == action_id:
+            return _num(e.requested_ml if e.requested_ml is not ABSENT else e.volume_ml)
     return None
 
 
@@ -102,34 +125,33 @@ def cut_bounds(events, action_id: str) -> tuple[float, float] | None:
     its valve events: the last closing's figure; an opening the board confirmed (``valve_opened``) counts
     in full (the board ends it itself); an opening that was sent and not confirmed (the run died in
     between) may or may not have happened: least without it, most with it. None without valve events."""
-    last_open = None
+    last_open: ev.ValveOpen | None = None
     closed = None
     confirmed = False
     attempt = False
-    for e in events:
-        if not isinstance(e, dict) or str(e.get("action_id")) != action_id:
+    for e in _typed(events):
+        if str(e.get("action_id")) != action_id:
             continue
-        name = e.get("event")
-        if name == "action_started":
+        if isinstance(e, ev.ActionStarted):
             last_open, closed, confirmed, attempt = None, None, False, True
         elif not attempt:
             continue
-        elif name == "valve_open":
+        elif isinstance(e, ev.ValveOpen):
             last_open, closed, confirmed = e, None, False
-        elif name == "valve_opened":
+        elif isinstance(e, ev.ValveOpened):
             confirmed = True
-        elif name == "valve_closed":
-            closed = _num(e.get("delivered_ml"))
-        elif name in ("dispense_cancelled", "action_finished"):
+        elif isinstance(e, ev.ValveClosed):
+            closed = _num(e.delivered_ml)
+        elif isinstance(e, (ev.DispenseCancelled, ev.ActionFinished)):
             last_open, closed, attempt = None, None, False  # that attempt's volume is journaled already
     if closed is not None:
         return closed, closed
     if last_open is None:
         return None
-    most = _num(last_open.get("up_to_ml"))
+    most = _num(last_open.up_to_ml)
     if most is None:
         return None
-    least = most if confirmed else (_num(last_open.get("before_ml")) or 0.0)
+    least = most if confirmed else (_num(last_open.before_ml) or 0.0)
     return least, most
 
 
