@@ -160,7 +160,8 @@ class Event:
 def _field_names(cls) -> tuple[str, ...]:
     names = _FIELDS.get(cls)
     if names is None:
-        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls) if f.name != "extra")
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls)
+                                     if f.name != "extra" and not f.metadata.get("internal"))
     return names
 
 
@@ -169,13 +170,14 @@ _FIELDS: dict[type, tuple[str, ...]] = {}
 
 @_event
 class UnknownEvent(Event):
-    """A line whose ``event`` this schema does not know (a newer writer's): kept, never matched."""
+    """A line whose ``event`` this schema does not know (a newer writer's): kept, never matched. Its
+    name is ``event_name``; all its other keys are in ``extra``."""
 
-    name: str = ""
+    event_name: str = field(default="", metadata={"internal": True})
 
     @property
     def event(self) -> str:
-        return self.name
+        return self.event_name
 
 
 # the run
@@ -509,6 +511,7 @@ class CameraSettings(Event):
 
     EVENT = "camera_settings"
     OPEN = True
+    name: str = _opt()
     driver: str = _opt()
     device: Any = _opt()
     serial: Any = _opt()
@@ -652,7 +655,7 @@ def parse(line: AnyEvent) -> Event:
     cls = EVENTS.get(name)
     if cls is None:
         extra = {k: v for k, v in line.items() if k not in ("time", "event")}
-        return UnknownEvent(time=time, name=name, extra=extra)
+        return UnknownEvent(time=time, event_name=name, extra=extra)
     names = _field_names(cls)
     given = {k: v for k, v in line.items() if k in names and k != "time"}
     extra = {k: v for k, v in line.items() if k not in names and k != "event"}
