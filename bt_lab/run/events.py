@@ -118,9 +118,7 @@ def _plain(value: Any) -> Any:
 
 
 # -- the events ----------------------------------------------------------------------------------------------
-_event = dataclass(frozen=True, kw_only=True, repr=False)
-
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Event:
     """A journal event. ``EVENT`` is its name in the journal; ``DURABLE`` events are fsync'd as they are
     written (what resume relies on); an ``OPEN`` event takes fields the schema does not list (a device's
@@ -168,7 +166,7 @@ def _field_names(cls) -> tuple[str, ...]:
 _FIELDS: dict[type, tuple[str, ...]] = {}
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class UnknownEvent(Event):
     """A line whose ``event`` this schema does not know (a newer writer's): kept, never matched. Its
     name is ``event_name``; all its other keys are in ``extra``."""
@@ -181,7 +179,7 @@ class UnknownEvent(Event):
 
 
 # the run
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class RunStarted(Event):
     EVENT = "run_started"
     protocol: str = _opt()
@@ -195,7 +193,7 @@ class RunStarted(Event):
     fingerprint: dict = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Tree(Event):
     """The expanded protocol tree (``run.report.tree_snapshot``): a node a line, depth first."""
 
@@ -203,7 +201,7 @@ class Tree(Event):
     nodes: list = _req()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Preflight(Event):
     EVENT = "preflight"
     path: str = _opt()
@@ -221,7 +219,7 @@ class Preflight(Event):
     grasp_problem: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class PreflightVolumes(Event):
     EVENT = "preflight_volumes"
     fills_ml: dict = _opt("volume")
@@ -229,7 +227,7 @@ class PreflightVolumes(Event):
     warnings: list = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class RunResumed(Event):
     EVENT = "run_resumed"
     from_time: float = _opt("time")
@@ -237,7 +235,7 @@ class RunResumed(Event):
     fingerprint: dict = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Restored(Event):
     """A resumed run put something back as the journal left it: the simulated ``world``, a ``relay``."""
 
@@ -247,52 +245,52 @@ class Restored(Event):
     on: bool = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class MovedToStart(Event):
     EVENT = "moved_to_start"
     q_from: list | None = _opt()
     q_to: list = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class FaultInjected(Event):
     EVENT = "fault_injected"
     fault: str = _opt()
     at: float = _opt("time")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class FaultUnavailable(Event):
     EVENT = "fault_unavailable"
     fault: str = _opt()
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Paused(Event):
     EVENT = "paused"
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Unpaused(Event):
     EVENT = "unpaused"
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Error(Event):
     EVENT = "error"
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class RunFinished(Event):
     EVENT = "run_finished"
     status: str = _opt()
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class SafeState(Event):
     EVENT = "safe_state"
     DURABLE = True
@@ -300,7 +298,7 @@ class SafeState(Event):
 
 
 # actions
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class _ActionFields(Event):
     """The fields of a world-changing action (``kind``: motion, dispense, relay, image), as started."""
 
@@ -327,7 +325,7 @@ class _ActionFields(Event):
     vial: str | None = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class _Finish(_ActionFields):
     ok: bool = _opt()
     reason: str = _opt()
@@ -349,13 +347,13 @@ class _Finish(_ActionFields):
     marked_done: bool = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ActionStarted(_ActionFields):
     EVENT = "action_started"
     DURABLE = True
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ActionFinished(_Finish):
     """An action's end: ``ok`` (absent only in hand-written journals), ``reason`` when it failed; a dose's
     ``volume_ml`` is what it delivered (``tree.ledger``)."""
@@ -364,7 +362,7 @@ class ActionFinished(_Finish):
     DURABLE = True
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class InterruptedMarkedDone(_Finish):
     """``resume --interrupted done``: the operator says the interrupted action is over. A dose's
     ``delivered_ml`` is what its ``dispense_cancelled`` counts already."""
@@ -373,7 +371,7 @@ class InterruptedMarkedDone(_Finish):
     delivered_ml: float = _opt("volume")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class InterruptedRest(Event):
     EVENT = "interrupted_rest"
     action_id: str = _req()
@@ -383,14 +381,14 @@ class InterruptedRest(Event):
     rest_ml: float | None = _opt("volume")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class InterruptedRedo(Event):
     EVENT = "interrupted_redo"
     action_id: str = _req()
     kind: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class DispenseCancelled(Event):
     """A dose cut short: ``volume_ml`` delivered, ``estimated`` when the valve was not confirmed closed,
     ``unconfirmed_ml`` an opening sent and never confirmed (``tree.ledger``)."""
@@ -407,7 +405,7 @@ class DispenseCancelled(Event):
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class _Valve(Event):
     DURABLE = True
     action_id: str = _req()
@@ -415,7 +413,7 @@ class _Valve(Event):
     channel: int = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ValveOpen(_Valve):
     """An opening of ``ms``, journaled before it is sent: the dose's fill at its start, the model's
     cumulative volume before it and if it runs to its end."""
@@ -428,7 +426,7 @@ class ValveOpen(_Valve):
     up_to_ml: float = _opt("volume")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ValveOpened(_Valve):
     """The board confirmed the opening: it is certain (the board ends it itself)."""
 
@@ -436,14 +434,14 @@ class ValveOpened(_Valve):
     ms: int = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ValveClosed(_Valve):
     EVENT = "valve_closed"
     by: str = _opt()
     delivered_ml: float = _opt("volume")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Measurement(Event):
     """A probe reading. ``value`` is written at the probe kind's resolution (pH 0.01, degC 0.01). A pH
     reading of a ``measure`` is a titration row too: ``total_dispensed_ml`` of ``titrant``,
@@ -465,7 +463,7 @@ class Measurement(Event):
     temperature_C: float | str = _opt("temperature")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class MotionPath(Event):
     """A motion's joint path as sent to the arm: ``file`` (``data/motions/NNNN.csv``), its ``rows``, and
     the gripper ``events`` as ``[row, action]``."""
@@ -479,7 +477,7 @@ class MotionPath(Event):
     object: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Image(Event):
     """An image kept by the in-memory ``Recorder`` (the journal's record of an image is its action's
     ``action_finished``)."""
@@ -496,7 +494,7 @@ class Image(Event):
     delta_e: float = _opt("colour")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class CameraDrift(Event):
     EVENT = "camera_drift"
     action_id: str = _opt()
@@ -505,7 +503,7 @@ class CameraDrift(Event):
     warning: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class CameraSettings(Event):
     """What the camera was opened with (``drivers.camera``'s ``settings``); a camera may add its own."""
 
@@ -525,7 +523,7 @@ class CameraSettings(Event):
     white_balance: dict = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class ProbeDevice(Event):
     EVENT = "probe_device"
     probe: str = _opt()
@@ -533,7 +531,7 @@ class ProbeDevice(Event):
 
 
 # the tree
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class NodeFinished(Event):
     EVENT = "node_finished"
     node_id: str = _req()
@@ -544,14 +542,14 @@ class NodeFinished(Event):
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class WaitStarted(Event):
     EVENT = "wait_started"
     wait_id: str = _req()
     deadline: float = _req("time")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Check(Event):
     EVENT = "check"
     check_id: str = _req()
@@ -559,7 +557,7 @@ class Check(Event):
     detail: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class Spill(Event):
     """Liquid the simulated world saw land where it should not (an overflow, nothing under a spout)."""
 
@@ -573,7 +571,7 @@ class Spill(Event):
     at_s: float = _opt("time")
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class LeafFailed(Event):
     EVENT = "leaf_failed"
     path: str = _opt()
@@ -581,15 +579,15 @@ class LeafFailed(Event):
     reason: str = _opt()
 
 
-@_event
+@dataclass(frozen=True, kw_only=True, repr=False)
 class CancelFailed(Event):
     EVENT = "cancel_failed"
     path: str = _opt()
     reason: str = _opt()
 
 
-def _concrete(cls) -> list[type]:
-    out = []
+def _concrete(cls: type[Event]) -> list[type[Event]]:
+    out: list[type[Event]] = []
     for sub in cls.__subclasses__():
         if sub.__dict__.get("EVENT"):
             out.append(sub)

@@ -166,7 +166,7 @@ def read_events(folder) -> list[ev.Event]:
 def read_journal(folder) -> list[dict]:
     """Every complete line of a run's journal as its dict (a torn last line, from a kill, is skipped, and
     so is a line of the wrong shape: one ``events.parse`` refuses)."""
-    out = []
+    out: list[dict] = []
     path = Path(folder) / "journal.jsonl"
     if not path.exists():
         return out

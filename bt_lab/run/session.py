@@ -351,8 +351,9 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             from .report import tree_snapshot
 
             snapshot = tree_snapshot(protocol.root)
+            # (the tree event is written)
             recorder.emit(ev.RunResumed(from_time=replay.last_time, accepted_changes=changes,
-                                        fingerprint=fingerprint(protocol, lab, snapshot)))  # (the tree event is written)
+                                        fingerprint=fingerprint(protocol, lab, snapshot)))
         else:
             recorder.emit(ev.RunResumed(from_time=replay.last_time))
     bench = None
