@@ -151,12 +151,13 @@ def test_a_sigterm_just_after_run_started_still_ends_with_safe_state(tmp_path):
     driver = (
         "import os, signal, sys\n"
         "from bt_lab.run import journal\n"
-        "original = journal.JournalRecorder.event\n"
-        "def event(self, name, **fields):\n"
-        "    original(self, name, **fields)\n"
-        "    if name == 'run_started':\n"
+        "original = journal.JournalRecorder.emit\n"
+        "def emit(self, event):\n"
+        "    written = original(self, event)\n"
+        "    if event.EVENT == 'run_started':\n"
         "        os.kill(os.getpid(), signal.SIGTERM)\n"
-        "journal.JournalRecorder.event = event\n"
+        "    return written\n"
+        "journal.JournalRecorder.emit = emit\n"
         "from bt_lab.cli import main\n"
         "sys.exit(main())\n")
     r = subprocess.run([sys.executable, "-c", driver, "run", "trees/pick_pour_place.yaml", "--out", str(folder),

@@ -548,3 +548,48 @@ def test_every_child_of_a_selector_counts_in_the_chemistry_pre_flight(tmp_path, 
                                                       "                - ph_at_least: {probe: ph, value: 12}\n"
                                                       "                - dispense: {reagent: NaOH, volume: 4 mL}\n"))
     assert main(["validate", str(good), "--lab", "devices/sim_lab.yaml"]) == 0
+
+
+#: bt-lab killed (SIGKILL) inside the serial round trip of round 5's NaOH opening: the board has it (the
+#: simulated world's valve is open), the host died before journaling the board's confirmation
+KILLED_BEFORE_CONFIRMATION = (
+    "import os, signal, sys\n"
+    "from bt_lab.run import journal\n"
+    "original = journal.JournalRecorder.emit\n"
+    "def emit(self, event):\n"
+    "    if event.EVENT == 'valve_opened' and str(event.action_id).endswith('#r5'):\n"
+    "        os.kill(os.getpid(), signal.SIGKILL)\n"
+    "    return original(self, event)\n"
+    "journal.JournalRecorder.emit = emit\n"
+    "from bt_lab.cli import main\n"
+    "sys.exit(main())\n")
+
+
+def test_done_after_a_kill_between_valve_open_and_its_confirmation_counts_the_opening(tmp_path, capsys):
+    """(the flaky titration-loop test of test_sim_persistence) the operator sees the dose in the flask
+    and says ``done``: the opening that was sent and never confirmed ran, so it counts (``assumed_ml``);
+    it was counted 0, and the titration's next row repeated the volume before it (a step of 0 mL)."""
+    folder = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-c", KILLED_BEFORE_CONFIRMATION, "run", "trees/magnetite.yaml",
+                        "--out", str(folder), "--quiet"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    saved = json.loads((folder / "sim_state.json").read_text())
+    assert "NaOH" in saved["open_valves"]  # the board had it: the NaOH is on its way into the flask
+    opened = [e for e in read_journal(folder) if e["event"] == "valve_open" and e["action_id"].endswith("#r5")]
+    assert len(opened) == 1 and opened[0]["before_ml"] == 0.0  # one opening makes a 4 mL dose
+    capsys.readouterr()
+    assert main(["resume", str(folder), "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert "up to 4.0: the last opening was sent and never confirmed" in err and "'done' records 4.0 mL" in err, err
+    assert main(["resume", str(folder), "--quiet", "--interrupted", "done", "--speed", FAST]) == 0
+    events = read_journal(folder)
+    (decision,) = [e for e in events if e["event"] == "interrupted_marked_done"]
+    assert decision["assumed_ml"] == pytest.approx(4.0) and decision["delivered_ml"] == pytest.approx(4.0)
+    rows = (folder / "data" / "titration.csv").read_text().splitlines()[1:]
+    volumes = [float(r.split(",")[0]) for r in rows]
+    steps = [round(b - a, 2) for a, b in zip(volumes, volumes[1:])]
+    assert steps and all(s == pytest.approx(4.0, abs=0.01) for s in steps), steps
+    results = summary_of(folder)
+    assert results["dispensed_ml"]["NaOH"] == pytest.approx(volumes[-1], abs=0.01)
+    flask = world(folder)["flask"]["contents"]["NaOH"]
+    assert flask == pytest.approx(results["dispensed_ml"]["NaOH"], rel=0.025)  # the flow is within 2 % of the model

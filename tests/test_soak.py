@@ -7,7 +7,8 @@ resumes of magnetite, each checked against the invariants:
   calibrated, so that the world's true flow is the model's: with the default +-2 % calibration error a
   real bench has, the world differs by that error; a dose cut by a lost board is an estimated upper
   bound: the world may have less; an opening sent and never confirmed when the run died is named
-  ``unconfirmed_ml`` and not counted: the world may have it);
+  ``unconfirmed_ml`` and not counted: the world may have it, unless the seeded operator marks the dose
+  done, which counts it as ``assumed_ml``: the world may then lack it);
 - the journal's last line is ``safe_state``;
 - no traceback.
 
@@ -158,15 +159,19 @@ def check_invariants(soak: Soak) -> dict:
     estimated = {e.get("reagent") for e in events if e["event"] == "dispense_cancelled" and e.get("estimated")
                  and "valve could not be confirmed" in str(e.get("reason", ""))}
     unsure: dict[str, float] = {}  # an opening sent and never confirmed when the run died: it may have run
+    assumed: dict[str, float] = {}  # such an opening of a dose marked done: counted, it may not have run
     for e in events:
         if e["event"] == "dispense_cancelled":
             unsure[e.get("reagent")] = unsure.get(e.get("reagent"), 0.0) + float(e.get("unconfirmed_ml", 0.0))
+        if e["event"] == "interrupted_marked_done":
+            assumed[e.get("reagent")] = assumed.get(e.get("reagent"), 0.0) + float(e.get("assumed_ml", 0.0))
     for reagent, reservoir in world["reservoirs"].items():
         journal = totals.get(reagent, 0.0)
         if reagent in estimated:  # the valve's closing was not confirmed: the journal's is an upper bound
             assert reservoir["delivered_ml"] <= journal + 0.01
         else:
-            assert journal - 0.01 <= reservoir["delivered_ml"] <= journal + unsure.get(reagent, 0.0) + 0.01, reagent
+            assert journal - assumed.get(reagent, 0.0) - 0.01 <= reservoir["delivered_ml"] \
+                <= journal + unsure.get(reagent, 0.0) + 0.01, reagent
     return {"events": len(events), "totals": totals, "sessions": summary.get("journal")}
 
 

@@ -365,10 +365,13 @@ class ActionFinished(_Finish):
 @dataclass(frozen=True, kw_only=True, repr=False)
 class InterruptedMarkedDone(_Finish):
     """``resume --interrupted done``: the operator says the interrupted action is over. A dose's
-    ``delivered_ml`` is what its ``dispense_cancelled`` counts already."""
+    ``delivered_ml`` is what it delivered: its ``dispense_cancelled`` counts that already, except
+    ``assumed_ml``, an opening that was sent and never confirmed when the run died, which the operator's
+    ``done`` says ran (``tree.ledger`` counts it here)."""
 
     EVENT = "interrupted_marked_done"
     delivered_ml: float = _opt("volume")
+    assumed_ml: float = _opt("volume")
 
 
 @dataclass(frozen=True, kw_only=True, repr=False)

@@ -95,11 +95,14 @@ class Interrupted(Exception):
                 delivered, estimated = _cut_volume(events, a)
                 asked = ledger.requested_for(events, a["action_id"]) or float(a.get("volume_ml") or 0.0)
                 bounds = ledger.cut_bounds(events, a["action_id"])
-                unsure = f" (up to {delivered + bounds[1] - bounds[0]:.1f}: the last opening was sent and " \
-                         "never confirmed)" if bounds is not None and bounds[1] - bounds[0] > 0.05 else ""
+                sent = bounds[1] - bounds[0] if bounds is not None else 0.0  # sent, never confirmed
+                unsure = f" (up to {delivered + sent:.1f}: the last opening was sent and " \
+                         "never confirmed)" if sent > 0.05 else ""
+                done = (f"'done' records {delivered + sent:.1f} mL (you say it ran: the unconfirmed opening "
+                        "counts)" if sent > 0.05 else f"'done' records {delivered:.1f} mL")
                 line += (f": {'about ' if estimated else ''}{delivered:.1f} of {asked:g} mL delivered{unsure}"
                          f"{' (estimated: the valve was not confirmed closed)' if estimated and not unsure else ''}; "
-                         f"'done' records {delivered:.1f} mL, 'rest' delivers the missing "
+                         f"{done}, 'rest' delivers the missing "
                          f"{max(asked - delivered, 0.0):.1f} mL, 'redo' delivers {asked:g} mL again "
                          f"({delivered + asked:.1f} mL in all)")
             lines.append(line)
@@ -360,6 +363,8 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
     outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
     progress = viz = None
     wall_start = time.monotonic()
+    # summary.json follows the event stream: written with the journal's last line (safe_state)
+    recorder.subscribe(_SummaryFile(folder, protocol, wall_start, lambda: outcome))
     refused: list[Problem] = []
     with signals:
         try:
@@ -440,7 +445,6 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             recorder.emit(ev.SafeState(made_safe=made_safe))
             if bench is not None:
                 bench.close(make_safe=False)  # made safe just above
-            _write_summary(folder, protocol, outcome, wall_start)
             recorder.close()
     return outcome, folder
 
@@ -461,6 +465,28 @@ def _live_view(lab, err):
         return None
     print(f"3D view: {url}", file=err, flush=True)
     return viz
+
+
+class _SummaryFile:
+    """``summary.json``, a subscriber of the run's event stream: the status, reason and run clock of the
+    session's ``run_finished``, written (with the report) when the journal's last line, ``safe_state``, is.
+    ``session()`` gives what the stream does not carry: the runner's ticks and the session's start."""
+
+    def __init__(self, folder: Path, protocol, wall_start: float, session):
+        self.folder, self.protocol, self.wall_start, self.session = folder, protocol, wall_start, session
+        self.finished: ev.RunFinished | None = None
+
+    def __call__(self, e: ev.Event) -> None:
+        if isinstance(e, ev.RunFinished):
+            self.finished = e
+        elif isinstance(e, ev.SafeState):
+            outcome = self.session()
+            if self.finished is not None:
+                f = self.finished
+                outcome = RunOutcome(f.status or outcome.status, f.reason if f.reason is not ABSENT else outcome.reason,
+                                     outcome.ticks, outcome.started,
+                                     float(f.time) if f.time is not None else outcome.ended)
+            _write_summary(self.folder, self.protocol, outcome, self.wall_start)
 
 
 def _write_summary(folder: Path, protocol, outcome: RunOutcome, wall_start: float) -> None:
@@ -554,7 +580,8 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
 
     restore_camera_reference(bench, replay.events)  # drift from the run's first image, not this session's
     typed = _typed(replay.events)
-    journal = [e for e in typed if not e.get("marked_done")]  # not the in-memory stand-ins
+    # not the in-memory stand-ins (an action marked done, as if it had finished: not a journal line)
+    journal = [e for e in typed if not (isinstance(e, ev.ActionFinished) and e.marked_done)]
     totals, _ = ledger.dispensed(journal)
     ctx.dispensed_ml.update(totals)  # the one function every total comes from (tree.ledger)
 
@@ -709,10 +736,12 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
         t = replay.last_time
         for a in pending:
             aid = a["action_id"]
+            sent = 0.0  # an opening sent and never confirmed when the run died (it may or may not have run)
             if a.get("kind") == "dispense":
                 bounds = ledger.cut_bounds(events, aid)
                 if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
                     least, most = bounds  # an opening sent and never confirmed is not counted, but named
+                    sent = most - least
                     cut = ev.at_resolution(ev.DispenseCancelled(
                         time=t, action_id=aid, reagent=a.get("reagent"), volume_ml=least,
                         requested_ml=a.get("volume_ml"), estimated=True, unconfirmed_ml=most - least,
@@ -737,7 +766,11 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 if a.get("kind") == "dispense":  # counted by its dispense_cancelled, not again here
                     decision.update(delivered_ml=delivered, requested_ml=asked)
                     decision.pop("volume_ml", None)
-                decisions.append(ev.at_resolution(ev.parse(decision)).to_json())
+                    if sent > 0:  # the operator says the dose ran: the opening that was sent ran too
+                        decision.update(delivered_ml=delivered + sent, assumed_ml=sent)
+                decision_line = ev.at_resolution(ev.parse(decision)).to_json()
+                decisions.append(decision_line)
+                replay.events.append(decision_line)  # (the resumed run's totals count its assumed_ml)
             elif choice == "rest" and a.get("kind") == "dispense":
                 replay.finished.pop(aid, None)
                 replay.rest[aid] = round(asked - delivered, 6)

@@ -11,8 +11,10 @@ The journal says what each dose delivered, in three kinds of event:
   ends an opening itself) and names in ``unconfirmed_ml`` an opening that was sent and never confirmed
   (it may or may not have flowed);
 - ``interrupted_marked_done`` (``resume --interrupted done``): the operator says the cut dose is over. It
-  adds nothing: what it delivered is already counted by its ``dispense_cancelled``. (A journal written
-  before valve events existed has no cut volume: there the marked dose counts as asked.)
+  adds only its ``assumed_ml``: what it delivered is already counted by its ``dispense_cancelled``, but an
+  opening that was sent and never confirmed when the run died (``unconfirmed_ml``) is not, and the
+  operator's ``done`` says the dose ran, so that opening ran too. (A journal written before valve events
+  existed has no cut volume: there the marked dose counts as asked.)
 
 ``valve_open`` / ``valve_opened`` / ``valve_closed`` events record every opening sent to a valve (before it
 is sent), the board's confirmation of it, and every closing, with their clock times, the dose's fill at
@@ -89,7 +91,8 @@ def dispensed(events) -> tuple[dict[str, float], dict[str, int]]:
                 continue
             start = started.get(aid)
             if e.delivered_ml is not ABSENT or aid in cut_ids:
-                volume = 0.0  # its cut volume is counted already
+                # its cut volume is counted already; an unconfirmed opening the operator says ran is not
+                volume = _num(e.assumed_ml) or 0.0
             else:  # a journal from before valve events: the dose counts as asked
                 volume = _num(e.volume_ml if e.volume_ml is not ABSENT else
                               (start.volume_ml if start is not None else None))
