@@ -21,6 +21,7 @@ This module imports only the standard library: it is the one module of ``bt_lab.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -694,18 +695,39 @@ def build(name: str, /, **fields: Any) -> Event:
         raise EventError(f"{name}: {_missing(cls, fields) or exc}") from None
 
 
-def at_resolution(event: Event) -> Event:
+def _res_fields(cls: type[Event]) -> tuple[tuple[str, int], ...]:
+    found = _RES.get(cls)
+    if found is None:
+        found = _RES[cls] = tuple((f.name, RESOLUTION[f.metadata["res"]]) for f in dataclasses.fields(cls)
+                                  if f.metadata.get("res"))
+    return found
+
+
+_RES: dict[type, tuple[tuple[str, int], ...]] = {}
+
+
+def at_resolution(event: Event, time: float | None = None) -> Event:
     """``event`` with its numbers rounded to what the instruments resolve (``RESOLUTION``); a
-    measurement's ``value`` by its probe kind (pH, temperature)."""
+    measurement's ``value`` by its probe kind (pH, temperature). ``time`` stamps an event that has none."""
     changes: dict[str, Any] = {}
-    for f in dataclasses.fields(event):
-        res = f.metadata.get("res")
-        if res is None:
+    if time is not None and event.time is None:
+        changes["time"] = time
+    for name, digits in _res_fields(type(event)):
+        value = changes.get(name, getattr(event, name))
+        if value is ABSENT or value is None or isinstance(value, (bool, str)):
             continue
-        value = getattr(event, f.name)
-        rounded = _round(value, RESOLUTION[res])
-        if rounded is not value:
-            changes[f.name] = rounded
+        rounded = _round(value, digits)
+        if rounded != value or type(rounded) is not type(value):
+            changes[name] = rounded
+        elif name in changes:
+            changes[name] = rounded
     if isinstance(event, Measurement) and event.kind in ("ph", "temperature"):
-        changes["value"] = _round(event.value, RESOLUTION[event.kind])
-    return dataclasses.replace(event, **changes) if changes else event
+        rounded = _round(event.value, RESOLUTION[event.kind])
+        if rounded != event.value or type(rounded) is not type(event.value):
+            changes["value"] = rounded
+    if not changes:
+        return event
+    out = copy.copy(event)  # a frozen dataclass: its fields are set once, here, on the copy
+    for name, value in changes.items():
+        object.__setattr__(out, name, value)
+    return out

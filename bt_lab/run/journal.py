@@ -87,11 +87,7 @@ class JournalRecorder(Recorder):
     def emit(self, event: ev.Event) -> ev.Event:
         """Write ``event`` (stamped with the clock's time unless it has one, at the instruments'
         resolution) as the journal's next line, then publish it; returns it as written."""
-        import dataclasses
-
-        if event.time is None:
-            event = dataclasses.replace(event, time=float(self.clock.now()))
-        event = ev.at_resolution(event)
+        event = ev.at_resolution(event, time=float(self.clock.now()) if event.time is None else None)
         line = event.to_json()
         self._journal.write(json.dumps(line, default=str) + "\n")
         self._journal.flush()
