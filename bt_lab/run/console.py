@@ -398,6 +398,8 @@ class Console:
     def _line(self, e: dict) -> tuple[str, str] | None:
         """(level, text) of an event worth a line, None for the others."""
         kind = e.get("event")
+        if kind == "action_started" and e.get("kind") == "motion":  # a motion is seen as it starts
+            return "info", self._step_name(e.get("path") or _base(e.get("action_id", "")))
         if kind == "action_finished":
             return self._action_line(e)
         if kind == "measurement" and e.get("source") != "condition":
@@ -460,6 +462,8 @@ class Console:
         if not e.get("ok", True):
             return "error", f"{name} failed: {e.get('reason', '')}"
         kind = e.get("kind")
+        if kind == "motion":
+            return None  # its line was printed as it started
         if kind == "dispense":
             reagent = e.get("reagent")
             return "info", (f"{name}: {float(e.get('volume_ml') or 0):.2f} mL delivered, {reagent} total "
@@ -593,8 +597,9 @@ class StepGate:
     action starts and asks for a key press: Enter starts it, ``q`` (or the end of the input) stops the run.
 
     It keeps ``ctx.pausing`` set, so a leaf that would start an action defers it (and says
-    ``feedback_message == "paused"``); when one is waiting and no action is open, it asks, then lifts the
-    pause for exactly one tick, in which the leaf starts. Waits, measures and conditions run freely."""
+    ``feedback_message == "paused"``); when one is waiting, it asks, then lifts the pause until that
+    leaf's ``action_started`` (``on_event``) or the end of the tick. Waits, measures and conditions run
+    freely. (Do subscribe ``on_event``: without it, actions started within one tick share a key press.)"""
 
     def __init__(self, ctx, root, read_line: Callable[[], str] | None = None, say: Callable[[str], None] | None = None):
         self.ctx, self.root = ctx, root
@@ -612,8 +617,14 @@ class StepGate:
         return [n for n in self.root.iterate() if n.status == Status.RUNNING and not n.children
                 and getattr(type(n), "kind", None) is not None and n.feedback_message == "paused"]
 
+    def on_event(self, event: Any) -> None:
+        """A subscriber of the journal's events: an action that starts closes the gate at once, so a
+        second one in the same tick (after a relay that switched at once) waits for its own key press."""
+        if _as_dict(event).get("event") == "action_started":
+            self.ctx.pausing = True
+
     def __call__(self, runner=None) -> None:
-        if self._released:  # the action started in the tick just gone: hold the next one
+        if self._released:  # the tick just gone started the action (or failed to): hold the next one
             self._released = False
             self.ctx.pausing = True
         if self.stop:

@@ -1,0 +1,282 @@
+"""The live console (bt_lab.run.console): fed the journal lines of real runs of the shipped trees on the
+simulated lab (magnetite with a pH-probe dropout, gold), and ``--step``'s gate on a real tree and runner."""
+
+import io
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from bt_lab.run.console import Console, StepGate, StepOrder, TickStatus, hms
+from bt_lab.run.journal import read_journal
+from bt_lab.run.session import RunOptions, parse_fault, run_protocol
+
+ROOT = Path(__file__).resolve().parents[1]
+ESC = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+
+
+def _run(folder, tree, *faults):
+    options = RunOptions(protocol=str(ROOT / "trees" / tree), out=str(folder),
+                         faults=[parse_fault(f) for f in faults])
+    outcome, _ = run_protocol(options, out=io.StringIO(), err=io.StringIO())
+    assert outcome.status == "success", outcome.reason
+    return read_journal(folder)
+
+
+@pytest.fixture(scope="module")
+def magnetite(tmp_path_factory):
+    """A real magnetite run whose pH probe drops out at 20 min (the retry's reason, three times)."""
+    return _run(tmp_path_factory.mktemp("console") / "magnetite", "magnetite.yaml", "ph-dropout@20min")
+
+
+@pytest.fixture(scope="module")
+def gold(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("console") / "gold", "gold_nanoparticles.yaml")
+
+
+def feed(events, **kw):
+    """Every event into a console on string streams; returns it, its stdout and the status lines seen."""
+    out, err = io.StringIO(), io.StringIO()
+    console = Console(out=out, err=err, **kw)
+    statuses = []
+    for e in events:
+        console(e)
+        statuses.append((e, console.status_line()))
+    console.close()
+    return console, out.getvalue(), err.getvalue(), statuses
+
+
+def test_measure_prints_the_ph_and_the_temperature(magnetite):
+    _, out, _, _ = feed(magnetite)
+    readings = [e for e in magnetite if e["event"] == "measurement" and e.get("kind") == "ph"
+                and e.get("source") != "condition"]
+    assert len(readings) > 10
+    for e in readings:
+        line = f"measure ph: pH {e['value']:.2f} at {float(e['temperature_C']):.1f} degC"
+        assert line in out
+
+
+def test_dispense_prints_the_volume_and_the_running_total_per_reagent(magnetite):
+    _, out, _, _ = feed(magnetite)
+    lines = [line for line in out.splitlines() if "dispense 4 mL NaOH:" in line]
+    doses = [e for e in magnetite if e["event"] == "action_finished" and e.get("reagent") == "NaOH"]
+    assert len(lines) == len(doses) > 10
+    running = 0.0
+    for line, e in zip(lines, doses):
+        running += e["volume_ml"]
+        assert f"{e['volume_ml']:.2f} mL delivered, NaOH total {running:.2f} mL" in line
+    assert "FeSO4 total 100.00 mL" in out  # each reagent its own total
+
+
+def test_a_capture_prints_delta_e_and_the_image_file(gold):
+    _, out, _, _ = feed(gold)
+    images = [e for e in gold if e["event"] == "action_finished" and e.get("kind") == "image"]
+    assert len(images) == 6
+    for e in images:
+        line = next(line for line in out.splitlines() if e["file"] in line)
+        assert f"delta E (CIEDE2000) {e['delta_e']:.1f}" in line
+    assert any(e["delta_e"] > 10 for e in images)  # the reaction coloured the vials
+
+
+def test_a_retry_prints_its_count_and_reason_not_the_leaf_name_again(magnetite):
+    _, out, _, _ = feed(magnetite)
+    retries = [line for line in out.splitlines() if "retry" in line]
+    assert [re.search(r"retry (\d)/5", line).group(1) for line in retries] == ["2", "3", "4"]
+    assert all("no reading (BLE link dropout)" in line for line in retries)
+    failed = [e for e in magnetite if e["event"] == "node_finished" and e["node"] == "measure"
+              and e["status"] == "FAILURE"]
+    assert len(failed) == len(retries)
+
+
+def test_the_heating_wait_shows_its_target_value_and_time_left_not_the_probe_poll(magnetite):
+    _, out, _, statuses = feed(magnetite)
+    heating = [(e, s) for e, s in statuses if e["event"] == "measurement" and e.get("kind") == "temperature"
+               and "heat to 45 degC" in s]
+    assert len(heating) > 20
+    started = heating[0][0]["time"]
+    for e, s in heating:
+        assert f"{e['value']:.1f} degC (target 45 degC)" in s
+        assert f"at most {hms(started + 7200 - e['time'])} left" in s  # the 2 h timeout, not the 10 s poll
+    reached = next(line for line in out.splitlines() if "heat to 45 degC: reached" in line)
+    last = [e for e, _ in heating][-1]
+    assert f"reached {last['value']:.1f} degC" in reached
+
+
+def test_the_status_line_counts_steps_in_the_preflight_order(gold):
+    tree = next(e for e in gold if e["event"] == "tree")
+    order = StepOrder(tree["nodes"])
+    preflight = [e["path"] for e in gold if e["event"] == "preflight"]
+    steps = [s.path for s in order.steps]
+    assert [p for p in steps if p in preflight] == preflight  # the motions in the pre-flight's order
+    _, _, _, statuses = feed(gold)
+    seen = [int(re.search(r"step (\d+) of (\d+)", s).group(1)) for e, s in statuses
+            if e["event"] == "action_started"]
+    assert seen == sorted(seen) and seen[-1] == len(order) == int(re.search(r"of (\d+)", statuses[-1][1]).group(1))
+
+
+def test_the_eta_of_the_gold_run_is_known_from_the_start(gold):
+    """gold: every wait is 'elapsed >= X', so the ETA is no lower bound; at the first motion it is within
+    1 % of the real end (the motions' and doses' times are guessed until the run has timed some)."""
+    _, _, _, statuses = feed(gold)
+    end = gold[-1]["time"]
+    first = next(s for e, s in statuses if e["event"] == "action_started")
+    eta = re.search(r"ETA (\d+):(\d\d):(\d\d\.\d)(\+?)", first)
+    h, m, sec, bound = eta.groups()
+    assert bound == ""
+    assert abs(int(h) * 3600 + int(m) * 60 + float(sec) - end) < 0.01 * end
+    # a status hook's tick moves the clock and the current step
+    console = Console(out=io.StringIO(), err=io.StringIO())
+    for e in gold[:3]:
+        console(e)
+    console.status(TickStatus(12.0, "root/0/2", "dispense 4 mL KAuCl4"))
+    assert "step 3 of 66" in console.status_line() and "t=0:00:12.0" in console.status_line()
+
+
+def test_magnetite_eta_is_a_lower_bound_while_a_reading_decides(magnetite):
+    _, _, _, statuses = feed(magnetite)
+    in_loop = [s for e, s in statuses if e["event"] == "action_started" and "round" in s]
+    assert in_loop and all(re.search(r"ETA \S+\+", s) for s in in_loop)
+
+
+def test_json_writes_every_event_with_exactly_the_journals_fields(gold):
+    console, out, err, _ = feed(gold, mode="json")
+    lines = out.splitlines()
+    assert [json.loads(line) for line in lines] == gold
+    assert err == ""
+
+
+def test_quiet_prints_only_errors(tmp_path):
+    options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "r"),
+                         faults=[parse_fault("robot-stop@2s")])
+    outcome, _ = run_protocol(options, out=io.StringIO(), err=io.StringIO())
+    assert outcome.status == "failed"
+    events = read_journal(tmp_path / "r")
+    _, out, err, _ = feed(events, mode="quiet")
+    assert out == ""
+    lines = err.splitlines()
+    assert lines and all("fail" in line or "error" in line for line in lines)
+    assert any(outcome.reason.split(":")[0] in line for line in lines)
+    _, human, _, _ = feed(events)
+    assert len(human.splitlines()) > len(lines)
+
+
+def test_not_a_terminal_means_no_escape_codes(gold):
+    _, out, err, _ = feed(gold)
+    assert "\x1b" not in out and "\x1b" not in err
+    assert "[0:00:00.0] pick vial_a_pick" in out
+
+
+def test_the_status_line_is_erased_before_a_log_line_and_drawn_again_after(gold, monkeypatch):
+    monkeypatch.setattr("bt_lab.run.console._REDRAW_S", 0.0)
+    out = io.StringIO()
+    console = Console(out=out, err=io.StringIO(), live=True, color=True)
+    for e in gold:
+        console(e)
+        console.status(TickStatus(e["time"]))
+    console.close()
+    raw = out.getvalue()
+    assert "\x1b[2K" in raw  # the live line is erased ...
+    # ... so every log line stands alone: nothing glued before its time stamp or after its text
+    text = [ESC.sub("", chunk) for chunk in re.split(r"\r|\n", raw)]
+    logs = [t for t in text if re.search(r"\[\d:\d\d:\d\d\.\d\]", t)]
+    assert len(logs) == len(console.lines)
+    assert all(t.startswith("[") for t in logs)
+    assert not any("step " in t for t in logs)
+    assert any("step 66 of 66" in t for t in text)  # the status line was drawn
+
+
+def test_no_color_is_honoured_on_a_terminal(gold, monkeypatch):
+    monkeypatch.setenv("NO_COLOR", "1")
+    monkeypatch.setattr("bt_lab.run.console._REDRAW_S", 0.0)
+    out = io.StringIO()
+    console = Console(out=out, err=io.StringIO(), live=True)
+    for e in gold:
+        console(e)
+        console.status(TickStatus(e["time"]))
+    console.close()
+    colours = [c for c in re.findall(r"\x1b\[([0-9;]*)m", out.getvalue()) if c not in ("", "0")]
+    assert colours == []
+    monkeypatch.delenv("NO_COLOR")
+    out = io.StringIO()
+    console = Console(out=out, err=io.StringIO(), live=True, color=True)
+    for e in gold:
+        console(e)
+    console.close()
+    assert re.search(r"\x1b\[[0-9;]*3\dm", out.getvalue())  # colours where they are allowed
+
+
+# -- --step ---------------------------------------------------------------------------------------------
+
+
+class _Subscribed:
+    """The leaves' recorder with a subscriber of its events (as the journal's event stream has them)."""
+
+    def __new__(cls, subscriber):
+        from bt_lab.tree.context import Recorder
+
+        class Publishing(Recorder):
+            def event(self, event, **fields):
+                super().event(event, **fields)
+                subscriber(self.events[-1])
+
+        return Publishing()
+
+
+def _tree(protocol_file):
+    """A real tree on the simulated bench, built as a run builds it, with its runner."""
+    from bt_lab.clock import SimulatedClock
+    from bt_lab.learning import SkillLibrary
+    from bt_lab.robot import Panda
+    from bt_lab.run.runner import Runner
+    from bt_lab.sim.lab import simulated_bench
+    from bt_lab.tree.builder import build_tree
+    from bt_lab.tree.context import Recorder, RunContext
+    from bt_lab.tree.loader import load_protocol
+    from bt_lab.config.lab import default_lab_path, load_lab
+
+    lab = load_lab(default_lab_path())
+    skills = SkillLibrary(None)
+    protocol = load_protocol(str(ROOT / "trees" / protocol_file), lab=lab, skills=skills.names())
+    clock = SimulatedClock()
+    bench = simulated_bench(lab, clock)
+    ctx = RunContext(bench=bench, skills=skills, panda=Panda(tcp=lab.robot.tcp), recorder=Recorder())
+    root = build_tree(protocol.root, ctx)
+    return root, ctx, Runner(root, clock), bench
+
+
+def test_step_asks_once_per_action_not_once_per_tick():
+    root, ctx, runner, bench = _tree("magnetite.yaml")
+    asked = []
+    gate = StepGate(ctx, root, read_line=lambda: "\n", say=asked.append)
+    ctx.recorder = _Subscribed(gate.on_event)
+    runner.pause_control = gate
+    runner.stop_requested = lambda: gate.stop
+    try:
+        outcome = runner.run()
+    finally:
+        bench.close()
+    assert outcome.status == "success"
+    started = [e for e in ctx.recorder.events if e["event"] == "action_started"]
+    assert gate.presses == len(started) > 50
+    assert runner.ticks > 4 * gate.presses  # a key press per tick would be many more (381 before)
+    names = [a.split("   ")[0] for a in asked]
+    assert names[:3] == ["next: pick beaker_pick", "next: predispense feso4_dispenser",
+                         "next: dispense 100 mL FeSO4"]
+    assert names.count("next: dispense 4 mL NaOH") == sum(e.get("reagent") == "NaOH" for e in started)
+
+
+def test_step_q_stops_before_the_next_action():
+    root, ctx, runner, bench = _tree("pick_pour_place.yaml")
+    answers = iter(["\n", "q\n"])
+    gate = StepGate(ctx, root, read_line=lambda: next(answers), say=lambda text: None)
+    ctx.recorder = _Subscribed(gate.on_event)
+    runner.pause_control = gate
+    runner.stop_requested = lambda: gate.stop
+    try:
+        outcome = runner.run()
+    finally:
+        bench.close()
+    assert outcome.status == "aborted"
+    started = [e["action_id"] for e in ctx.recorder.events if e["event"] == "action_started"]
+    assert started == ["root/0"]  # the pick ran; the pour never started
