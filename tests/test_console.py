@@ -140,7 +140,7 @@ def test_magnetite_eta_is_a_lower_bound_while_a_reading_decides(magnetite):
 
 
 def test_json_writes_every_event_with_exactly_the_journals_fields(gold):
-    console, out, err, _ = feed(gold, mode="json")
+    _, out, err, _ = feed(gold, mode="json")
     lines = out.splitlines()
     assert [json.loads(line) for line in lines] == gold
     assert err == ""
@@ -199,7 +199,7 @@ def test_no_color_is_honoured_on_a_terminal(gold, monkeypatch):
     assert colours == []
     monkeypatch.delenv("NO_COLOR")
     out = io.StringIO()
-    console = Console(out=out, err=io.StringIO(), live=True, color=True)
+    console = Console(out=out, err=io.StringIO(), live=True)  # the same, without NO_COLOR
     for e in gold:
         console(e)
     console.close()
@@ -226,6 +226,7 @@ class _Subscribed:
 def _tree(protocol_file):
     """A real tree on the simulated bench, built as a run builds it, with its runner."""
     from bt_lab.clock import SimulatedClock
+    from bt_lab.config.lab import default_lab_path, load_lab
     from bt_lab.learning import SkillLibrary
     from bt_lab.robot import Panda
     from bt_lab.run.runner import Runner
@@ -233,7 +234,6 @@ def _tree(protocol_file):
     from bt_lab.tree.builder import build_tree
     from bt_lab.tree.context import Recorder, RunContext
     from bt_lab.tree.loader import load_protocol
-    from bt_lab.config.lab import default_lab_path, load_lab
 
     lab = load_lab(default_lab_path())
     skills = SkillLibrary(None)

@@ -28,11 +28,21 @@ import json
 import re
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
-__all__ = ["Console", "TickStatus", "StepOrder", "Step", "StepGate", "tick_status", "hms",
-           "DEFAULT_MOTION_S", "DEFAULT_FLOW_ML_S"]
+__all__ = [
+    "DEFAULT_FLOW_ML_S",
+    "DEFAULT_MOTION_S",
+    "Console",
+    "Step",
+    "StepGate",
+    "StepOrder",
+    "TickStatus",
+    "hms",
+    "tick_status",
+]
 
 #: the ETA's guess for a motion nothing in the run has timed yet (s): the shipped skills take 2-9 s
 DEFAULT_MOTION_S = 5.0
@@ -50,7 +60,7 @@ def hms(t: float) -> str:
     return f"{int(t // 3600):d}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"
 
 
-def _as_dict(event: Any) -> dict:
+def _as_dict(event: Any) -> dict[str, Any]:
     """A journal line: a dict as journaled, or a typed event (``bt_lab.run.events``) with ``to_json``."""
     if isinstance(event, dict):
         return event
@@ -129,7 +139,8 @@ class StepOrder:
         for n in nodes:
             if n.get("kind") not in _STEP_KINDS or n.get("role", "child") != "child":
                 continue
-            loops, timeout = [], None
+            loops: list[str] = []
+            timeout: float | None = None
             parent = self.nodes.get(n.get("parent"))
             while parent is not None:
                 if parent.get("type") in ("repeat", "retry"):
@@ -159,7 +170,7 @@ class StepOrder:
         node = self.nodes.get(loop_path, {})
         return node.get("type") == "repeat" and not node.get("params", {}).get("times")
 
-    def estimate(self, step: Step, seen: "_Timings") -> float:
+    def estimate(self, step: Step, seen: _Timings) -> float:
         """A step's expected duration (s) without the clock walk (a wait until elapsed is done in ``eta``)."""
         if step.type == "wait":
             duration = step.params.get("duration")
@@ -174,7 +185,7 @@ class StepOrder:
         return 0.0
 
     def eta(self, now_s: float, current: Step | None, current_left_s: float, rounds: dict[str, int],
-            run_start_s: float, seen: "_Timings") -> tuple[float, bool]:
+            run_start_s: float, seen: _Timings) -> tuple[float, bool]:
         """(the clock time the run is expected to end, whether that is only a lower bound)."""
         t = now_s + max(0.0, current_left_s)
         bound = False
@@ -215,7 +226,7 @@ class _Timings:
 
     by_path: dict[str, float] = field(default_factory=dict)
     motions: dict[str, list[float]] = field(default_factory=dict)
-    flows: dict[str, tuple[float, float]] = field(default_factory=dict)  # reagent -> (mL, s)
+    flows: dict[Any, tuple[float, float]] = field(default_factory=dict)  # reagent -> (mL, s)
 
     def motion(self, skill: str) -> float:
         if self.motions.get(skill):
@@ -246,7 +257,7 @@ class Console:
         self.err = err if err is not None else sys.stderr
         self.order: StepOrder | None = None
         self.seen = _Timings()
-        self.totals_ml: dict[str, float] = {}
+        self.totals_ml: dict[Any, float] = {}  # reagent -> mL
         self.readings: dict[str, tuple[float, float, str]] = {}  # probe -> (time, value, unit)
         self.rounds: dict[str, int] = {}
         self.started: dict[str, float] = {}  # action id -> its start time
@@ -260,27 +271,16 @@ class Console:
         self._last_draw = 0.0
         self._last_took: float | None = None
         if mode == "human":
-            from rich.console import Console as RichConsole
-
-            tty = _isatty(self.out)
-            stream = self.out if tty or not _isatty(self.err) else self.err
-            self._log = RichConsole(file=self.out, highlight=False, markup=False, emoji=False,
-                                    soft_wrap=True, width=width,
-                                    **({} if color is None else {"no_color": not color,
-                                                                  "force_terminal": color or None}))
-            draw = (_isatty(stream) if live is None else live)
+            # the status line goes on the log's console when that is a terminal (so rich erases and redraws
+            # it around every log line), else on err when that is one, else nowhere
+            stream = self.out if _isatty(self.out) or not _isatty(self.err) else self.err
+            draw = _isatty(stream) if live is None else live
+            terminal = True if live and not _isatty(stream) else None  # asked for off a terminal (a test)
+            self._log = _rich(self.out, color, width, terminal if stream is self.out else None)
             if draw:
                 from rich.live import Live
 
-                status_console = self._log if stream is self.out else RichConsole(
-                    file=self.err, highlight=False, markup=False, emoji=False, width=width,
-                    **({} if color is None else {"no_color": not color, "force_terminal": color or None}))
-                if live and not status_console.is_terminal:  # asked for (a test): draw as on a terminal
-                    status_console = RichConsole(file=stream, highlight=False, markup=False, emoji=False,
-                                                 force_terminal=True, width=width or 100,
-                                                 no_color=not bool(color))
-                    if stream is self.out:
-                        self._log = status_console
+                status_console = self._log if stream is self.out else _rich(self.err, color, width, terminal)
                 self._live = Live(console=status_console, auto_refresh=False, transient=True,
                                   redirect_stdout=False, redirect_stderr=False)
                 self._live.start()
@@ -380,6 +380,7 @@ class Console:
 
     def _enter_wait_for(self, probe: str, t: float) -> None:
         """A condition's reading without a node path: the current step, or the next wait on that probe."""
+        assert self.order is not None
         current = self.order.step_of(self.current) if self.current else None
         if current is not None and current.until is not None:
             return
@@ -509,7 +510,7 @@ class Console:
 
     def _wait_label(self, step: Step) -> str:
         parent = self.order.nodes.get(self.order.nodes.get(step.path, {}).get("parent"), {}) if self.order else {}
-        return parent.get("name") if parent.get("type") == "timeout" else step.name
+        return str(parent.get("name")) if parent.get("type") == "timeout" else step.name
 
     def _condition_value(self, step: Step) -> str:
         until = step.until or {}
@@ -536,18 +537,20 @@ class Console:
         """``step N of M · round r · t=H:MM:SS · ETA ... · path name: detail``."""
         now = self.now_s
         parts = []
-        step = self.order.step_of(self.current) if self.order is not None and self.current else None
-        if self.order is not None and len(self.order):
-            parts.append(f"step {step.index + 1 if step else 0} of {len(self.order)}")
+        order = self.order
+        step = order.step_of(self.current) if order is not None and self.current else None
+        if order is not None and len(order):
+            parts.append(f"step {step.index + 1 if step else 0} of {len(order)}")
             if step is not None and step.loops:
                 loop = step.loops[0]
-                node = self.order.nodes.get(loop, {})
-                most = node.get("params", {}).get("times") or node.get("params", {}).get("at_most")
-                parts.append(f"round {self.rounds.get(loop, 0) + 1}" + (f" of {'<=' if not node['params'].get('times') else ''}{most}" if most else ""))
+                params = order.nodes.get(loop, {}).get("params", {})
+                most = params.get("times") or params.get("at_most")
+                limit = f" of {'' if params.get('times') else '<='}{most}" if most else ""
+                parts.append(f"round {self.rounds.get(loop, 0) + 1}{limit}")
         parts.append(f"t={hms(now)}")
         left, detail = self._current_left(step, now)
-        if self.order is not None and step is not None:
-            end, bound = self.order.eta(now, step, left if left is not None else 0.0, self.rounds,
+        if order is not None and step is not None:
+            end, bound = order.eta(now, step, left if left is not None else 0.0, self.rounds,
                                         self.run_start_s, self.seen)
             parts.append(f"ETA {hms(end)}{'+' if bound else ''} (in {hms(end - now)}{'+' if bound else ''})")
         if step is not None:
@@ -583,6 +586,17 @@ class Console:
         if self._live is not None:
             self._live.stop()
             self._live = None
+
+
+def _rich(file, color: bool | None, width: int | None, terminal: bool | None):
+    """A rich console on ``file`` that prints text as it is (no markup, no highlighting, no wrapping).
+    ``color`` None: rich decides (a terminal, and no ``NO_COLOR`` in the environment)."""
+    from rich.console import Console as RichConsole
+
+    return RichConsole(file=file, highlight=False, markup=False, emoji=False, soft_wrap=True,
+                       width=width or (100 if terminal else None),
+                       force_terminal=terminal if color is None else (terminal or color or None),
+                       no_color=None if color is None else not color)
 
 
 def _isatty(stream) -> bool:
