@@ -209,20 +209,6 @@ def test_no_color_is_honoured_on_a_terminal(gold, monkeypatch):
 # -- --step ---------------------------------------------------------------------------------------------
 
 
-class _Subscribed:
-    """The leaves' recorder with a subscriber of its events (as the journal's event stream has them)."""
-
-    def __new__(cls, subscriber):
-        from bt_lab.tree.context import Recorder
-
-        class Publishing(Recorder):
-            def event(self, event, **fields):
-                super().event(event, **fields)
-                subscriber(self.events[-1])
-
-        return Publishing()
-
-
 def _tree(protocol_file):
     """A real tree on the simulated bench, built as a run builds it, with its runner."""
     from bt_lab.clock import SimulatedClock
@@ -249,7 +235,7 @@ def test_step_asks_once_per_action_not_once_per_tick():
     root, ctx, runner, bench = _tree("magnetite.yaml")
     asked = []
     gate = StepGate(ctx, root, read_line=lambda: "\n", say=asked.append)
-    ctx.recorder = _Subscribed(gate.on_event)
+    ctx.recorder.subscribe(gate.on_event)  # the event stream (bt_lab.run.events)
     runner.pause_control = gate
     runner.stop_requested = lambda: gate.stop
     try:
@@ -270,7 +256,7 @@ def test_step_q_stops_before_the_next_action():
     root, ctx, runner, bench = _tree("pick_pour_place.yaml")
     answers = iter(["\n", "q\n"])
     gate = StepGate(ctx, root, read_line=lambda: next(answers), say=lambda text: None)
-    ctx.recorder = _Subscribed(gate.on_event)
+    ctx.recorder.subscribe(gate.on_event)  # the event stream (bt_lab.run.events)
     runner.pause_control = gate
     runner.stop_requested = lambda: gate.stop
     try:
@@ -280,3 +266,37 @@ def test_step_q_stops_before_the_next_action():
     assert outcome.status == "aborted"
     started = [e["action_id"] for e in ctx.recorder.events if e["event"] == "action_started"]
     assert started == ["root/0"]  # the pick ran; the pour never started
+
+
+def test_the_console_follows_a_live_run_through_the_event_stream_and_the_tick_hook(tmp_path):
+    """Subscribed to a real journal's stream: json mode gives exactly the journal's lines; the tick hook
+    names the running node, so the 2 h heating wait shows its value, target and the timeout's time left."""
+    from bt_lab.run.console import tick_status
+    from bt_lab.run.journal import JournalRecorder
+
+    root, ctx, runner, bench = _tree("magnetite.yaml")
+    recorder = JournalRecorder(tmp_path, runner.clock)
+    ctx.recorder = recorder
+    as_json, human = io.StringIO(), Console(out=io.StringIO(), err=io.StringIO())
+    recorder.subscribe(Console(mode="json", out=as_json, err=io.StringIO()))
+    recorder.subscribe(human)
+    tree = next(e for e in _run(tmp_path / "ref", "magnetite.yaml") if e["event"] == "tree")
+    recorder.event("tree", nodes=tree["nodes"])
+    seen = []
+
+    def progress(r):
+        human.status(tick_status(r.root, r.clock.now()))
+        seen.append(human.status_line())
+
+    runner.progress = progress
+    try:
+        assert runner.run().status == "success"
+    finally:
+        bench.close()
+        recorder.close()
+    assert [json.loads(line) for line in as_json.getvalue().splitlines()] == read_journal(tmp_path)
+    heating = [s for s in seen if "root/9/timeout heat to 45 degC" in s]
+    assert len(heating) > 20
+    assert all(re.search(r"\d+\.\d degC \(target 45 degC\), at most 1:\d\d:\d\d\.\d left", s) for s in heating[1:])
+    assert all("0:00:10.0 left" not in s for s in seen)  # never the probe's poll
+    assert any(line.endswith("relay stir_plate off") for line in human.lines)
