@@ -274,7 +274,7 @@ def test_the_console_follows_a_live_run_through_the_event_stream_and_the_tick_ho
     from bt_lab.run.console import tick_status
     from bt_lab.run.journal import JournalRecorder
 
-    root, ctx, runner, bench = _tree("magnetite.yaml")
+    _, ctx, runner, bench = _tree("magnetite.yaml")
     recorder = JournalRecorder(tmp_path, runner.clock)
     ctx.recorder = recorder
     as_json, human = io.StringIO(), Console(out=io.StringIO(), err=io.StringIO())
