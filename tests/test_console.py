@@ -131,6 +131,8 @@ def test_the_eta_of_the_gold_run_is_known_from_the_start(gold):
         console(e)
     console.status(TickStatus(12.0, "root/0/2", "dispense 4 mL KAuCl4"))
     assert "step 3 of 66" in console.status_line() and "t=0:00:12.0" in console.status_line()
+    console.status(TickStatus(3000.0, "root/6/0/until", "elapsed >= 1 h"))  # a condition, ticked
+    assert "step 27 of 66" in console.status_line() and "0:10:00.0 left" in console.status_line()
 
 
 def test_magnetite_eta_is_a_lower_bound_while_a_reading_decides(magnetite):

@@ -158,12 +158,16 @@ class StepOrder:
         return len(self.steps)
 
     def step_of(self, path: str | None) -> Step | None:
-        """The step at ``path`` or the first step under it (a node id's path, a composite's path)."""
+        """The step at ``path`` (a node id's path), the step above it (a wait's condition), or the first
+        step under it (a composite's path)."""
         if path is None:
             return None
         path = _base(path)
-        if path in self.by_path:
-            return self.by_path[path]
+        up = path
+        while up:  # the node itself, or the step it belongs to (a wait's condition, ticked as its child)
+            if up in self.by_path:
+                return self.by_path[up]
+            up = up.rpartition("/")[0]
         return next((s for s in self.steps if s.path.startswith(path + "/")), None)
 
     def loop_until(self, loop_path: str) -> bool:
