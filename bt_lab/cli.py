@@ -57,9 +57,12 @@ def _parser() -> argparse.ArgumentParser:
     clock.add_argument("--speed", metavar="FACTOR", type=_speed,
                        help="run the simulated clock at FACTOR times real time instead of jumping")
     clock.add_argument("--realtime", action="store_true", help="use the wall clock (real hardware)")
-    run.add_argument("--step", action="store_true", help="tick once per key press and show every node's status")
+    run.add_argument("--step", action="store_true",
+                     help="hold before each world-changing action: Enter starts it, q stops the run")
     run.add_argument("--skills", metavar="DIR", help="skill library (default: skills/)")
-    run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    run.add_argument("--json", action="store_true",
+                     help="write the journal's events on stdout, one JSON object a line, and nothing else")
     run.add_argument("--seed", type=_seed, default=0, help="seed of the simulated lab's noise (0 to 2^32-1)")
     run.add_argument("--fault", metavar="NAME@TIME", action="append", default=[],
                      help="inject a fault in the simulated lab at a run-clock time: serial-disconnect, "
@@ -80,7 +83,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="go on although the tree, its files or the lab changed since the run started "
                              "(nodes are matched by their path and parameters)")
     resume.add_argument("--speed", metavar="FACTOR", type=_speed, help="as for run")
-    resume.add_argument("--quiet", action="store_true")
+    resume.add_argument("--quiet", action="store_true", help="as for run")
+    resume.add_argument("--json", action="store_true", help="as for run")
     resume.add_argument("--fault", metavar="NAME@TIME", action="append", default=[], help="as for run")
 
     plan = sub.add_parser("plan", help="pre-flight only: plan every motion for the lab's object poses")
@@ -185,13 +189,13 @@ def _dispatch(args, ap, out, err) -> int:
             if args.command == "run":
                 options = RunOptions(protocol=args.file, lab=args.lab, out=args.out, speed=args.speed,
                                      realtime=args.realtime, step=args.step, skills=args.skills,
-                                     quiet=args.quiet, seed=args.seed, faults=faults,
+                                     quiet=args.quiet, json=args.json, seed=args.seed, faults=faults,
                                      preflight=not args.no_preflight, viz=args.viz)
                 outcome, folder = run_protocol(options, out=out, err=err)
             else:
                 outcome, folder = resume_run(args.dir, interrupted=args.interrupted, out=out, err=err,
                                              speed=args.speed, quiet=args.quiet, faults=faults,
-                                             accept_changes=args.accept_changes)
+                                             accept_changes=args.accept_changes, as_json=args.json)
         except ConfigError as exc:
             return _report(exc, err)
         except PreflightFailed as exc:
@@ -207,8 +211,10 @@ def _dispatch(args, ap, out, err) -> int:
                   "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
-        print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
-              f"(run clock {outcome.ended:.1f} s) -> {folder}", file=out)
+        if not (args.quiet and outcome.status == "success"):  # stdout holds only the events with --json
+            print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
+                  f"(run clock {outcome.ended:.1f} s) -> {folder}",
+                  file=err if args.json or args.quiet else out)
         return 0 if outcome.status == "success" else 1
 
     if args.command == "plan":

@@ -49,16 +49,17 @@ def test_schema_is_json_with_every_node_type(capsys):
         assert node in text
 
 
-def test_step_ticks_once_per_key_press(tmp_path):
+def test_step_holds_before_each_action(tmp_path):
+    """--step (bt_lab.run.console.StepGate): a key press per world-changing action; the wait between the
+    two relays runs without one."""
     proto = tmp_path / "p.yaml"
     proto.write_text("protocol: p\ntree:\n  sequence:\n    - relay: {name: heater, state: on}\n"
                      "    - wait: 10 s\n    - relay: {name: heater, state: off}\n")
-    r = run("run", str(proto), "--out", str(tmp_path / "run"), "--step", input="\n" * 20)
+    r = run("run", str(proto), "--out", str(tmp_path / "run"), "--step", input="\n" * 2)
     assert r.returncode == 0, r.stderr
-    # every node's status after each tick, the first tick leaves the wait running
-    assert r.stdout.count("[Enter] next tick") >= 2
-    first = r.stdout.split("[Enter] next tick")[0]
-    assert "heater on [✓]" in first and "wait 10 s [*]" in first and "heater off [-]" in first
+    prompts = [line for line in r.stdout.splitlines() if "[Enter] start it" in line]
+    assert [p.split("   ")[0] for p in prompts] == ["next: heater on", "next: heater off"]
+    assert "wait 10 s: waiting 0:00:10.0" in r.stdout
     r = run("run", str(proto), "--out", str(tmp_path / "run2"), "--step", input="q\n")
     assert r.returncode == 1  # stopped at a step: aborted, the bench made safe
     assert json.loads((tmp_path / "run2" / "summary.json").read_text())["status"] == "aborted"

@@ -4,6 +4,8 @@ simulated lab (magnetite with a pH-probe dropout, gold), and ``--step``'s gate o
 import io
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -302,3 +304,90 @@ def test_the_console_follows_a_live_run_through_the_event_stream_and_the_tick_ho
     assert all(re.search(r"\d+\.\d degC \(target 45 degC\), at most 1:\d\d:\d\d\.\d left", s) for s in heating[1:])
     assert all("0:00:10.0 left" not in s for s in seen)  # never the probe's poll
     assert any(line.endswith("relay stir_plate off") for line in human.lines)
+
+
+# -- through bt-lab run (a subprocess) ------------------------------------------------------------------
+
+CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
+
+
+def bt_lab(*args, env=None, **kw):
+    return subprocess.run(CLI + list(args), cwd=ROOT, capture_output=True, text=True, timeout=240,
+                          env=env, **kw)
+
+
+def test_run_json_writes_exactly_the_journal_on_stdout(tmp_path):
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"), "--json")
+    assert r.returncode == 0, r.stderr
+    events = [json.loads(line) for line in r.stdout.splitlines()]  # every line is one JSON object
+    assert events == read_journal(tmp_path / "run")
+    assert events[0]["event"] == "run_started" and events[-1]["event"] == "safe_state"
+    assert "success" in r.stderr  # the outcome goes to stderr: stdout is only the events
+
+
+def test_run_quiet_prints_nothing_when_all_goes_well(tmp_path):
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == "" and r.stderr == ""
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run2"), "--quiet",
+               "--fault", "robot-stop@2s")
+    assert r.returncode == 1
+    assert r.stdout == "" and "failed" in r.stderr
+
+
+def test_run_piped_output_has_values_and_no_escape_codes(tmp_path):
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"))
+    assert r.returncode == 0, r.stderr
+    assert "\x1b" not in r.stdout and "\x1b" not in r.stderr
+    assert "[0:00:00.0] pick beaker_pick" in r.stdout
+
+
+def _on_a_terminal(args, env):
+    """bt-lab with stdout and stderr on a pseudo-terminal; everything it wrote."""
+    import os
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(CLI + args, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=slave, stderr=slave, env=env)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # the other end closed
+            break
+        if not data:
+            break
+        chunks.append(data)
+    assert proc.wait(timeout=240) == 0
+    os.close(master)
+    return b"".join(chunks).decode("utf-8", "replace")
+
+
+def test_on_a_terminal_colours_unless_no_color_and_the_status_line_is_erased(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "NO_COLOR"}
+    env.update(TERM="xterm-256color", COLUMNS="120")
+    raw = _on_a_terminal(["run", "trees/gold_nanoparticles.yaml", "--out", str(tmp_path / "a")], env)
+    assert re.search(r"\x1b\[[0-9;]*3\dm", raw)  # coloured
+    assert "step " in ESC.sub("", raw) and "\x1b[2K" in raw  # the status line, erased around log lines
+    lines = [ESC.sub("", x) for x in re.split(r"\r\n|\r|\n", raw)]
+    assert all(x.startswith("[") for x in lines if re.search(r"\[\d:\d\d:\d\d\.\d\]", x))  # nothing glued
+    env["NO_COLOR"] = "1"
+    raw = _on_a_terminal(["run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "b")], env)
+    assert [c for c in re.findall(r"\x1b\[([0-9;]*)m", raw) if c not in ("", "0")] == []
+    assert "pick beaker_pick" in raw
+
+
+def test_run_step_advances_one_action_per_key_press(tmp_path):
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"), "--step", input="\n" * 3)
+    assert r.returncode == 0, r.stderr  # three key presses for three motions (the input then ends)
+    assert r.stdout.count("[Enter] start it") == 3
+    started = [e for e in read_journal(tmp_path / "run") if e["event"] == "action_started"]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert len(started) == 3 and summary["ticks"] > 3
+    r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run2"), "--step", input="\nq\n")
+    assert r.returncode == 1
+    assert json.loads((tmp_path / "run2" / "summary.json").read_text())["reason"] == "stopped at a step"
+    assert [e["action_id"] for e in read_journal(tmp_path / "run2") if e["event"] == "action_started"] == ["root/0"]

@@ -285,9 +285,10 @@ class Console:
                 from rich.live import Live
 
                 status_console = self._log if stream is self.out else _rich(self.err, color, width, terminal)
+                # started by the first status (after the tree has started): what is printed before it, a
+                # warning or the 3D view's address, needs no erasing
                 self._live = Live(console=status_console, auto_refresh=False, transient=True,
                                   redirect_stdout=False, redirect_stderr=False)
-                self._live.start()
 
     # -- the event stream ---------------------------------------------------------------------------------
     def __call__(self, event: Any) -> None:
@@ -307,6 +308,18 @@ class Console:
             return
         stamp = f"[{hms(float(e.get('time', self.now_s)))}] "
         self.print(stamp + message, style={"error": "bold red", "warn": "yellow", "ok": "green"}.get(level))
+
+    def prime(self, events) -> None:
+        """Follow a resumed run's earlier events without printing them: the tree, the totals, the rounds."""
+        for event in events:
+            self._follow(_as_dict(event))
+
+    def say(self, text: str) -> None:
+        """A message to the operator (a pause, a step's prompt): a log line; on stderr in json or quiet mode."""
+        if self.mode == "human":
+            self.print(text, style="bold")
+        else:
+            print(text, file=self.err, flush=True)
 
     def print(self, text: str, style: str | None = None) -> None:
         """A log line (above the status line, which is erased and redrawn around it)."""
@@ -535,6 +548,8 @@ class Console:
         if time.monotonic() - self._last_draw < _REDRAW_S:
             return
         self._last_draw = time.monotonic()
+        if not self._live.is_started:
+            self._live.start()
         self._live.update(self.status_line(), refresh=True)
 
     def status_line(self) -> str:
@@ -588,7 +603,8 @@ class Console:
 
     def close(self) -> None:
         if self._live is not None:
-            self._live.stop()
+            if self._live.is_started:
+                self._live.stop()
             self._live = None
 
 
@@ -625,7 +641,6 @@ class StepGate:
         self.say = say or (lambda text: print(text, file=sys.stdout, flush=True))
         self.stop = False  # the operator said q: the runner's stop_requested should read it
         self.presses = 0
-        self._released = False
         ctx.pausing = True
 
     def waiting(self) -> list:
@@ -642,9 +657,9 @@ class StepGate:
             self.ctx.pausing = True
 
     def __call__(self, runner=None) -> None:
-        if self._released:  # the tick just gone started the action (or failed to): hold the next one
-            self._released = False
-            self.ctx.pausing = True
+        # the tick just gone started the released action (or failed to), or a Ctrl-C pause lifted its
+        # own hold: hold the next one
+        self.ctx.pausing = True
         if self.stop:
             return
         waiting = self.waiting()
@@ -657,4 +672,3 @@ class StepGate:
             self.stop = True
             return
         self.ctx.pausing = False
-        self._released = True

@@ -44,7 +44,8 @@ from .volumes import refuse_bad_volumes
 from .journal import JournalRecorder, read_journal, write_clean_journal
 from .geometry import geometry_fields, protocol_guard, resume_guard
 from .preflight import preflight
-from .runner import Progress, Runner, RunOutcome, render_status
+from .console import Console, StepGate, tick_status
+from .runner import Runner, RunOutcome
 
 #: a dose missing less than this (mL) is complete: ``--interrupted rest`` then records it as done
 REST_MIN_ML = 0.01
@@ -65,6 +66,7 @@ class RunOptions:
     step: bool = False
     skills: str | None = None
     quiet: bool = False
+    json: bool = False  # the event stream as JSON lines on stdout (bt_lab.run.console), nothing else
     seed: int = 0
     faults: list[tuple[str, float]] = field(default_factory=list)
     preflight: bool = True
@@ -313,11 +315,15 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
     # the handlers go in before the journal is opened: a signal at any moment after it still ends with
     # safe_state (it only sets a flag, which the runner reads as soon as it starts)
     signals = _Signals().__enter__()
+    console = Console("json" if options.json else "quiet" if options.quiet else "human", out=out, err=err)
     try:
         recorder = JournalRecorder(folder, clock, resume=replay is not None)
     except BaseException:
         signals.__exit__(None, None, None)
         raise
+    if replay is not None:
+        console.prime(replay.events)  # the tree, the totals and the rounds so far
+    recorder.subscribe(console)  # the console is a subscriber of the journal's event stream
     if replay is None:
         from .report import tree_snapshot
 
@@ -344,7 +350,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             recorder.event("run_resumed", from_time=replay.last_time)
     bench = None
     outcome = RunOutcome("aborted", "did not start", 0, clock.now(), clock.now())
-    progress = viz = None
+    viz = None
     wall_start = time.monotonic()
     refused: list[Problem] = []
     with signals:
@@ -391,22 +397,34 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
                 viz = _live_view(lab, err)
                 if viz is not None and hasattr(bench.robot, "on_gripper"):
                     bench.robot.on_gripper(viz.gripper)
-            progress = None if options.quiet else Progress(clock, out=out, err=err)
             schedule = _FaultSchedule(options.faults, bench, recorder)
 
             def on_tick(runner):
-                if progress is not None:
-                    progress(runner)
+                console.status(tick_status(runner.root, clock.now()))
                 if viz is not None:
                     viz.show(bench.robot.q(), clock.now(), bench.robot.gripper_width())
 
             runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
                             extra_deadline=schedule.next_deadline, before_tick=schedule.due,
                             wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
-            runner.pause_control = _PauseControl(signals, ctx, root, recorder, out)
+            runner.pause_control = _PauseControl(signals, ctx, root, recorder, console.say)
+            gate = None
+            if options.step:  # --step: one key press per world-changing action (bt_lab.run.console)
+                gate = StepGate(ctx, root, say=console.say)
+                recorder.subscribe(gate.on_event)
+                pause = runner.pause_control
+
+                def step_control(r):
+                    pause(r)  # a Ctrl-C pause first; the gate then holds the next action again
+                    gate(r)
+
+                runner.pause_control = step_control
+                runner.stop_requested = lambda: signals.abort is not None or gate.stop
             if hasattr(clock, "release"):
                 clock.release()
-            outcome = _step(runner, root, out) if options.step else runner.run()
+            outcome = runner.run()
+            if gate is not None and gate.stop and not signals.abort:
+                outcome = RunOutcome("aborted", "stopped at a step", runner.ticks, outcome.started, clock.now())
             if signals.abort:
                 outcome = RunOutcome("aborted", f"stopped by {signals.abort}" + _cut_doses(recorder.events),
                                      runner.ticks, outcome.started, clock.now())
@@ -418,8 +436,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             outcome = RunOutcome("failed", f"{type(exc).__name__}: {exc}", 0, outcome.started, clock.now())
             recorder.event("error", reason=outcome.reason)
         finally:
-            if progress is not None:
-                progress.close()
+            console.close()
             if viz is not None:
                 viz.close()
             made_safe = bench.make_safe() if bench is not None else ["no device was opened"]
@@ -504,8 +521,8 @@ def _finite(value):
 class _PauseControl:
     """Turns a pause request into a pause at the next safe point, and waits there."""
 
-    def __init__(self, signals, ctx, root, recorder, out):
-        self.signals, self.ctx, self.root, self.recorder, self.out = signals, ctx, root, recorder, out
+    def __init__(self, signals, ctx, root, recorder, say):
+        self.signals, self.ctx, self.root, self.recorder, self.say = signals, ctx, root, recorder, say
 
     def __call__(self, runner) -> None:
         if not self.signals.pause:
@@ -517,8 +534,8 @@ class _PauseControl:
             return  # let the running action finish first
         self.recorder.event("paused", reason="Ctrl-C")
         tty = sys.stdin is not None and sys.stdin.isatty()
-        print("paused at a safe point: " + ("press Enter to go on" if tty else "send SIGUSR1 to go on")
-              + ", Ctrl-C again to abort", file=self.out, flush=True)
+        self.say("paused at a safe point: " + ("press Enter to go on" if tty else "send SIGUSR1 to go on")
+                 + ", Ctrl-C again to abort")
         while self.signals.abort is None and not self.signals.resume:
             if tty:
                 import select
@@ -638,7 +655,7 @@ def _accepted_volume(nodes: list[dict], action_id: str, asked: float) -> float:
 
 
 def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed=None, quiet=False,
-               faults=(), accept_changes: bool = False) -> tuple[RunOutcome, Path]:
+               faults=(), accept_changes: bool = False, as_json: bool = False) -> tuple[RunOutcome, Path]:
     """Continue the run in ``folder``. Raises Interrupted (exit 3) when an action started and did not
     finish and ``interrupted`` is None; ``done`` counts it as done, ``redo`` does it again. A run that
     ended (success or failure) is not resumed; an aborted one is."""
@@ -647,12 +664,12 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
     lock = RunFolderLock(folder).acquire()  # before the journal is read: one process per run folder
     try:
-        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes)
+        return _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes, as_json)
     finally:
         lock.release()
 
 
-def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes=False):
+def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes=False, as_json=False):
     events = read_journal(folder)
     if not events:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
@@ -682,6 +699,7 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
     options = RunOptions(protocol=started["protocol"], lab=started.get("lab"), out=str(folder),
                          speed=speed if speed is not None else started.get("speed"),
                          realtime=bool(started.get("realtime")), skills=started.get("skills"), quiet=quiet,
+                         json=as_json,
                          seed=int(started.get("seed", 0)), faults=list(faults), preflight=False)
     if pending:
         decisions = []
@@ -732,24 +750,3 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
     elif head:
         write_clean_journal(folder, raw + head)
     return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)
-
-
-def _step(runner: Runner, root, out) -> RunOutcome:
-    """``--step``: one tick per key press, every node's status printed after each tick."""
-    from .runner import failure_reason
-
-    started = runner.clock.now()
-    while True:
-        status = runner.tick()
-        print(render_status(root), file=out, flush=True)
-        print(f"t = {runner.clock.now():.1f} s   [Enter] next tick, q to stop", file=out, flush=True)
-        if status.name in ("SUCCESS", "FAILURE"):
-            reason = "" if status.name == "SUCCESS" else failure_reason(root)
-            return RunOutcome("success" if status.name == "SUCCESS" else "failed", reason, runner.ticks, started,
-                              runner.clock.now())
-        line = sys.stdin.readline()
-        if line == "" or line.strip().lower() == "q":
-            root.stop(Status.INVALID)
-            return RunOutcome("aborted", "stopped at a step", runner.ticks, started, runner.clock.now())
-        runner.wait()
-
