@@ -312,7 +312,7 @@ CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(
 
 
 def bt_lab(*args, env=None, **kw):
-    return subprocess.run(CLI + list(args), cwd=ROOT, capture_output=True, text=True, timeout=240,
+    return subprocess.run(CLI + list(args), check=False, cwd=ROOT, capture_output=True, text=True, timeout=240,
                           env=env, **kw)
 
 
@@ -391,3 +391,25 @@ def test_run_step_advances_one_action_per_key_press(tmp_path):
     assert r.returncode == 1
     assert json.loads((tmp_path / "run2" / "summary.json").read_text())["reason"] == "stopped at a step"
     assert [e["action_id"] for e in read_journal(tmp_path / "run2") if e["event"] == "action_started"] == ["root/0"]
+
+
+def test_resume_json_writes_this_sessions_events(tmp_path):
+    import signal
+    import time
+
+    folder = tmp_path / "run"
+    proc = subprocess.Popen(CLI + ["run", "trees/magnetite.yaml", "--out", str(folder), "--speed", "100",
+                                   "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while not any(e["event"] == "action_finished" for e in read_journal(folder)):
+        assert time.monotonic() - t0 < 120 and proc.poll() is None
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 1
+    before = len(read_journal(folder))
+    r = bt_lab("resume", str(folder), "--json", "--speed", "1000", "--interrupted", "redo")
+    assert r.returncode == 0, r.stderr
+    events = [json.loads(line) for line in r.stdout.splitlines()]
+    journal = read_journal(folder)
+    assert events == journal[len(journal) - len(events):] and len(journal) - len(events) >= before
+    assert any(e["event"] == "run_resumed" for e in events)
