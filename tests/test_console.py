@@ -103,6 +103,12 @@ def test_the_heating_wait_shows_its_target_value_and_time_left_not_the_probe_pol
     reached = next(line for line in out.splitlines() if "heat to 45 degC: reached" in line)
     last = [e for e, _ in heating][-1]
     assert f"reached {last['value']:.1f} degC" in reached
+    # the time to the target, at the rate of the last minute's readings: within 3 min of when it was
+    # reached, from half-way through the heating on
+    reached_at = next(e["time"] for e in magnetite if e["event"] == "node_finished" and e["path"] == "root/9")
+    for e, s in [(e, s) for e, s in heating[len(heating) // 2:] if e["value"] < 45]:
+        h, m, sec = re.search(r"about (\d+):(\d\d):(\d\d\.\d) at \+", s).groups()
+        assert abs(e["time"] + int(h) * 3600 + int(m) * 60 + float(sec) - reached_at) < 180
 
 
 def test_the_status_line_counts_steps_in_the_preflight_order(gold):
@@ -301,7 +307,7 @@ def test_the_console_follows_a_live_run_through_the_event_stream_and_the_tick_ho
     assert [json.loads(line) for line in as_json.getvalue().splitlines()] == read_journal(tmp_path)
     heating = [s for s in seen if "root/9/timeout heat to 45 degC" in s]
     assert len(heating) > 20
-    assert all(re.search(r"\d+\.\d degC \(target 45 degC\), at most 1:\d\d:\d\d\.\d left", s) for s in heating[1:])
+    assert all(re.search(r"\d+\.\d degC \(target 45 degC\), (about .+, )?at most 1:\d\d:\d\d\.\d left", s) for s in heating[1:])
     assert all("0:00:10.0 left" not in s for s in seen)  # never the probe's poll
     assert any(line.endswith("relay stir_plate off") for line in human.lines)
 

@@ -50,6 +50,8 @@ DEFAULT_MOTION_S = 5.0
 DEFAULT_FLOW_ML_S = 1.0
 #: leaves that are steps (the lines a chemist sees); conditions and composites are not
 _STEP_KINDS = ("action", "skill")
+#: a wait for a reading extrapolates the rate of the probe's last this many readings (the 10 s poll: 1 min)
+_RATE_READINGS = 7
 #: how often the status line is redrawn at most (s of wall time)
 _REDRAW_S = 0.1
 
@@ -263,6 +265,7 @@ class Console:
         self.seen = _Timings()
         self.totals_ml: dict[Any, float] = {}  # reagent -> mL
         self.readings: dict[str, tuple[float, float, str]] = {}  # probe -> (time, value, unit)
+        self.history: dict[str, list[tuple[float, float]]] = {}  # probe -> its last readings (time, value)
         self.rounds: dict[str, int] = {}
         self.started: dict[str, float] = {}  # action id -> its start time
         self.wait_deadlines: dict[str, float] = {}  # wait path -> deadline
@@ -370,7 +373,11 @@ class Console:
             self.wait_deadlines[path] = float(e.get("deadline", t))
             self._enter(path, t)
         elif kind == "measurement" and e.get("probe"):
-            self.readings[e["probe"]] = (float(e.get("time_s", t)), float(e.get("value", 0.0)), e.get("unit", ""))
+            reading = (float(e.get("time_s", t)), float(e.get("value", 0.0)), e.get("unit", ""))
+            self.readings[e["probe"]] = reading
+            history = self.history.setdefault(e["probe"], [])
+            history.append(reading[:2])
+            del history[:-_RATE_READINGS]
             if e.get("action_id"):
                 self._enter(_base(e["action_id"]), t)
             elif e.get("source") == "condition" and self.order is not None:
@@ -595,11 +602,31 @@ class Console:
             target = params.get("value")
             unit = "degC" if "temperature" in str(until.get("type")) else "pH" if "ph" in str(until.get("type")) else ""
             text = f"{value or '?'} (target {target:g} {unit})".replace("  ", " ") if target is not None else value
-            if step.timeout_s:
-                text += f", at most {hms(since + step.timeout_s - now)} left"
-            return 0.0, text
+            limit = since + step.timeout_s - now if step.timeout_s else None
+            guess = self._rate_guess(params.get("probe"), target, since)
+            if guess is not None:
+                left_s, rate = guess
+                if limit is not None:
+                    left_s = min(left_s, max(0.0, limit))
+                text += f", about {hms(left_s)} at {rate * 60:+.2f} {unit}/min"
+            if limit is not None:
+                text += f", at most {hms(limit)} left"
+            return (guess[0] if guess is not None else 0.0), text
         expected = self.order.estimate(step, self.seen) if self.order is not None else 0.0
         return max(0.0, expected - (now - since)), ""
+
+    def _rate_guess(self, probe, target, since: float) -> tuple[float, float] | None:
+        """(the time until ``probe`` reaches ``target`` at the rate of its readings of this wait, that
+        rate per s), None before two readings a minute apart or when it is not moving towards it."""
+        history = [r for r in self.history.get(probe, []) if r[0] >= since]
+        if target is None or len(history) < 2 or history[-1][0] - history[0][0] < 30.0:
+            return None
+        (t0, v0), (t1, v1) = history[0], history[-1]
+        rate = (v1 - v0) / (t1 - t0)
+        gap = float(target) - v1
+        if gap == 0 or rate == 0 or (gap > 0) != (rate > 0):
+            return None
+        return gap / rate, rate
 
     def close(self) -> None:
         if self._live is not None:
