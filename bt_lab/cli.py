@@ -211,10 +211,9 @@ def _dispatch(args, ap, out, err) -> int:
                   "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
-        if not (args.quiet and outcome.status == "success"):  # stdout holds only the events with --json
-            print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
-                  f"(run clock {outcome.ended:.1f} s) -> {folder}",
-                  file=err if args.json or args.quiet else out)
+        print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
+              f"(run clock {outcome.ended:.1f} s) -> {folder}",
+              file=err if args.json else out)  # with --json, stdout holds only the events
         return 0 if outcome.status == "success" else 1
 
     if args.command == "plan":

@@ -331,14 +331,21 @@ def test_run_json_writes_exactly_the_journal_on_stdout(tmp_path):
     assert "success" in r.stderr  # the outcome goes to stderr: stdout is only the events
 
 
-def test_run_quiet_prints_nothing_when_all_goes_well(tmp_path):
+def test_run_quiet_prints_only_errors_and_the_outcome(tmp_path):
+    """--quiet: no console lines; the command's one outcome line (status, reason, folder) stays on stdout."""
     r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run"), "--quiet")
     assert r.returncode == 0, r.stderr
-    assert r.stdout == "" and r.stderr == ""
+    assert r.stdout.splitlines() == [f"success (run clock {_clock(tmp_path / 'run')}) -> {tmp_path / 'run'}"]
+    assert r.stderr == ""
     r = bt_lab("run", "trees/pick_pour_place.yaml", "--out", str(tmp_path / "run2"), "--quiet",
                "--fault", "robot-stop@2s")
     assert r.returncode == 1
-    assert r.stdout == "" and "failed" in r.stderr
+    assert len(r.stdout.splitlines()) == 1 and r.stdout.startswith("failed: ")
+    assert r.stderr and all("fail" in line or "error" in line for line in r.stderr.splitlines())
+
+
+def _clock(folder):
+    return f"{json.loads((folder / 'summary.json').read_text())['durations']['run_clock_s']:.1f} s"
 
 
 def test_run_piped_output_has_values_and_no_escape_codes(tmp_path):
