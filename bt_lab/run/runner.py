@@ -9,11 +9,9 @@ every ``idle_step`` seconds.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 
-import py_trees
 from py_trees.common import Status
 
 from bt_lab.tree.context import next_deadline_of
@@ -159,53 +157,3 @@ class Runner:
             if status == Status.FAILURE:
                 return RunOutcome("failed", failure_reason(self.root), self.ticks, started, self.clock.now())
             self.wait()
-
-
-class Progress:
-    """The terminal's view of a run: the current leaf, the run's time and the time left for it.
-
-    On a terminal, one status line on stderr is rewritten in place (at most a few times a second);
-    every leaf that starts is also logged on ``out`` with its time."""
-
-    def __init__(self, clock, out=sys.stdout, err=sys.stderr, live: bool | None = None):
-        self.clock = clock
-        self.out = out
-        self.err = err
-        self.live = err.isatty() if live is None else live
-        self._seen: set[int] = set()
-        self._last_draw = 0.0
-
-    @staticmethod
-    def hms(t: float) -> str:
-        t = max(0.0, t)
-        return f"{int(t // 3600):d}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"
-
-    def __call__(self, runner: Runner) -> None:
-        now = self.clock.now()
-        leaves = runner.scan().leaves
-        for leaf in leaves:
-            if id(leaf) not in self._seen:
-                self._seen.add(id(leaf))
-                print(f"[{self.hms(now)}] {leaf.name}", file=self.out, flush=True)
-        self._seen = {id(leaf) for leaf in leaves}
-        if self.live and time.monotonic() - self._last_draw > 0.2:
-            self._last_draw = time.monotonic()
-            current = leaves[0] if leaves else None
-            left = ""
-            if current is not None:
-                d = next_deadline_of(current)
-                if d is not None and d > now:
-                    left = f", {self.hms(d - now)} left"
-            text = f"  t={self.hms(now)}  {current.name if current else ''}{left}"
-            self.err.write("\r" + text[:110].ljust(110))
-            self.err.flush()
-
-    def close(self) -> None:
-        if self.live:
-            self.err.write("\n")
-            self.err.flush()
-
-
-def render_status(root) -> str:
-    """Every node's status, for ``--step``: py_trees' unicode tree with statuses."""
-    return py_trees.display.unicode_tree(root, show_status=True)
