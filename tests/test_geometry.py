@@ -163,7 +163,7 @@ def test_rotation_distance_is_the_quaternion_chord(a1, t1, a2, t2):
 
 
 def test_eps_phi_015_is_about_0300_rad():
-    # algorithms.md section 3: the paper's eps_phi = 0.15 is a chord, an angle of about 0.300 rad
+    # docs/geometry.md: the paper's eps_phi = 0.15 is a chord, an angle of about 0.300 rad
     G = transform(rotation_about([1, 0, 0], 0.3003))
     assert rotation_distance(np.eye(4), G) == pytest.approx(0.15, abs=1e-4)
     # and 0.15 rad, which it is often mistaken for, is only half that chord

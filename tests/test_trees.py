@@ -1,5 +1,5 @@
 """The three shipped protocol trees, run end to end on the default simulated lab (devices/sim_lab.yaml)
-through ``run_protocol``, and the paper's numbers read back from the run folder (algorithms.md section 8).
+through ``run_protocol``, and the paper's numbers read back from the run folder (the paper's protocols in numbers: docs/chemistry.md).
 
 Each tree runs once per module (about 1-5 s of wall time each); the tests read its run folder:
 ``journal.jsonl`` (one JSON event a line), ``data/titration.csv``, ``data/colour.csv`` and ``images/``.

@@ -1,4 +1,4 @@
-"""Filtering and constant-screw segmentation of a demonstration (algorithms.md section 4).
+"""Filtering and constant-screw segmentation of a demonstration (docs/geometry.md).
 
 A segment ``[s, e]`` of poses ``g_s .. g_e`` is a constant screw when every intermediate pose ``g_k``
 (``s < k < e``) lies near the ScLERP curve ``c(t) = exp(t log(g_e g_s^-1)) g_s``: with ``t_k`` the curve

@@ -1,4 +1,4 @@
-"""A skill learned from one demonstration: guiding poses relative to the task's objects (algorithms.md 5).
+"""A skill learned from one demonstration: guiding poses relative to the task's objects (docs/skills.md).
 
 Learning: filter the demonstration, segment it into constant screws (gripper events are forced segment
 ends, so the gripper acts exactly at a guiding pose), take the sparse sequence (first pose, then each

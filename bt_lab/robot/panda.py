@@ -17,7 +17,7 @@ __all__ = ["Panda", "panda_urdf_path", "READY_Q"]
 
 _URDF_IN_SHARE = Path("example-robot-data/robots/panda_description/urdf/panda.urdf")
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
-#: A common ready configuration (algorithms.md section 7); q = 0 breaks joint 4's limit.
+#: A common ready configuration (docs/robots.md: the start joints); q = 0 breaks joint 4's limit.
 READY_Q = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 

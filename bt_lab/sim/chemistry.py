@@ -248,7 +248,7 @@ GOLD_START_LAB: Lab = (92.0, -5.0, 32.0)
 GOLD_END_LAB: Lab = (38.0, 58.0, 30.0)
 
 
-#: The paper's gold recipe (algorithms.md section 8): 4 mL of 0.4 mM KAuCl4 and 10 mL of 1 wt% T-80 per
+#: The paper's gold recipe (its Methods; docs/chemistry.md): 4 mL of 0.4 mM KAuCl4 and 10 mL of 1 wt% T-80 per
 #: vial, at room temperature. The rate constants of ``GoldReduction`` are given for this mixture.
 REFERENCE_KAUCL4_ML, REFERENCE_T80_ML = 4.0, 10.0
 REFERENCE_KAUCL4_MM, REFERENCE_T80_WT_PCT = 0.4, 1.0
