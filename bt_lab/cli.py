@@ -191,11 +191,13 @@ def main(argv=None, *, out=None, err=None) -> int:
 
 def _dispatch(args, ap, out, err) -> int:
     if args.command == "validate":
-        from bt_lab.run.volumes import validate_volumes  # with --lab, the chemistry too
         from bt_lab.tree.loader import validate_command
 
+        more_checks = None
+        if args.lab:  # with --lab, the chemistry too (numpy's import is paid only then)
+            from bt_lab.run.volumes import validate_volumes as more_checks
         return validate_command(args.files, lab=args.lab, include_paths=args.include_path, skills=args.skills,
-                                stdout=out, stderr=err, more_checks=validate_volumes)
+                                stdout=out, stderr=err, more_checks=more_checks)
     if args.command == "schema":
         from bt_lab.tree.loader import schema_command
 

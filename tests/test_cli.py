@@ -114,17 +114,17 @@ HEAVY = ("pinocchio", "cv2", "coal", "ruckig", "matplotlib")
 
 def _imported_by(*argv):
     code = ("import sys\nfrom bt_lab.cli import main\ncode = main(sys.argv[1:])\n"
-            f"print(' '.join(m for m in {HEAVY + ('pint',)!r} if m in sys.modules))\nsys.exit(code)\n")
+            f"print(' '.join(m for m in {HEAVY + ('pint', 'numpy')!r} if m in sys.modules))\nsys.exit(code)\n")
     r = subprocess.run([sys.executable, "-c", code, *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     return set(r.stdout.split("\n")[-2].split())
 
 
 def test_validate_imports_no_heavy_module():
-    assert _imported_by("validate", "trees/magnetite.yaml") == set()  # pint neither: its units are FAST_UNITS
+    assert _imported_by("validate", "trees/magnetite.yaml") == set()  # pint neither (its units are FAST_UNITS), nor numpy
     # with a lab the labware's overlap check needs coal; still no kinematics, vision or plotting
     assert _imported_by("validate", "trees/gold_nanoparticles.yaml", "trees/magnetite.yaml",
-                        "trees/pick_pour_place.yaml", "--lab", "devices/sim_lab.yaml") <= {"coal"}
+                        "trees/pick_pour_place.yaml", "--lab", "devices/sim_lab.yaml") <= {"coal", "numpy"}
     assert _imported_by("schema") == set()
 
 

@@ -21,9 +21,11 @@ import dataclasses
 import math
 import os
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
+
 
 from bt_lab.config.fields import INVALID, Reader, suggest
 from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, check_vessel_names,
@@ -56,6 +58,7 @@ class LabObject:
 
     @property
     def position(self) -> np.ndarray:
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         return self.pose[:3, 3].copy()
 
 
@@ -125,6 +128,7 @@ class Intrinsics:
     @property
     def matrix(self) -> np.ndarray:
         """K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]."""
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
@@ -208,6 +212,7 @@ class Lab:
 
     def pose(self, name: str) -> np.ndarray:
         """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         return self.objects[name].pose.copy()
 
     def labware_at(self, name: str) -> Labware | None:
@@ -241,6 +246,7 @@ class Lab:
 
     def with_poses(self, poses: Mapping[str, np.ndarray]) -> "Lab":
         """A copy of this lab with some object poses replaced (e.g. randomised trials)."""
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         objects = dict(self.objects)
         for name, pose in poses.items():
             if name not in objects:
@@ -261,6 +267,7 @@ class Lab:
 
 def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll), angles in radians."""
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
@@ -273,6 +280,7 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def rpy_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
     """Inverse of ``rotation_from_rpy`` (pitch in [-pi/2, pi/2])."""
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
     roll = math.atan2(float(R[2, 1]), float(R[2, 2]))
     yaw = math.atan2(float(R[1, 0]), float(R[0, 0]))
@@ -280,6 +288,7 @@ def rpy_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
 
 
 def pose_from(position, rpy) -> np.ndarray:
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     T = np.eye(4)
     T[:3, :3] = rotation_from_rpy(*rpy)
     T[:3, 3] = position
@@ -287,6 +296,7 @@ def pose_from(position, rpy) -> np.ndarray:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -465,6 +475,7 @@ class _LabReader:
         return pose_from(position, rpy), rpy
 
     def pose(self, m, what):
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         return self.pose_and_rpy(m, what)[0]
 
     def bench_height(self, node):

@@ -31,9 +31,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
+
 
 from bt_lab.config.fields import INVALID, Reader, suggest
 from bt_lab.config.located import Mark, Problems, YMap, YScalar
@@ -90,6 +92,7 @@ class Shape:
 
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
         """(centre in the item's frame, radius) of a sphere that holds every part."""
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         centres = np.array([p.pose[:3, 3] for p in self.parts])
         centre = 0.5 * (centres.min(axis=0) + centres.max(axis=0))
         radius = max(float(np.linalg.norm(p.pose[:3, 3] - centre)) + p.bounding_radius_m for p in self.parts)
@@ -97,12 +100,14 @@ class Shape:
 
 
 def _at(x=0.0, y=0.0, z=0.0) -> np.ndarray:
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     T = np.eye(4)
     T[:3, 3] = (x, y, z)
     return _frozen(T)
 
 
 def _frozen(a) -> np.ndarray:
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
@@ -219,6 +224,7 @@ class Labware:
 
     @property
     def position(self) -> np.ndarray:
+        import numpy as np  # lazily: bt-lab validate does not need numpy
         return self.pose[:3, 3].copy()
 
     @property
@@ -478,6 +484,7 @@ def implied_labware(objects: Mapping, vials: Mapping) -> dict:
 
 def lowest_z(part: Part, item_pose: np.ndarray) -> float:
     """The lowest z (base frame) of a part of an item at ``item_pose``."""
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     T = np.asarray(item_pose) @ part.pose
     R, c = T[:3, :3], T[:3, 3]
     if part.kind == "box":
@@ -523,6 +530,7 @@ def check_labware(labware: Mapping, bench_height_m: float, problems: Problems, i
     """Refuse (add to ``problems``) overlapping items, items below the bench top and items out of reach.
     Labware ``implied`` by the object names (no ``labware:`` section) is only checked for overlaps: its
     sizes are guesses."""
+    import numpy as np  # lazily: bt-lab validate does not need numpy
     items = list(labware.values())
     spheres = {w.name: w.shape.bounding_sphere() for w in items}
     centres = {w.name: w.pose[:3, :3] @ spheres[w.name][0] + w.pose[:3, 3] for w in items}
