@@ -148,6 +148,10 @@ class Event:
             return default if value is ABSENT or (key == "time" and value is None) else value
         return self.extra.get(key, default)
 
+    def __contains__(self, key: object) -> bool:
+        """``key in event``: the field is given (not absent), or the parsed line had that extra key."""
+        return isinstance(key, str) and self.get(key, ABSENT) is not ABSENT
+
     def to_json(self) -> dict:
         return to_json(self)
 

@@ -18,6 +18,7 @@ from importlib import resources
 from pathlib import Path
 from string import Template
 
+from .. import events as ev
 from .outcomes import Outcome, TreeNode, build_tree, node_outcomes
 from .plots import (
     DELTA_E_LABEL,
@@ -166,7 +167,7 @@ _LOG_SKIP = {"time", "event", "q_end", "nodes"}
 
 def _fields_text(e: dict) -> str:
     parts = []
-    for k, v in e.items():
+    for k, v in e.to_json().items():
         if k in _LOG_SKIP:
             continue
         if k == "events" and isinstance(v, list):
@@ -177,8 +178,8 @@ def _fields_text(e: dict) -> str:
         if len(text) > 160:
             text = text[:157] + "..."
         parts.append(f"{k}={text}")
-    if "nodes" in e and isinstance(e["nodes"], list):
-        parts.append(f"nodes={len(e['nodes'])}")
+    if isinstance(e.get("nodes"), list):
+        parts.append(f"nodes={len(e.get('nodes'))}")
     return "  ".join(parts)
 
 
@@ -209,7 +210,7 @@ def _log_html(run: RunFolder) -> str:
 
 def _header_html(run: RunFolder, results: dict) -> str:
     status, reason = run_status(run)
-    started = run.first("run_started") or {}
+    started = run.first(ev.RunStarted) or {}
     summary = run.summary or {}
     protocol = summary.get("protocol") or started.get("protocol") or run.folder.name
     durations = summary.get("durations") or {}
@@ -226,7 +227,7 @@ def _header_html(run: RunFolder, results: dict) -> str:
         rows.append(("duration (wall)", f"{float(durations['wall_s']):.1f} s"))
     if summary.get("ticks") is not None:
         rows.append(("ticks", summary["ticks"]))
-    safe = run.last("safe_state")
+    safe = run.last(ev.SafeState)
     rows.append(("bench made safe", "; ".join(map(str, safe.get("made_safe") or [])) if safe
                  else "no safe_state event in the journal"))
     if run.summary is None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
+from .. import events as ev
 from .reading import RunFolder
 from .summary import actions, run_status
 
@@ -79,7 +80,7 @@ def _tree_from_nodes(nodes: list[dict]) -> TreeNode | None:
 
 def _tree_from_protocol(run: RunFolder) -> tuple[TreeNode | None, str]:
     """Re-read the protocol the run names (``run_started.protocol``). Returns the tree and a note."""
-    started = run.first("run_started") or {}
+    started = run.first(ev.RunStarted) or {}
     path = started.get("protocol")
     if not path:
         return None, "the journal does not name the protocol file"
@@ -89,11 +90,11 @@ def _tree_from_protocol(run: RunFolder) -> tuple[TreeNode | None, str]:
     from bt_lab.tree.loader import load_protocol
 
     lab = None
-    if started.get("lab") and os.path.exists(started["lab"]):
+    if started.get("lab") and os.path.exists(started.get("lab")):
         try:
             from bt_lab.config.lab import load_lab
 
-            lab = load_lab(started["lab"])
+            lab = load_lab(started.get("lab"))
         except (ConfigError, OSError):
             lab = None
     try:
@@ -115,11 +116,11 @@ def _tree_from_paths(run: RunFolder) -> TreeNode:
         p = node_path(e)
         if p:
             if e.get("event") in NODE_EVENTS and e.get("node"):
-                kinds[p] = str(e["node"])
+                kinds[p] = str(e.get("node"))
                 names[p] = str(e.get("name") or names.get(p) or p.rsplit("/", 1)[-1])
                 continue
             kinds.setdefault(p, str(e.get("skill") or e.get("node") or e.get("kind") or "?"))
-            what = [str(e[k]) for k in ("skill", "object", "reagent", "relay", "name", "probe") if e.get(k)]
+            what = [str(e.get(k)) for k in ("skill", "object", "reagent", "relay", "name", "probe") if e.get(k)]
             if what and p not in names:
                 names[p] = " ".join(what)
     root = TreeNode("root", kinds.get("root", "?"), "composite", names.get("root", "root"))
@@ -139,9 +140,9 @@ def _tree_from_paths(run: RunFolder) -> TreeNode:
 
 
 def build_tree(run: RunFolder) -> tuple[TreeNode, str]:
-    event = run.first("tree")
-    if event and isinstance(event.get("nodes"), list) and event["nodes"]:
-        root = _tree_from_nodes(event["nodes"])
+    event = run.first(ev.Tree)
+    if event and isinstance(event.get("nodes"), list) and event.get("nodes"):
+        root = _tree_from_nodes(event.get("nodes"))
         if root is not None:
             return root, "tree from the journal"
     root, note = _tree_from_protocol(run)
@@ -171,12 +172,12 @@ class Outcome:
 
 
 def node_path(e: dict) -> str | None:
-    if e.get("event") == "check" and e.get("check_id"):
-        return str(e["check_id"]).split("#")[0]
+    if isinstance(e, ev.Check) and e.get("check_id"):
+        return str(e.get("check_id")).split("#")[0]
     if e.get("path"):
-        return str(e["path"])
+        return str(e.get("path"))
     if e.get("action_id"):
-        return str(e["action_id"]).split("#")[0]
+        return str(e.get("action_id")).split("#")[0]
     return None
 
 

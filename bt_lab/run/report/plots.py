@@ -20,6 +20,7 @@ import html
 import io
 import re
 
+from .. import events as ev
 from .reading import RunFolder
 from .summary import (
     actions,
@@ -200,7 +201,7 @@ def _step_spans(run: RunFolder, steps: list[tuple[str, str]]) -> list[dict]:
             if p == path or p.startswith(path + "/"):
                 first.setdefault(path, t)
                 last[path] = t
-                if e.get("event") == "node_finished" and p == path:
+                if isinstance(e, ev.NodeFinished) and p == path:
                     finished[path] = t
                 break
     out = []
@@ -225,8 +226,8 @@ def timeline_svg(run: RunFolder, steps: list[tuple[str, str]] | None = None) -> 
     from matplotlib.patches import Rectangle
 
     acts = actions(run)
-    readings = [run.rel(e.get("time", run.t0)) for e in run.of("measurement")]
-    failures = [(run.rel(e.get("time", run.t0)), e) for e in run.of("leaf_failed")]
+    readings = [run.rel(e.get("time", run.t0)) for e in run.of(ev.Measurement)]
+    failures = [(run.rel(e.get("time", run.t0)), e) for e in run.of(ev.LeafFailed)]
     if not acts and not readings and not failures:
         return None
     relays = relay_spans(run)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from ..journal import well_formed
+from .. import events as ev
 
 __all__ = ["NotARunFolder", "RunFolder", "parse_line", "read_run", "as_float"]
 
@@ -37,7 +37,7 @@ class RunFolder:
     ``run_started`` (s)."""
 
     folder: Path
-    events: list[dict]
+    events: list[ev.Event]
     torn_lines: int
     summary: dict | None
     titration: list[dict]
@@ -46,18 +46,18 @@ class RunFolder:
     t0: float = 0.0
     t_end: float = 0.0
 
-    def of(self, *names: str) -> list[dict]:
-        return [e for e in self.events if e.get("event") in names]
+    def of(self, *kinds: type[ev.Event]) -> list[ev.Event]:
+        return [e for e in self.events if isinstance(e, kinds)]
 
-    def first(self, name: str) -> dict | None:
+    def first(self, kind: type[ev.Event]) -> ev.Event | None:
         for e in self.events:
-            if e.get("event") == name:
+            if isinstance(e, kind):
                 return e
         return None
 
-    def last(self, name: str) -> dict | None:
+    def last(self, kind: type[ev.Event]) -> ev.Event | None:
         for e in reversed(self.events):
-            if e.get("event") == name:
+            if isinstance(e, kind):
                 return e
         return None
 
@@ -78,15 +78,14 @@ def as_float(text) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def parse_line(line: str) -> dict | None:
-    """One journal line as an event (a dict with a string ``event`` and a finite ``time``), or None when it
-    is not one (a torn last line, a stray value). The one place the report reads a journal line."""
-    # TODO(lead): parse through bt_lab.run.events.parse once issue-12-events is merged
+def parse_line(line: str) -> ev.Event | None:
+    """One journal line as its typed event (``events.parse``), or None when it is not one (a torn last
+    line, a stray value, a line missing a field its event requires). The one place the report reads a
+    journal line."""
     try:
-        event = json.loads(line)
-    except json.JSONDecodeError:
+        return ev.parse(json.loads(line))
+    except (json.JSONDecodeError, ev.EventError):
         return None
-    return event if well_formed(event) else None
 
 
 def _read_csv(path: Path, numeric: Iterable[str], required: Iterable[str]) -> tuple[list[dict], int]:
@@ -142,7 +141,7 @@ def read_run(folder) -> RunFolder:
     colour, bad_c = _read_csv(folder / "data" / "colour.csv", ("time_s", "L", "a", "b", "delta_e"),
                               ("time_s", "vial", "delta_e"))
     times = [t for t in (as_float(e.get("time")) for e in events) if t is not None]
-    started = next((e for e in events if e.get("event") == "run_started"), None)
+    started = next((e for e in events if isinstance(e, ev.RunStarted)), None)
     t0 = as_float(started.get("time")) if started else None
     if t0 is None:
         t0 = min(times) if times else 0.0

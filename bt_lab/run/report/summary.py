@@ -16,6 +16,7 @@ import numpy as np
 from bt_lab.drivers.titration import find_inflections, ph_first_derivative
 from bt_lab.tree.ledger import dispensed as ledger_dispensed
 
+from .. import events as ev
 from .reading import SESSION_EVENTS, NotARunFolder, RunFolder, as_float, read_run
 
 __all__ = ["summarise_results", "titration_curve", "actions", "images", "colour_series", "relay_spans",
@@ -40,15 +41,15 @@ def titration_curve(rows: list[dict]) -> tuple[np.ndarray, np.ndarray]:
 
 def titrant(run: RunFolder) -> str | None:
     """The reagent dispensed last before the pH readings (the one the journal's titration column counts)."""
-    named = [e["titrant"] for e in run.of("measurement") if e.get("kind") == "ph" and e.get("titrant")]
+    named = [e.get("titrant") for e in run.of(ev.Measurement) if e.get("kind") == "ph" and e.get("titrant")]
     if named:
         return named[-1]
     counts: dict[str, int] = {}
     last = None
     for e in run.events:
-        if e.get("event") == "action_finished" and e.get("kind") == "dispense" and e.get("ok"):
+        if isinstance(e, ev.ActionFinished) and e.get("kind") == "dispense" and e.get("ok"):
             last = e.get("reagent")
-        elif e.get("event") == "measurement" and e.get("kind") == "ph" and last:
+        elif isinstance(e, ev.Measurement) and e.get("kind") == "ph" and last:
             counts[last] = counts.get(last, 0) + 1
     return max(counts, key=counts.get) if counts else None
 
@@ -76,11 +77,11 @@ def images(run: RunFolder) -> list[dict]:
     """Every stored image: ``time_s`` (since the start), ``file`` (relative), ``name``, ``vial``, ``delta_e``,
     ``lab`` (the vial's colour, CIELAB L*, a*, b*; None when the image event has none)."""
     out = []
-    for e in run.of("action_finished"):
+    for e in run.of(ev.ActionFinished):
         if e.get("kind") != "image" or not e.get("ok") or not e.get("file"):
             continue
         lab = tuple(_float(e.get(k)) for k in ("L", "a", "b"))
-        out.append({"time_s": run.rel(e.get("time", run.t0)), "file": str(e["file"]), "name": e.get("name"),
+        out.append({"time_s": run.rel(e.get("time", run.t0)), "file": str(e.get("file")), "name": e.get("name"),
                     "vial": e.get("vial"), "delta_e": _float(e.get("delta_e")),
                     "lab": None if None in lab else lab})
     return out
@@ -117,7 +118,7 @@ def actions(run: RunFolder) -> list[dict]:
         if name == "interrupted_marked_done":  # the operator said a killed action had finished
             for item in open_.pop(str(e.get("action_id")), []):
                 item.update(end=item["start"], ok=True, marked_done=True,
-                            finished=dict(item["started"] or {}, event=name, ok=True))
+                            finished=dict(item["started"].to_json() if item["started"] else {}, event=name, ok=True))
             continue
         if name not in ("action_started", "action_finished"):
             continue
@@ -175,8 +176,8 @@ def _summarise(run: RunFolder) -> dict:
                                 "initial_pH": _r(phs[0]), "final_pH": _r(phs[-1])}
     else:
         results["titration"] = None
-    ph_readings = [e for e in run.of("measurement") if e.get("kind") == "ph"]
-    temps = [e for e in run.of("measurement") if e.get("kind") == "temperature"]
+    ph_readings = [e for e in run.of(ev.Measurement) if e.get("kind") == "ph"]
+    temps = [e for e in run.of(ev.Measurement) if e.get("kind") == "temperature"]
     final_ph = _float(ph_readings[-1].get("value")) if ph_readings else (
         run.titration[-1]["measured_pH"] if run.titration else None)
     results["final_pH"] = _r(final_ph)
@@ -217,17 +218,17 @@ def _summarise(run: RunFolder) -> dict:
         "time_s": _r(sum(a["end"] - a["start"] for a in motions if a["end"] is not None), 2),
     }
     results["failures"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
-                            "reason": e.get("reason")} for e in run.of("leaf_failed")]
+                            "reason": e.get("reason")} for e in run.of(ev.LeafFailed)]
     results["spills"] = [{"time_s": _r(run.rel(e.get("time", run.t0)), 2), "path": e.get("path"),
                           "source": e.get("source"), "reason": e.get("reason"),
-                          "volume_ml": _r(_float(e.get("volume_ml")))} for e in run.of("spill")]
+                          "volume_ml": _r(_float(e.get("volume_ml")))} for e in run.of(ev.Spill)]
     results["journal"] = {"events": len(run.events), "torn_lines": run.torn_lines, "bad_rows": run.bad_rows}
     return results
 
 def run_status(run: RunFolder) -> tuple[str, str]:
     if run.summary and run.summary.get("status"):
         return str(run.summary["status"]), str(run.summary.get("reason") or "")
-    finished = run.last("run_finished")
+    finished = run.last(ev.RunFinished)
     if finished:
         return str(finished.get("status")), str(finished.get("reason") or "")
     return "unknown", "the run did not finish: no run_finished event and no summary.json (was it killed?)"
@@ -257,7 +258,7 @@ def relay_spans(run: RunFolder) -> dict[str, list[dict]]:
             continue
         if name != "action_finished" or e.get("kind") != "relay" or not e.get("ok") or not e.get("relay"):
             continue
-        relay = str(e["relay"])
+        relay = str(e.get("relay"))
         if e.get("on"):
             if relay not in on:
                 on[relay] = {"start": t, "end": None, "path": e.get("path"), "open": False}
@@ -273,7 +274,7 @@ def relay_spans(run: RunFolder) -> dict[str, list[dict]]:
 def temperature_series(run: RunFolder) -> dict[str, list[tuple[float, float]]]:
     """Temperature readings (s since the start, degC) per probe, from the ``measurement`` events."""
     series: dict[str, list[tuple[float, float]]] = {}
-    for e in run.of("measurement"):
+    for e in run.of(ev.Measurement):
         if e.get("kind") != "temperature":
             continue
         value = _float(e.get("value"))
