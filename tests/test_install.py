@@ -6,6 +6,7 @@ environment's packages (a .pth line: offline and fast), and run from the reposit
 """
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -20,6 +21,10 @@ SKIP = shutil.ignore_patterns(".git", "runs", "build", "dist", "*.egg-info", "__
                               ".pytest_cache", "_shipped")
 
 
+#: the installed venv's processes see neither this checkout nor a PYTHONPATH pointing at one
+CLEAN_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     """(bt-lab script, python) of a fresh venv holding the wheel built from this checkout."""
@@ -27,25 +32,26 @@ def installed(tmp_path_factory):
     source = base / "source"
     shutil.copytree(ROOT, source, ignore=SKIP)
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(base / "dist"),
-                            str(source)], capture_output=True, text=True, timeout=900)
+                            str(source)], capture_output=True, text=True, timeout=900, env=CLEAN_ENV)
     assert build.returncode == 0, build.stderr[-3000:]
     wheel, = (base / "dist").glob("bt_lab-*.whl")
     env = base / "venv"
     venv.EnvBuilder(with_pip=False).create(env)
     python = env / "bin" / "python"
     site = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          capture_output=True, text=True, check=True).stdout.strip()
+                          capture_output=True, text=True, check=True, env=CLEAN_ENV).stdout.strip()
     # this environment's packages (numpy, pinocchio through its own .pth, ...) after the venv's own: the
     # wheel's bt_lab comes first (an editable install's finder there runs after the path's, asserted below)
     Path(site, "zz_outer.pth").write_text(f"import site; site.addsitedir({sysconfig.get_paths()['purelib']!r})\n")
     pip = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
-                          "--no-index", str(wheel)], capture_output=True, text=True, timeout=300)
+                          "--no-index", str(wheel)], capture_output=True, text=True, timeout=300, env=CLEAN_ENV)
     if pip.returncode != 0 and "no such option: --python" in pip.stderr:  # pip < 22.3
         pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-index",
-                              "--prefix", str(env), str(wheel)], capture_output=True, text=True, timeout=300)
+                              "--prefix", str(env), str(wheel)], capture_output=True, text=True, timeout=300,
+                             env=CLEAN_ENV)
     assert pip.returncode == 0, pip.stderr[-3000:]
     where = subprocess.run([str(python), "-c", "import bt_lab; print(bt_lab.__file__)"], cwd=base,
-                           capture_output=True, text=True, check=True).stdout.strip()
+                           capture_output=True, text=True, check=True, env=CLEAN_ENV).stdout.strip()
     assert where.startswith(site), where  # the wheel's bt_lab, not this checkout's
     return env / "bin" / "bt-lab", python
 
@@ -54,7 +60,7 @@ def test_the_wheel_carries_the_shipped_folders(installed):
     _, python = installed
     r = subprocess.run([str(python), "-c", "from bt_lab.shipped import shipped_path, checkout_root; "
                         "print(checkout_root()); print(shipped_path('skills')); print(shipped_path('devices'))"],
-                       capture_output=True, text=True, check=True, cwd="/")
+                       capture_output=True, text=True, check=True, cwd="/", env=CLEAN_ENV)
     root, skills, devices = r.stdout.split()
     assert root == "None" and "_shipped" in skills
     assert sorted(p.name for p in Path(skills).iterdir()) == sorted(p.name for p in (ROOT / "skills").iterdir()
@@ -64,7 +70,7 @@ def test_the_wheel_carries_the_shipped_folders(installed):
 
 
 def _run(script, *args, cwd):
-    return subprocess.run([str(script), *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+    return subprocess.run([str(script), *args], cwd=cwd, capture_output=True, text=True, timeout=600, env=CLEAN_ENV)
 
 
 def test_magnetite_runs_from_the_repository(installed, tmp_path):
