@@ -8,33 +8,32 @@ YAML loader already refused (``YRefused``) returns ``INVALID`` silently: its pro
 from __future__ import annotations
 
 import difflib
+import enum
 import math
 import re
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Final, Literal
 
-from bt_lab.config.located import (Mark, Problems, YMap, YNode, YRefused, YScalar, YSeq,
-                                   describe_value, key_text)
+from bt_lab.config.located import Mark, Problems, YMap, YNode, YRefused, YScalar, YSeq, describe_value, key_text
 from bt_lab.config.units import QuantityError, example_for, parse_ph, parse_quantity
 
 
-class _Invalid:
-    """The result of a reader whose value was wrong (already reported)."""
+class _Invalid(enum.Enum):
+    """The result of a reader whose value was wrong (already reported).
 
-    _instance = None
+    A one-member enum so that ``value is INVALID`` narrows a ``T | _Invalid`` to ``T`` for mypy.
+    """
 
-    def __new__(cls):
-        if cls._instance is None:
-            cls._instance = super().__new__(cls)
-        return cls._instance
+    INVALID = "INVALID"
 
     def __repr__(self) -> str:
         return "INVALID"
 
-    def __bool__(self) -> bool:
+    def __bool__(self) -> Literal[False]:
         return False
 
 
-INVALID = _Invalid()
+INVALID: Final = _Invalid.INVALID
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+\-]*\Z")
 """Names of objects, reagents, relays, probes, vials: letters, digits, ``_ . + -``; no spaces."""

@@ -20,14 +20,21 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 
-from bt_lab.config.fields import INVALID, Reader, suggest
-from bt_lab.config.labware import (DEFAULT_BENCH_HEIGHT_M, Labware, check_labware, check_vessel_names,
-                                   implied_labware, read_labware, moved_labware)
+from bt_lab.config.fields import INVALID, Reader, _Invalid, suggest
+from bt_lab.config.labware import (
+    DEFAULT_BENCH_HEIGHT_M,
+    Labware,
+    check_labware,
+    check_vessel_names,
+    implied_labware,
+    moved_labware,
+    read_labware,
+)
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YScalar, load_yaml
 
 BACKENDS = ("sim", "real")
@@ -239,7 +246,7 @@ class Lab:
     def probes_of_kind(self, kind: str) -> list[Probe]:
         return [p for p in self.probes.values() if p.kind == kind]
 
-    def with_poses(self, poses: Mapping[str, np.ndarray]) -> "Lab":
+    def with_poses(self, poses: Mapping[str, np.ndarray]) -> Lab:
         """A copy of this lab with some object poses replaced (e.g. randomised trials)."""
         objects = dict(self.objects)
         for name, pose in poses.items():
@@ -250,7 +257,7 @@ class Lab:
                 raise ValueError(f"pose of '{name}' must be 4x4, got {pose.shape}")
             objects[name] = dataclasses.replace(objects[name], pose=_frozen(pose),
                                                 rpy=rpy_from_rotation(pose[:3, :3]))
-        labware = {n: moved_labware(w, objects[w.at].pose) if w.at in poses else w
+        labware = {n: moved_labware(w, objects[w.at].pose) if w.at is not None and w.at in poses else w
                    for n, w in self.labware.items()}
         return dataclasses.replace(self, objects=objects, labware=labware)
 
@@ -452,7 +459,7 @@ class _LabReader:
             angles = self.r.quantities(m.get("rpy"), f"{what} rpy", 3, "angle")
             if angles is not INVALID:
                 if yaw is not INVALID and "yaw" in m and abs(angles[2] - yaw) > 1e-9:
-                    self.problems.add(m.key_node("rpy"), f"{what}: yaw and rpy disagree; "
+                    self.problems.add(m.where_key("rpy"), f"{what}: yaw and rpy disagree; "
                                       "give either yaw or rpy")
                 rpy = tuple(angles)
         if position is INVALID:
@@ -472,7 +479,7 @@ class _LabReader:
     def arduino(self, node, real, top):
         if node is None:
             if real:
-                self.problems.add(top.key_node("backend") or top.mark,
+                self.problems.add(top.where_key("backend"),
                                   "a real lab needs an 'arduino' section with its port")
             return Arduino("sim", 115200, 2.0)
         m = self.r.mapping(node, "arduino", ("port", "baud", "watchdog", "boot_wait"))
@@ -491,7 +498,7 @@ class _LabReader:
                                    minimum=WATCHDOG_RANGE_S[0], maximum=WATCHDOG_RANGE_S[1],
                                    positive=True) if "watchdog" in m else 2.0  # the firmware's WDOG range
         if not real and port not in (INVALID, "sim"):  # a sim lab talks to the emulator only
-            self.problems.add(m.get("port"), f"arduino port {port!r}: backend: sim uses the in-process "
+            self.problems.add(m.where("port"), f"arduino port {port!r}: backend: sim uses the in-process "
                                              "emulator and would ignore it; say port: sim, or backend: real")
             port = INVALID
         boot_wait = self.r.quantity(m.get("boot_wait"), "arduino boot_wait", "duration", minimum=0.0,
@@ -515,7 +522,7 @@ class _LabReader:
             valve = self.r.integer(m.get("valve"), f"{what} valve", minimum=0)
             if valve is not INVALID:
                 if valve in valves:
-                    self.problems.add(m.get("valve"), f"{what}: valve {valve} is already used by "
+                    self.problems.add(m.where("valve"), f"{what}: valve {valve} is already used by "
                                                       f"dispenser '{valves[valve]}'")
                 else:
                     valves[valve] = reagent
@@ -545,7 +552,7 @@ class _LabReader:
         if cap is INVALID or vol is INVALID or "capacity" not in m or "volume" not in m:
             return INVALID
         if vol > cap:
-            self.problems.add(m.get("volume"), f"{what}: reservoir volume ({vol:g} mL) is more "
+            self.problems.add(m.where("volume"), f"{what}: reservoir volume ({vol:g} mL) is more "
                                                f"than its capacity ({cap:g} mL)")
             return INVALID
         return Reservoir(cap, vol)
@@ -562,7 +569,7 @@ class _LabReader:
         if flow is INVALID or at is INVALID or "flow" not in m or "at_volume" not in m:
             return INVALID
         if reservoir not in (INVALID, None) and at > reservoir.capacity_ml:
-            self.problems.add(m.get("at_volume"), f"{what}: calibration at_volume ({at:g} mL) "
+            self.problems.add(m.where("at_volume"), f"{what}: calibration at_volume ({at:g} mL) "
                               f"is more than the reservoir capacity ({reservoir.capacity_ml:g} mL)")
             return INVALID
         return Calibration(flow, at)
@@ -581,7 +588,7 @@ class _LabReader:
             if ch is INVALID:
                 continue
             if ch in channels:
-                self.problems.add(m.get("channel"), f"{what}: channel {ch} is already used by "
+                self.problems.add(m.where("channel"), f"{what}: channel {ch} is already used by "
                                                     f"relay '{channels[ch]}'")
                 continue
             channels[ch] = name
@@ -606,7 +613,7 @@ class _LabReader:
             driver = self.r.choice(m.get("driver"), f"{what} driver", PROBE_DRIVERS) \
                 if "driver" in m else ("godirect" if real else "sim")
             if real and driver == "sim":  # it would read a simulated flask on the real bench
-                self.problems.add(m.get("driver"), f"{what} driver sim needs backend: sim; a real lab "
+                self.problems.add(m.where("driver"), f"{what} driver sim needs backend: sim; a real lab "
                                                    "reads its probes with driver: godirect")
                 driver = INVALID
             vessel = INVALID
@@ -623,10 +630,10 @@ class _LabReader:
                 g = self.r.mapping(m.get("godirect"), f"{what} godirect", ("device", "serial"))
                 if g is not INVALID:
                     if driver != "godirect":
-                        self.problems.add(m.key_node("godirect"),
+                        self.problems.add(m.where_key("godirect"),
                                           f"{what}: 'godirect' settings need driver: godirect")
                     if "device" in g and "serial" in g:
-                        self.problems.add(g.key_node("serial"), f"{what} godirect: give the device's "
+                        self.problems.add(g.where_key("serial"), f"{what} godirect: give the device's "
                                                                 "name or its serial, not both")
                     if "device" in g:
                         device = self.r.string(g.get("device"), f"{what} godirect device")
@@ -636,7 +643,7 @@ class _LabReader:
                         keys = {device.strip().upper(), device.strip().upper().rsplit(" ", 1)[-1]}
                         other = next((devices[k] for k in keys if k in devices), None)
                         if other is not None:
-                            self.problems.add(g.get("device") or g.get("serial"),
+                            self.problems.add(g.where("device" if "device" in g else "serial"),
                                               f"{what} godirect: {device} is the device of probe "
                                               f"'{other[0]}' ({other[1]}); name each probe's own device")
                         devices.update({k: (name, device) for k in keys})
@@ -656,28 +663,28 @@ class _LabReader:
         driver = self.r.choice(m.get("driver"), "camera driver", CAMERA_DRIVERS) \
             if "driver" in m else ("realsense" if real else "sim")
         if real and driver == "sim":  # it would film a simulated vial on the real bench
-            self.problems.add(m.get("driver"), "camera driver sim needs backend: sim; a real lab uses "
+            self.problems.add(m.where("driver"), "camera driver sim needs backend: sim; a real lab uses "
                                                "driver: realsense or opencv")
             driver = INVALID
-        device = 0
+        device: int | str | _Invalid = 0
         if "device" in m:
-            dnode = m.get("device")
-            device = self.r._scalar(dnode, "camera device", "an index or a serial number")
-            if device is not INVALID:
-                v = device.value
+            dnode = m.where("device")
+            scalar = self.r._scalar(dnode, "camera device", "an index or a serial number")
+            device = INVALID
+            if scalar is not INVALID:
+                v = scalar.value
                 if isinstance(v, int) and not isinstance(v, bool) and v >= 0:
                     device = v
                 elif isinstance(v, str) and v.strip():
                     device = v
                 else:
                     self.problems.add(dnode, "camera device must be an index (0, 1...) or a "
-                                             f"serial number, got {device.describe()}")
-                    device = INVALID
+                                             f"serial number, got {scalar.describe()}")
         width = self.r.integer(m.get("width"), "camera width", minimum=1, maximum=100_000) \
             if "width" in m else 640
         height = self.r.integer(m.get("height"), "camera height", minimum=1, maximum=100_000) \
             if "height" in m else 480
-        intr = INVALID
+        intr: Intrinsics | _Invalid = INVALID
         im = self.r.mapping(m.get("intrinsics"), "camera intrinsics", ("fx", "fy", "cx", "cy"),
                             required=("fx", "fy", "cx", "cy"))
         if im is not INVALID:
@@ -689,9 +696,11 @@ class _LabReader:
         bare = None  # a RealSense serial written as a bare number would mean "any RealSense"
         if driver == "realsense":
             key = "serial" if "serial" in m else "device"  # the serial, else the device stands for it
-            bare = key if isinstance(m.get(key), YScalar) and type(m.get(key).value) is int else None
+            given = m.get(key)
+            bare = key if isinstance(given, YScalar) and type(given.value) is int else None
+        serial: str | None | _Invalid
         if bare is not None:
-            node = m.get(bare)
+            node = m.where(bare)
             self.problems.add(node, f"camera {bare}: a RealSense is chosen by its serial number as text: "
                                     f'quote it ("{node.text}")')
             serial = INVALID
@@ -699,14 +708,15 @@ class _LabReader:
             serial = self.r.string(m.get("serial"), "camera serial") if "serial" in m \
                 else (device if isinstance(device, str) else None)
         if "serial" in m and driver not in (INVALID, "realsense"):
-            self.problems.add(m.key_node("serial"), f"camera serial is for driver: realsense (this one is {driver})")
+            self.problems.add(m.where_key("serial"), f"camera serial is for driver: realsense (this one is {driver})")
         warmup = self.r.integer(m.get("warmup_frames"), "camera warmup_frames", minimum=0, maximum=10_000) \
             if "warmup_frames" in m else 30
         exposure = self.camera_control(m, "exposure")
         white_balance = self.camera_control(m, "white_balance")
         drift = self.r.number(m.get("brightness_drift"), "camera brightness_drift (grey levels of 255)",
                               positive=True, maximum=255.0) if "brightness_drift" in m else 8.0
-        if INVALID in (name, driver, device, width, height, intr, serial, warmup, exposure, white_balance, drift):
+        if (device is INVALID or intr is INVALID or serial is INVALID
+                or INVALID in (name, driver, width, height, warmup, exposure, white_balance, drift)):
             return INVALID
         return Camera(name, driver, device, width, height, intr, m.mark, serial=serial, warmup_frames=warmup,
                       exposure=exposure, white_balance=white_balance, brightness_drift=drift)
@@ -735,20 +745,20 @@ class _LabReader:
             m = self.r.mapping(v, what, ("click", "stir_bar"), required=("click",), at=key.mark)
             if m is INVALID:
                 continue
-            click = INVALID
+            click: tuple[int, int] | _Invalid = INVALID
             if "click" in m:
                 c = self.r.numbers(m.get("click"), f"{what} click (pixels u, v)", 2)
                 if c is not INVALID:
                     u, w = c
                     if camera not in (None, INVALID) and not (
                             0 <= u < camera.width and 0 <= w < camera.height):
-                        self.problems.add(m.get("click"), f"{what} click ({u:g}, {w:g}) is outside "
+                        self.problems.add(m.where("click"), f"{what} click ({u:g}, {w:g}) is outside "
                                           f"the {camera.width}x{camera.height} image")
                     else:
                         click = (int(round(u)), int(round(w)))
             stir = self.r.boolean(m.get("stir_bar"), f"{what} stir_bar") if "stir_bar" in m \
                 else False
-            if INVALID in (click, stir):
+            if click is INVALID or stir is INVALID:
                 continue
             out[name] = Vial(name, click, stir, key.mark)
         return out

@@ -30,8 +30,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -133,8 +133,8 @@ class Kind:
 
     name: str
     description: str
-    size: tuple | None
-    default_size: tuple | None
+    size: tuple[str, ...] | None
+    default_size: tuple[float, ...] | None
     capacity_ml: float | None
     holdable: bool
     grasped: bool  # the gripper closes on it (a knob is grasped, not carried)
@@ -253,11 +253,15 @@ def make_labware(name: str, kind: str, pose, *, size=None, grasp_width_m=None, c
     """A ``Labware`` of ``kind`` at ``pose`` with the kind's defaults where ``size``/... are None.
     ``size``: see ``KINDS[kind].size`` (a cylinder's is (radius, height))."""
     spec = KINDS[kind]
-    size = tuple(float(s) for s in (size if size is not None else spec.default_size))
+    given = size if size is not None else spec.default_size
+    if given is None:  # a box's or a cylinder's
+        raise TypeError(f"make_labware: a {kind} has no default size; give size=")
+    size = tuple(float(s) for s in given)
     mark = mark or Mark("<labware>")
     pose = _frozen(pose)
     grasp_height = mouth = None
     diameter = 0.0
+    parts: tuple[Part, ...]
     if kind in ("vial", "beaker"):
         d, h = size
         parts = (_cylinder(d / 2, h - RIM_M), _cylinder(d / 2, RIM_M, h - RIM_M, role="mouth"))
@@ -349,12 +353,12 @@ def read_labware(node, objects: Mapping, problems: Problems, reader: Reader, rea
         if "at" in item:
             for other in ("position", "yaw", "rpy"):
                 if other in item:
-                    problems.add(item.key_node(other), f"{what}: give either 'at' (an object's pose) or "
+                    problems.add(item.where_key(other), f"{what}: give either 'at' (an object's pose) or "
                                                        "'position' (with yaw or rpy), not both")
             at = r.name(item.get("at"), f"{what} at")
             if at is not INVALID:
                 if at not in objects:
-                    problems.add(item.get("at"), f"{what} at: no object named '{at}' in the lab"
+                    problems.add(item.where("at"), f"{what} at: no object named '{at}' in the lab"
                                                  f"{suggest(at, objects)}")
                     at = INVALID
                 else:
@@ -370,18 +374,18 @@ def read_labware(node, objects: Mapping, problems: Problems, reader: Reader, rea
             size = _read_size(r, problems, item, what, spec)
             if "grasp_width" in item:
                 if spec.name in ("flask", "dispenser", "stir_plate"):
-                    problems.add(item.key_node("grasp_width"), f"{what}: a {spec.name} is not held; "
+                    problems.add(item.where_key("grasp_width"), f"{what}: a {spec.name} is not held; "
                                                                "it takes no grasp_width")
                     grasp = INVALID
                 else:
                     grasp = _length(r, item.get("grasp_width"), f"{what} grasp_width")
                     if grasp is not INVALID and grasp > 0.08:
-                        problems.add(item.get("grasp_width"), f"{what} grasp_width {grasp * 1e3:g} mm is wider "
+                        problems.add(item.where("grasp_width"), f"{what} grasp_width {grasp * 1e3:g} mm is wider "
                                                               "than the Panda's hand opens (80 mm)")
                         grasp = INVALID
             if "capacity" in item:
                 if spec.capacity_ml is None:
-                    problems.add(item.key_node("capacity"), f"{what}: a {spec.name} is not a vessel; it "
+                    problems.add(item.where_key("capacity"), f"{what}: a {spec.name} is not a vessel; it "
                                                             "takes no capacity")
                     capacity = INVALID
                 else:
@@ -398,7 +402,7 @@ def _read_size(r: Reader, problems: Problems, item, what: str, spec: Kind):
     if spec.name == "cylinder":
         for k in ("size",):
             if k in item:
-                problems.add(item.key_node(k), f"{what}: a cylinder takes 'radius' and 'height', not 'size'")
+                problems.add(item.where_key(k), f"{what}: a cylinder takes 'radius' and 'height', not 'size'")
                 return INVALID
         missing = [k for k in ("radius", "height") if k not in item]
         for k in missing:
@@ -408,9 +412,10 @@ def _read_size(r: Reader, problems: Problems, item, what: str, spec: Kind):
         radius = _length(r, item.get("radius"), f"{what} radius")
         height = _length(r, item.get("height"), f"{what} height")
         return INVALID if radius is INVALID or height is INVALID else (radius, height)
+    assert spec.size is not None  # only a cylinder's is None, and a cylinder was read above
     for k in ("radius", "height"):
         if k in item:
-            problems.add(item.key_node(k), f"{what}: '{k}' is for a cylinder; a {spec.name} takes "
+            problems.add(item.where_key(k), f"{what}: '{k}' is for a cylinder; a {spec.name} takes "
                          + (f"size: [{', '.join(spec.size)}]" if spec.size else "no size"))
             return INVALID
     if "size" not in item:

@@ -28,10 +28,10 @@ from __future__ import annotations
 import io
 import math
 import os
-import stat
 import re
+import stat
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Iterable, Iterator, Union
 
 from ruamel.yaml import YAML
 from ruamel.yaml import events as ev
@@ -74,7 +74,7 @@ class Problem:
     message: str
 
     @classmethod
-    def at(cls, mark: Mark, message: str) -> "Problem":
+    def at(cls, mark: Mark, message: str) -> Problem:
         return cls(mark.path, mark.line, mark.col, message)
 
     @property
@@ -96,7 +96,7 @@ class Problems:
         self._items: list[Problem] = []
         self._seen: set[Problem] = set()
 
-    def add(self, where: Union[Mark, "YNode"], message: str) -> None:
+    def add(self, where: Mark | YNode, message: str) -> None:
         mark = where.mark if isinstance(where, YNode) else where
         problem = Problem.at(mark, message)
         if problem not in self._seen:
@@ -182,17 +182,27 @@ class YMap(YNode):
     def keys(self) -> list[str]:
         return [key_text(k) for k, _ in self.items]
 
-    def get(self, key: str) -> "YNode | None":
+    def get(self, key: str) -> YNode | None:
         for k, v in self.items:
             if key_text(k) == key:
                 return v
         return None
 
-    def key_node(self, key: str) -> "YScalar | None":
+    def key_node(self, key: str) -> YScalar | None:
         for k, _ in self.items:
             if key_text(k) == key:
                 return k
         return None
+
+    def where(self, key: str) -> YNode:
+        """Where a problem about ``key``'s value points: the value, or this mapping when the key is absent."""
+        node = self.get(key)
+        return self if node is None else node
+
+    def where_key(self, key: str) -> YNode:
+        """Where a problem about ``key`` itself points: the key, or this mapping when the key is absent."""
+        node = self.key_node(key)
+        return self if node is None else node
 
     def __contains__(self, key: str) -> bool:
         return self.key_node(key) is not None
