@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Mapping
 
 import coal
 import numpy as np
@@ -46,7 +46,8 @@ from bt_lab.config.labware import Labware, Part, coal_geometry
 from .panda import Panda, panda_urdf_path
 
 __all__ = ["CollisionChecker", "ArmModel", "Scene", "Clearance", "Collision", "MotionGeometry",
-           "SAMPLE_SPACING_M", "CLEARANCE_TOLERANCE_M", "CONTACT_TOLERANCE_M", "LIP_ALLOWANCE_M", "BENCH", "FINGERS", "HAND", "CAMERA",
+           "SAMPLE_SPACING_M", "CLEARANCE_TOLERANCE_M", "CONTACT_TOLERANCE_M", "LIP_ALLOWANCE_M", "BENCH", "FINGERS",
+           "HAND", "CAMERA",
            "CAMERA_BOX", "densify"]
 
 #: No point of the arm moves more than this between two checked samples (m).
@@ -327,11 +328,11 @@ class Scene:
     on: dict = field(default_factory=dict)
 
     @classmethod
-    def of_lab(cls, lab, width_m: float = 0.08) -> "Scene":
+    def of_lab(cls, lab, width_m: float = 0.08) -> Scene:
         return cls(lab.labware, lab.bench_height_m, {n: np.array(w.pose) for n, w in lab.labware.items()},
                    {}, width_m, {})
 
-    def copy(self) -> "Scene":
+    def copy(self) -> Scene:
         return Scene(self.labware, self.bench_height_m, {n: p.copy() for n, p in self.poses.items()},
                      {n: p.copy() for n, p in self.attached.items()}, self.width_m, dict(self.on))
 
@@ -434,7 +435,8 @@ class CollisionChecker:
         """Check ``joint_path`` (N, 7) with the world and the held items of ``scene``.
 
         ``widths`` (N,) the gripper opening at each row (default ``scene.width_m``); ``allowed``: owner pairs
-        that may touch (``"item#role"`` for only the parts of that role of an item that stands still); ``lip_pairs``: owner pairs that may touch by ``LIP_ALLOWANCE_M`` at a mouth / spout;
+        that may touch (``"item#role"`` for only the parts of that role of an item that stands still);
+        ``lip_pairs``: owner pairs that may touch by ``LIP_ALLOWANCE_M`` at a mouth / spout;
         ``times`` (N,) s of each row (for the reports)."""
         Q = np.atleast_2d(np.asarray(joint_path, dtype=float))
         N = len(Q)
@@ -463,14 +465,14 @@ class CollisionChecker:
         for m, b in enumerate(held_bodies):
             T_mov[:, nA + m] = tcps @ b.local
         statics = [_Body(BENCH, BENCH, self._bench, np.eye(4), np.zeros(3), 0.0)]
-        T_static = [np.eye(4)]
+        static_poses = [np.eye(4)]
         for name, item in scene.labware.items():
             if name in held_names:
                 continue
             for b in self.item_bodies(item):
                 statics.append(b)
-                T_static.append(scene.poses[name] @ b.local)
-        T_static = np.array(T_static)
+                static_poses.append(scene.poses[name] @ b.local)
+        T_static = np.array(static_poses)
 
         # pair lists: (moving i, static j) and (moving i, moving j)
         ms_pairs, mm_pairs = [], []

@@ -33,7 +33,7 @@ class RobotModel:
     tool_speed_max_m_s: float
     tool_turn_rate_max_rad_s: float
 
-    def scaled(self, factor: float) -> "RobotModel":
+    def scaled(self, factor: float) -> RobotModel:
         """The same model with its velocity, acceleration and jerk limits times ``factor`` in (0, 1]
         (franky's ``relative_dynamics_factor``; positions are not scaled)."""
         if not 0.0 < factor <= 1.0:
@@ -42,7 +42,7 @@ class RobotModel:
                           self.j_max * factor, self.tool_speed_max_m_s * factor,
                           self.tool_turn_rate_max_rad_s * factor)
 
-    def within(self, other: "RobotModel") -> "RobotModel":
+    def within(self, other: RobotModel) -> RobotModel:
         """The element-wise tighter of this model and ``other`` (a controller that applies its own table)."""
         return RobotModel(f"{self.name}&{other.name}", np.maximum(self.q_min, other.q_min),
                           np.minimum(self.q_max, other.q_max), np.minimum(self.v_max, other.v_max),
@@ -77,7 +77,7 @@ MODELS: dict[str, RobotModel] = {
 }
 
 
-def robot_model(model: "str | RobotModel") -> RobotModel:
+def robot_model(model: str | RobotModel) -> RobotModel:
     """The ``RobotModel`` named ``model`` ("panda" | "fr3"), or ``model`` itself; a ``ValueError`` with a
     suggestion for an unknown name."""
     if isinstance(model, RobotModel):

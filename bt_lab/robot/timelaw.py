@@ -455,7 +455,7 @@ def _polyline_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return best
 
 
-def _banded_deviation(traj: "Trajectory", t: np.ndarray, q: np.ndarray, path: np.ndarray, robot,
+def _banded_deviation(traj: Trajectory, t: np.ndarray, q: np.ndarray, path: np.ndarray, robot,
                       band: int = 3) -> float:
     """``tool_deviation`` for the trajectory's own samples: each sample is compared only with the polyline
     segments within ``band`` rows of the row it is at (``row_at``), not with all of them."""
@@ -556,7 +556,6 @@ def trajectory(plan_or_joint_path, model="panda", speed_scale: float = 0.3, even
     path, events = motion_parts(plan_or_joint_path, events)
     path = _checked_path(path)
     if robot is None:
-        from .panda import Panda
         robot = _default_robot()
     cut = sorted({0, len(path) - 1} | {r for r, _ in events})
     tol, factor, corner = row_tol_rad, MARGIN, corner_rad

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,7 @@ class FrankyRobot(RealRobot):
     gripper: the motion fails with the robot's error text and a new one may start from where the arm is.
     """
 
-    def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
+    def __init__(self, host: str | None, robot: Panda | None = None, clock: Clock | None = None,
                  speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
                  waypoint_period_s: float = 0.1, max_row_step_rad: float = 0.2, model: str = "fr3",
                  realtime: str = "enforce", tool_speed: float = 0.25, settle_tol_rad: float = 0.002,
@@ -75,12 +76,13 @@ class FrankyRobot(RealRobot):
         whatever the arm). Set them to the tighter of its table and the model's, and time our trajectory
         with that same table, so both keep the robot model's limits times ``speed_scale``."""
         own = robot_model("panda")  # what franky 2.0 applies when it cannot be asked
-        tables = {}
+        tables: dict[str, Any] = {}  # franky's limit objects (.max, .set), or None where it has none
         for attr in ("joint_velocity_limit", "joint_acceleration_limit", "joint_jerk_limit"):
             limit = getattr(self._arm, attr, None)
             tables[attr] = limit
         try:
-            current = {a: np.asarray(lim.max, dtype=float) for a, lim in tables.items()}
+            current: dict[str, np.ndarray] | None = {a: np.asarray(lim.max, dtype=np.float64)
+                                                     for a, lim in tables.items()}
         except Exception:  # noqa: BLE001 - a franky without readable limits: assume its documented table
             current = None
         if current is not None and all(v.shape == (7,) for v in current.values()):
@@ -224,6 +226,7 @@ class FrankyRobot(RealRobot):
                 self._robot_error(exc)
             if self._status.running:
                 job = self._job
+                assert job is not None, "a running status has its job"
                 elapsed = self.clock.now() - job["t0"]
                 progress = min(elapsed / max(job["traj"].duration, 1e-9), 0.99)
                 self._status = MotionStatus(MotionState.RUNNING, progress=progress,

@@ -27,7 +27,7 @@ class PandaPythonRobot(RealRobot):
     piece that does not settle within ``settle_time_s`` after its end fails with a message.
     """
 
-    def __init__(self, host: str, robot: Panda | None = None, clock: Clock | None = None,
+    def __init__(self, host: str | None, robot: Panda | None = None, clock: Clock | None = None,
                  speed_scale: float = 0.3, gripper_speed: float = 0.05, grasp_force: float = 20.0,
                  frequency_hz: float = 200.0, settle_tol_rad: float = 0.005, settle_time_s: float = 1.0,
                  max_row_step_rad: float = 0.2, panda_py_module=None, model: str = "panda",

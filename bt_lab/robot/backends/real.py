@@ -28,7 +28,7 @@ def import_vendor(module: str, package: str, robot: str):
         ) from None
 
 
-def connect(host: str, make, library: str):
+def connect(host: str | None, make, library: str):
     """``make()`` (the vendor's robot or gripper for ``host``), a refused or failed connection turned into a
     ``RobotError`` that says where and what to check (franky-sim on a loopback address, else the arm)."""
     try:
@@ -51,9 +51,9 @@ class RealRobot(RobotBackend):
 
     @classmethod
     def make(cls, robot: Panda, clock: Clock | None, host: str | None, **options) -> RobotBackend:
-        return cls(host, robot, clock, **options)  # type: ignore[call-arg, arg-type]
+        return cls(host, robot, clock, **options)
 
-    def __init__(self, host: str, robot: Panda | None, clock: Clock | None, speed_scale: float,
+    def __init__(self, host: str | None, robot: Panda | None, clock: Clock | None, speed_scale: float,
                  gripper_speed: float, grasp_force: float, max_row_step_rad: float, model: str = "panda",
                  tool_speed: float = 0.25):
         super().__init__(clock)

@@ -82,7 +82,7 @@ class SimulatedRobot(RobotBackend):
         phases: list[_Phase] = []
         pause = 0.0
         pieces = list(zip(traj.pieces, traj.piece_rows))
-        grips = {}
+        grips: dict[int, list[str]] = {}
         for event_row, action in events:
             grips.setdefault(event_row, []).append(action)
         for action in grips.get(0, []):  # events at the first row: the gripper acts before the arm moves
@@ -124,10 +124,11 @@ class SimulatedRobot(RobotBackend):
                 width = candidate.width_after if candidate.width_after is not None \
                     else self._width_after(candidate.action)
         traj = self._timed
+        assert traj is not None, "a motion is running"
         if phase.kind == "move":
             if t <= phase.t0 or phase.t1 <= phase.t0:
-                row = phase.row0 if t <= phase.t0 else phase.row1
-                return traj.joint_path[row].copy(), width, float(row)
+                end_row = phase.row0 if t <= phase.t0 else phase.row1
+                return traj.joint_path[end_row].copy(), width, float(end_row)
             # The trajectory's own time: the phase's start on it plus the time since the phase began.
             motion_t = phase.m0 + (min(t, phase.t1) - phase.t0)
             row = min(max(traj.row_at(motion_t), phase.row0), phase.row1)
@@ -152,18 +153,20 @@ class SimulatedRobot(RobotBackend):
         if not self._status.running:
             return
         now = self.clock.now()
+        traj = self._timed
+        assert traj is not None, "a running status has its motion"
         while self._next_phase < len(self._phases) and self._phases[self._next_phase].t1 <= now:
             phase = self._phases[self._next_phase]
             self._next_phase += 1
             if phase.kind == "grip":
                 self._width_hold = self._width_after(phase.action)
-                self._emit_gripper(phase.action, self._timed.joint_path[phase.row0], phase.t1)
+                self._emit_gripper(phase.action, traj.joint_path[phase.row0], phase.t1)
                 if phase.action == "close":
                     self._width_hold = phase.width_after = self._closed_on()
                     checked, expected = self._grasp_check
                     reason = self._missed_grasp(self._width_hold, expected) if checked else None
                     if reason is not None:  # the arm stays at the grasp row, the hand as it closed
-                        self._q_hold = self._timed.joint_path[phase.row0].copy()
+                        self._q_hold = traj.joint_path[phase.row0].copy()
                         total = self._phases[-1].t1 - self._t_start
                         progress = (phase.t1 - self._t_start) / total if total > 0 else 1.0
                         self._status = MotionStatus(MotionState.FAILED, reason, progress, float(phase.row0))
@@ -171,8 +174,8 @@ class SimulatedRobot(RobotBackend):
         end = self._phases[-1].t1
         total = end - self._t_start
         if self._next_phase >= len(self._phases):
-            self._q_hold = self._timed.joint_path[-1].copy()
-            self._status = MotionStatus(MotionState.DONE, progress=1.0, row=float(len(self._timed.joint_path) - 1))
+            self._q_hold = traj.joint_path[-1].copy()
+            self._status = MotionStatus(MotionState.DONE, progress=1.0, row=float(len(traj.joint_path) - 1))
             return
         _, _, row = self._pose_at(now)
         progress = min(max((now - self._t_start) / total, 0.0), 1.0) if total > 0 else 1.0
