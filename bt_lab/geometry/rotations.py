@@ -11,6 +11,7 @@ Conventions
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "skew",
@@ -110,7 +111,7 @@ def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
     return R
 
 
-def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+def rotation_about(axis: ArrayLike, angle: float) -> np.ndarray:
     """Rotation matrix of ``angle`` radians about the unit ``axis`` (right-hand rule), by Rodrigues' formula."""
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis)

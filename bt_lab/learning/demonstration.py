@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from ruamel.yaml import YAML
@@ -200,7 +201,7 @@ def save_demonstration(demo: Demonstration, folder, extra_meta: dict | None = No
     """Write ``demonstration.yaml`` and ``demonstration.csv`` (joints) or ``poses.csv`` into ``folder``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    meta = {
+    meta: dict[str, Any] = {
         "skill": demo.name,
         "description": demo.description,
         "robot": "panda",

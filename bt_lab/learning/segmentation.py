@@ -9,10 +9,10 @@ parameter nearest ``p_k`` in position, ``|p(c(t_k)) - p_k| <= eps_p`` (m) and
 holds while it fails for ``e + 1`` (galloping then bisection, so a long segment costs O(log n) checks).
 The one exception to "nearest in position": a candidate whose tool point travels less than
 ``STATIONARY_TOOL_M`` (2 mm, twice a hand's tremor) is a turn in place, and its ``t_k`` is the parameter
-nearest in orientation. Nothing in it depends on the sampling rate: a pause or a dense recording adds intermediate poses that sit
-on the curve, so it adds no segments. Only motion that runs forward and then back along the screw by more
-than ``eps_p`` (or ``eps_phi``) breaks a segment besides the distances, measured as distance travelled
-backwards along the curve, never by comparing consecutive ``t_k``.
+nearest in orientation. Nothing in it depends on the sampling rate: a pause or a dense recording adds
+intermediate poses that sit on the curve, so it adds no segments. Only motion that runs forward and then
+back along the screw by more than ``eps_p`` (or ``eps_phi``) breaks a segment besides the distances, measured
+as distance travelled backwards along the curve, never by comparing consecutive ``t_k``.
 
 Everything is computed from relative quantities, so left-multiplying every pose by one rigid transform
 (a change of world frame) gives the same indices.

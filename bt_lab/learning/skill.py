@@ -57,7 +57,7 @@ class Skill:
     # -- learning ------------------------------------------------------------------------------------------
     @classmethod
     def learn(cls, poses, objects: dict, eps_p: float = 0.01, eps_phi: float = 0.15, radius: float = 0.15,
-              gripper_events=(), name: str = "", delta_p: float = 0.005, delta_phi: float = 0.01) -> "Skill":
+              gripper_events=(), name: str = "", delta_p: float = 0.005, delta_phi: float = 0.01) -> Skill:
         """Learn from tool poses (n, 4, 4) and the demonstration's object poses ``{name: 4x4}``."""
         poses = np.asarray(poses, dtype=float)
         n = len(poses)
@@ -76,9 +76,9 @@ class Skill:
         position = {int(k): j for j, k in enumerate(kept)}
         breaks = [position[i] for i in forced]
         ends: list[int] = []
-        for a, b in zip(breaks[:-1], breaks[1:]):
-            if b > a:
-                ends += [a + e for e in segment(poses[kept[a:b + 1]], eps_p, eps_phi) if e > 0]
+        for lo, hi in zip(breaks[:-1], breaks[1:]):
+            if hi > lo:
+                ends += [lo + e for e in segment(poses[kept[lo:hi + 1]], eps_p, eps_phi) if e > 0]
         segment_ends = [int(kept[e]) for e in ends]
 
         sparse = [0] + segment_ends
@@ -112,7 +112,7 @@ class Skill:
                    settings=settings, n_poses=n)
 
     @classmethod
-    def from_demonstration(cls, path, robot=None, **settings) -> "Skill":
+    def from_demonstration(cls, path, robot=None, **settings) -> Skill:
         """Learn from a demonstration folder (``demonstration.yaml`` + joints or poses). Joint recordings go
         through the Panda's forward kinematics. Settings: the defaults, then the file's, then ``settings``."""
         demo = path if isinstance(path, Demonstration) else load_demonstration(path, robot=robot)
@@ -185,7 +185,7 @@ class Skill:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Skill":
+    def from_dict(cls, d: dict) -> Skill:
         if d.get("format") != "bt-lab skill 1":
             raise SkillError(f"not a bt-lab skill file (format {d.get('format')!r})")
         arr = lambda x: np.asarray(x, dtype=float)  # noqa: E731
@@ -211,7 +211,7 @@ class Skill:
         return path
 
     @classmethod
-    def load(cls, path) -> "Skill":
+    def load(cls, path) -> Skill:
         path = Path(path)
         if path.is_dir():
             path = path / SKILL_FILE

@@ -34,15 +34,19 @@ import math
 import os
 import sys
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from bt_lab.config.fields import INVALID, Reader
+from bt_lab.config.fields import INVALID, Reader, _Invalid
 from bt_lab.config.lab import rotation_from_rpy
-from bt_lab.config.located import ConfigError, Mark, Problems, YMap, load_yaml
+from bt_lab.config.located import ConfigError, Mark, Problems, YMap, YScalar, load_yaml
 from bt_lab.geometry import rotation_about, sclerp, se3_exp, transform, transform_inverse
 from bt_lab.robot import Panda, plan_screw_motion
+
+if TYPE_CHECKING:
+    from bt_lab.learning.skill import Skill
 
 __all__ = [
     "SKILLS", "DEFAULT_SCENE", "DemoScene", "Waypoint", "Script", "Recording",
@@ -132,9 +136,9 @@ class _SceneReader:
         if m is INVALID:
             return INVALID
         position = r.numbers(m.get("position"), f"{what} position (metres)", 3)
-        rpy = (0.0, 0.0, 0.0)
+        rpy: tuple[float, float, float] | _Invalid = (0.0, 0.0, 0.0)
         if "yaw" in m and "rpy" in m:
-            self.problems.add(m.key_node("rpy"), f"{what}: give either yaw or rpy, not both")
+            self.problems.add(m.where_key("rpy"), f"{what}: give either yaw or rpy, not both")
             return INVALID
         if "yaw" in m:
             yaw = r.quantity(m.get("yaw"), f"{what} yaw", "angle")
@@ -167,11 +171,12 @@ class _SceneReader:
         elif node is not None:
             self.problems.add(node, f"objects must be a mapping of names to poses, got {node.describe()}")
         vessels: dict[str, dict[str, float]] = {}
-        node = r.mapping(top.get("vessels"), "vessels", tuple(_VESSEL_KEYS), required=tuple(_VESSEL_KEYS),
-                         at=top.key_node("vessels").mark if top.key_node("vessels") else None)
-        if node is not INVALID:
+        vessels_key = top.key_node("vessels")
+        vnode = r.mapping(top.get("vessels"), "vessels", tuple(_VESSEL_KEYS), required=tuple(_VESSEL_KEYS),
+                          at=vessels_key.mark if vessels_key else None)
+        if vnode is not INVALID:
             for name, keys in _VESSEL_KEYS.items():
-                m = r.mapping(node.get(name), f"vessel '{name}'", keys, required=keys)
+                m = r.mapping(vnode.get(name), f"vessel '{name}'", keys, required=keys)
                 if m is INVALID:
                     continue
                 vals = {key: r.number(m.get(key), f"vessel '{name}' {key} (metres)", positive=True)
@@ -181,23 +186,26 @@ class _SceneReader:
         cam = r.mapping(top.get("wrist_camera"), "wrist_camera",
                         ("model", "tool_frame", "mount", "view_distance", "view_elevation"),
                         required=("mount", "view_distance", "view_elevation"))
-        mount, distance, elevation = INVALID, INVALID, INVALID
+        mount: np.ndarray | _Invalid = INVALID
+        distance: float | _Invalid = INVALID
+        elevation: float | _Invalid = INVALID
         if cam is not INVALID:
             for key in ("model", "tool_frame"):
                 if key in cam:
                     r.string(cam.get(key), f"wrist_camera {key}")
-            if "tool_frame" in cam and cam.get("tool_frame").value != "panda_hand_tcp":
-                self.problems.add(cam.get("tool_frame"), "wrist_camera tool_frame must be panda_hand_tcp, the "
+            tool_frame = cam.get("tool_frame")
+            if isinstance(tool_frame, YScalar) and tool_frame.value != "panda_hand_tcp":
+                self.problems.add(tool_frame, "wrist_camera tool_frame must be panda_hand_tcp, the "
                                   "tool frame the demonstrations are recorded in")
             mount = self.pose(cam.get("mount"), "wrist_camera mount", cam.mark)
             distance = r.quantity(cam.get("view_distance"), "wrist_camera view_distance", "length", positive=True)
             elevation = r.quantity(cam.get("view_elevation"), "wrist_camera view_elevation", "angle")
         demos: dict[str, dict[str, str]] = {}
-        node = r.mapping(top.get("demonstrations"), "demonstrations", SKILLS, required=SKILLS)
-        if node is not INVALID:
+        dnode = r.mapping(top.get("demonstrations"), "demonstrations", SKILLS, required=SKILLS)
+        if dnode is not INVALID:
             for skill in SKILLS:
                 names = _SKILL_OBJECTS[skill]
-                m = r.mapping(node.get(skill), f"demonstrations of {skill}", names, required=names)
+                m = r.mapping(dnode.get(skill), f"demonstrations of {skill}", names, required=names)
                 if m is INVALID:
                     continue
                 entry = {}
@@ -206,12 +214,12 @@ class _SceneReader:
                     if scene_name is INVALID:
                         continue
                     if scene_name not in objects:
-                        self.problems.add(m.get(name), f"{skill}'s object {name}: no object '{scene_name}' in "
+                        self.problems.add(m.where(name), f"{skill}'s object {name}: no object '{scene_name}' in "
                                           f"objects; known: {', '.join(sorted(objects))}")
                         continue
                     entry[name] = scene_name
                 demos[skill] = entry
-        if len(self.problems) > before:
+        if len(self.problems) > before or mount is INVALID or distance is INVALID or elevation is INVALID:
             return None
         return DemoScene(self.path, objects, bench, vessels, mount, distance, elevation, demos)
 
@@ -720,11 +728,12 @@ def write_demonstration(rec: Recording, folder: str, command: str | None = None)
     np.savetxt(os.path.join(folder, "demonstration.csv"), data, delimiter=",", header=header, comments="",
                fmt=["%.3f"] + ["%.6f"] * 7 + ["%.4f"])
     s = rec.script
+    tremor_mm = 1000 * np.sqrt(np.mean(np.sum((rec.targets[:, :3, 3] - rec.designed[:, :3, 3]) ** 2, axis=1)))
     command = command or f"python -m bt_lab.learning.synthetic {s.skill} --seed {rec.seed}"
     lines = [
         "# Synthetic kinesthetic demonstration (bt_lab.learning.synthetic); do not edit by hand: regenerate.",
         f"# Scene: devices/demo_scene.yaml. {len(rec.times)} samples, {rec.times[-1]:.2f} s, "
-        f"tremor {1000 * np.sqrt(np.mean(np.sum((rec.targets[:, :3, 3] - rec.designed[:, :3, 3]) ** 2, axis=1))):.2f} mm RMS, "
+        f"tremor {tremor_mm:.2f} mm RMS, "
         f"pauses at " + ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in rec.pauses) + ".",
         f"skill: {s.skill}",
         f"description: {json.dumps(s.description)}",
@@ -747,10 +756,11 @@ def generate(skills=SKILLS, out: str = "skills", seed: int = 0, scene_path: str 
     code is importable."""
     robot = Panda()
     scene = load_demo_scene(scene_path)
-    Skill = None
+    learner: type[Skill] | None = None
     if learn:
         try:
-            from bt_lab.learning import Skill  # noqa: F811  (the lead's learning API)
+            from bt_lab.learning import Skill
+            learner = Skill
         except ImportError:
             log("learning code not importable: writing demonstrations only (no skill.json)")
     recordings = []
@@ -760,8 +770,8 @@ def generate(skills=SKILLS, out: str = "skills", seed: int = 0, scene_path: str 
         write_demonstration(rec, folder)
         msg = (f"{skill}: {len(rec.times)} samples at {rec.rate_hz:g} Hz, {rec.times[-1]:.1f} s, "
                f"{len(rec.pauses)} pause(s), tracking error <= {rec.max_tracking_error_m * 1000:.3f} mm")
-        if Skill is not None:
-            learned = Skill.from_demonstration(folder, robot=robot)
+        if learner is not None:
+            learned = learner.from_demonstration(folder, robot=robot)
             learned.save(os.path.join(folder, "skill.json"))
             counts = ", ".join(f"{k}: {len(v)}" for k, v in learned.guiding_poses.items())
             msg += f"; learned {len(learned.segment_ends)} segments, guiding poses {counts}"
