@@ -310,7 +310,7 @@ class Arduino:
             self._closed = True
             self._drop_port()
 
-    def __enter__(self) -> "Arduino":
+    def __enter__(self) -> Arduino:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -424,12 +424,12 @@ class Arduino:
         seq = self._next_seq()
         deadline = time.monotonic() + self.timeout_s
         self._write(frame_request(seq, "PING"))
-        while True:
+        reply: Reply | None = None
+        while reply is None:
             try:
                 reply = self._read_reply(seq, deadline)
             except _LineDamaged:  # an answer to garbage that was on the line before us
                 continue
-            break
         if not reply.ok or reply.words[:1] != ("PONG",):
             raise ArduinoProtocolError(f"{self.port} does not speak the bt_lab_io protocol")
         self.protocol_version = reply.words[1] if len(reply.words) > 1 else None

@@ -31,12 +31,12 @@ highlight, the meniscus glint, a stray reflection) and returns the mean Lab of t
 
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
-Lab = Tuple[float, float, float]
+Lab = tuple[float, float, float]
 
 #: D65 reference white in CIE XYZ (Y = 1), the white of sRGB.
 D65_WHITE_XYZ = np.array([0.95047, 1.0, 1.08883])
@@ -248,7 +248,9 @@ def _grabcut_refine(image: np.ndarray, region: np.ndarray, x: int, y: int, itera
     bgd_model = np.zeros((1, 65), np.float64)
     fgd_model = np.zeros((1, 65), np.float64)
     try:
-        cv2.grabCut(image[y0:y1, x0:x1], mask, None, bgd_model, fgd_model, iterations, cv2.GC_INIT_WITH_MASK)
+        # the rect is unused with GC_INIT_WITH_MASK
+        cv2.grabCut(image[y0:y1, x0:x1], mask, (0, 0, 0, 0), bgd_model, fgd_model, iterations,
+                    cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return region
     refined = np.zeros_like(region)

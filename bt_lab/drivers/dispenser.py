@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from bt_lab.clock import Clock, WallClock
 
@@ -136,6 +136,15 @@ def split_opening(total_ms: int, cap_ms: int) -> list[int]:
     return [base + 1 if i < extra else base for i in range(n)]
 
 
+@runtime_checkable
+class FlowModel(Protocol):
+    """What a dispenser asks of its flow model (``GravityFeed``, ``ConstantFlow``)."""
+
+    def open_time_s(self, fill_ml: float, volume_ml: float) -> float: ...
+
+    def delivered_ml(self, fill_ml: float, open_s: float) -> float: ...
+
+
 class Dispenser:
     """One reagent dispenser: a valve channel, a flow model and the tracked fill.
 
@@ -157,13 +166,14 @@ class Dispenser:
         settle_s: how long past its planned end a valve may still report open.
     """
 
-    def __init__(self, valves: Valves, channel: int, flow: Calibration | GravityFeed | ConstantFlow,
+    def __init__(self, valves: Valves, channel: int, flow: Calibration | FlowModel,
                  fill_ml: float, *, clock: Clock | None = None, name: str = "", settle_s: float = 0.5):
         if fill_ml < 0:
             raise ValueError(f"fill must not be negative, got {fill_ml} mL")
         self.valves = valves
         self.channel = int(channel)
-        if hasattr(flow, "open_time_s"):
+        self.model: FlowModel
+        if isinstance(flow, FlowModel):
             self.model = flow
         else:  # a Calibration, or the lab file's (bt_lab.config.lab.Calibration has the same fields)
             self.model = GravityFeed(Calibration(float(flow.flow_ml_per_s), float(flow.at_volume_ml)))

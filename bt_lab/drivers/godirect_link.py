@@ -41,9 +41,10 @@ import logging
 import queue
 import threading
 import weakref
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any, Callable, Optional
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ __all__ = ["GoDirectLink", "Sample", "KIND_PREFIXES", "describe_device"]
 
 
 #: every link whose thread was started; stopped at interpreter exit (see ``_stop_all_at_exit``)
-_started_links: "weakref.WeakSet[GoDirectLink]" = weakref.WeakSet()
+_started_links: weakref.WeakSet[GoDirectLink] = weakref.WeakSet()
 
 
 @atexit.register
@@ -126,11 +127,11 @@ class _Device:
     sensor: Any = None
     convert: Callable[[float], float] = lambda v: v
     count: int = 0
-    latest: Optional[Sample] = None
-    failure: Optional[str] = None
+    latest: Sample | None = None
+    failure: str | None = None
     reconnecting: bool = False
     reconnects: int = 0
-    sensor_number: Optional[int] = None
+    sensor_number: int | None = None
     period_s: float = 1.0
     waiting: list = field(default_factory=list)  # [(after, Future)]
 
@@ -148,28 +149,28 @@ class GoDirectLink:
     first use when None).
     """
 
-    _shared: Optional["GoDirectLink"] = None
+    _shared: GoDirectLink | None = None
     _shared_users = 0
     _shared_lock = threading.Lock()
 
     def __init__(self, read_slice_ms: int = 50, module=None):
         self.read_slice_ms = int(read_slice_ms)
         self._module = module
-        self._jobs: "queue.Queue[tuple[Callable, tuple, Future]]" = queue.Queue()
+        self._jobs: queue.Queue[tuple[Callable, tuple, Future]] = queue.Queue()
         self._lock = threading.Lock()
         self._devices: dict[int, _Device] = {}
         self._next_handle = 1
         self._gds: dict[tuple[bool, bool], Any] = {}
         self._scans: dict[tuple[bool, bool], list] = {}
-        self._thread: Optional[threading.Thread] = None
+        self._thread: threading.Thread | None = None
         self._stopping = False
-        self.loop: Optional[asyncio.AbstractEventLoop] = None
-        self.thread_ident: Optional[int] = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.thread_ident: int | None = None
 
     # ------------------------------------------------------------------ shared instance
 
     @classmethod
-    def shared(cls) -> "GoDirectLink":
+    def shared(cls) -> GoDirectLink:
         """The process's one link; call ``release()`` once per ``shared()``."""
         with cls._shared_lock:
             if cls._shared is None or cls._shared._stopping:
@@ -226,9 +227,9 @@ class GoDirectLink:
 
     # ------------------------------------------------------------------ public jobs
 
-    def open_device(self, *, what: str, kind: str, selector: Optional[str], sensor: Optional[int],
+    def open_device(self, *, what: str, kind: str, selector: str | None, sensor: int | None,
                     period_s: float, use_ble: bool, use_usb: bool, clock,
-                    convert: Optional[Callable[[Any], Callable[[float], float]]] = None) -> Future:
+                    convert: Callable[[Any], Callable[[float], float]] | None = None) -> Future:
         """Finds, opens and starts one device; resolves to its handle.
 
         ``selector`` is a device name ("GDX-PH 0F1002Q7") or serial ("0F1002Q7"), compared
@@ -267,7 +268,7 @@ class GoDirectLink:
         """Stops and closes one device (vendor errors are logged, never raised: closing must finish)."""
         return self.submit(self._close, handle)
 
-    def device_name(self, handle: int) -> Optional[str]:
+    def device_name(self, handle: int) -> str | None:
         with self._lock:
             entry = self._devices.get(handle)
             return None if entry is None or entry.device is None else str(getattr(entry.device, "name", ""))
@@ -356,7 +357,8 @@ class GoDirectLink:
                 except ImportError as exc:
                     raise _error(
                         f"{what}: the Vernier Go Direct driver needs the 'godirect' package, which is not installed: "
-                        "pip install 'bt-lab[godirect]' (or backend: sim in the lab file, which simulates every device)") from exc
+                        "pip install 'bt-lab[godirect]' (or backend: sim in the lab file, which simulates every "
+                        "device)") from exc
                 self._module = module
             try:
                 self._gds[key] = module.GoDirect(use_ble=key[0], use_usb=key[1])
@@ -375,7 +377,7 @@ class GoDirectLink:
                              " (is Bluetooth on and the adapter present?)") from exc
         return self._scans[key]
 
-    def _select(self, found: list, kind: str, selector: Optional[str], what: str) -> tuple[Any, str]:
+    def _select(self, found: list, kind: str, selector: str | None, what: str) -> tuple[Any, str]:
         """``(device, "")`` for the one device that matches, else ``(None, why)`` listing what was found."""
         with self._lock:
             claimed = {id(e.device) for e in self._devices.values() if e.device is not None}

@@ -21,7 +21,7 @@ Colour is the experiment's result, so a real camera is held still on opening:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, Any, Optional, Union
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -38,7 +38,7 @@ class CameraError(RuntimeError):
 
 
 #: a control's setting in the lab file: a number (the device's units), "lock" or "auto"
-ControlSetting = Union[float, str]
+ControlSetting = float | str
 CONTROL_WORDS = ("lock", "auto")
 DEFAULT_BRIGHTNESS_DRIFT = 8.0
 
@@ -74,10 +74,10 @@ class Camera(ABC):
     ``settings`` is what the camera was opened with (recorded in the run's journal);
     ``check_brightness`` warns of a brightness drift from the first frame it saw."""
 
-    width: Optional[int] = None
-    height: Optional[int] = None
+    width: int | None = None
+    height: int | None = None
     brightness_drift: float = DEFAULT_BRIGHTNESS_DRIFT
-    _reference_brightness: Optional[float] = None
+    _reference_brightness: float | None = None
 
     @classmethod
     def from_lab(cls, c: LabCamera) -> Camera:
@@ -99,16 +99,16 @@ class Camera(ABC):
         return {"driver": type(self).__name__, "brightness_drift": self.brightness_drift}
 
     @property
-    def reference_brightness(self) -> Optional[float]:
+    def reference_brightness(self) -> float | None:
         """The brightness drifts are measured from: the first checked frame's, or one set here (a
         resumed run sets its first image's, from the journal). None until then."""
         return self._reference_brightness
 
     @reference_brightness.setter
-    def reference_brightness(self, value: Optional[float]) -> None:
+    def reference_brightness(self, value: float | None) -> None:
         self._reference_brightness = None if value is None else float(value)
 
-    def check_brightness(self, frame: np.ndarray) -> tuple[float, Optional[str]]:
+    def check_brightness(self, frame: np.ndarray) -> tuple[float, str | None]:
         """``(brightness, warning)``: the frame's brightness (``frame_brightness``) and, when it
         differs from the first checked frame's by more than ``brightness_drift``, a warning."""
         value = frame_brightness(frame)
@@ -126,7 +126,7 @@ class Camera(ABC):
     def capture(self) -> np.ndarray:
         """One frame, BGR ``uint8``. Raises ``CameraError``."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a default: a camera with nothing to release keeps it
         """Release the camera. Safe to call twice."""
 
     def __enter__(self):
@@ -136,7 +136,7 @@ class Camera(ABC):
         self.close()
 
 
-def check_frame(frame, where: str, width: Optional[int], height: Optional[int]) -> np.ndarray:
+def check_frame(frame, where: str, width: int | None, height: int | None) -> np.ndarray:
     if frame is None or not isinstance(frame, np.ndarray) or frame.size == 0:
         raise CameraError(f"{where}: no frame")
     if frame.ndim == 2:

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Optional, Union
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -35,9 +35,9 @@ class OpenCVCamera(Camera):
 
     def __init__(
         self,
-        device: Union[int, str] = 0,
-        width: Optional[int] = 640,
-        height: Optional[int] = 480,
+        device: int | str = 0,
+        width: int | None = 640,
+        height: int | None = 480,
         warmup_frames: int = 0,
         exposure: ControlSetting = "lock",
         white_balance: ControlSetting = "lock",
@@ -52,7 +52,7 @@ class OpenCVCamera(Camera):
         self.brightness_drift = float(brightness_drift)
         self._where = f"camera {device!r}"
         self._controls: dict = {}
-        self._capture = cv2.VideoCapture(device)
+        self._capture: cv2.VideoCapture | None = cv2.VideoCapture(device)
         if not self._capture.isOpened():
             self._capture.release()
             raise CameraError(f"{self._where}: cannot be opened (is it connected, or the path right?)")
@@ -60,7 +60,7 @@ class OpenCVCamera(Camera):
             self._capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         if height is not None:
             self._capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
-        self._first: Optional[np.ndarray] = None
+        self._first: np.ndarray | None = None
         try:
             for _ in range(self.warmup_frames):
                 self._capture.read()
@@ -78,15 +78,17 @@ class OpenCVCamera(Camera):
     }
 
     def _lock_controls(self) -> None:
+        capture = self._capture
+        assert capture is not None, "called while the camera is open"
         for control, setting in (("exposure", self.exposure), ("white_balance", self.white_balance)):
             auto_prop, manual, automatic, value_prop = self._CONTROLS[control]
             if setting == "auto":
-                self._capture.set(auto_prop, automatic)
+                capture.set(auto_prop, automatic)
                 self._controls[control] = {"mode": "auto", "value": None}
                 continue
-            reached = float(self._capture.get(value_prop))
+            reached = float(capture.get(value_prop))
             target = reached if setting == "lock" else float(setting)
-            ok = bool(self._capture.set(auto_prop, manual)) & bool(self._capture.set(value_prop, target))
+            ok = bool(capture.set(auto_prop, manual)) & bool(capture.set(value_prop, target))
             if not ok:
                 if setting != "lock":
                     raise CameraError(f"{self._where}: cannot set {control} to {setting:g} (the device or "
@@ -94,7 +96,7 @@ class OpenCVCamera(Camera):
                 self._controls[control] = {"mode": "not adjustable", "value": None}
                 continue
             self._controls[control] = {"mode": "lab file" if setting != "lock" else "locked at warm-up",
-                                       "value": float(self._capture.get(value_prop))}
+                                       "value": float(capture.get(value_prop))}
 
     @property
     def settings(self) -> dict:

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class RealSenseCamera(Camera):
         width: int = 640,
         height: int = 480,
         fps: int = 30,
-        serial: Optional[str] = None,
+        serial: str | None = None,
         timeout_s: float = 2.0,
         warmup_frames: int = 30,
         exposure: ControlSetting = "lock",
@@ -92,7 +92,7 @@ class RealSenseCamera(Camera):
                 raise
             raise CameraError(f"{self._where}: cannot set up the colour sensor: {exc}") from exc
 
-    def _connected(self) -> Optional[list[tuple[str, str]]]:
+    def _connected(self) -> list[tuple[str, str]] | None:
         """``(name, serial)`` of every RealSense plugged in, or None when the SDK cannot tell."""
         rs = self._rs
         try:

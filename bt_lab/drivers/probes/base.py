@@ -13,9 +13,9 @@ in two steps that never block:
 - ``cancel()`` forgets a pending request.
 
 A ``Reading`` carries its value, its unit (``"pH"`` or ``"degC"``) and a time in seconds of the
-injected clock: when a simulated probe measured, when a Go Direct sample reached the host. ``read()`` is a blocking convenience for scripts and
-the command line (request, then poll until done or ``timeout_s``); behaviour-tree leaves use
-``request``/``poll``.
+injected clock: when a simulated probe measured, when a Go Direct sample reached the host. ``read()`` is a
+blocking convenience for scripts and the command line (request, then poll until done or ``timeout_s``);
+behaviour-tree leaves use ``request``/``poll``.
 
 Time comes from an injected clock: any object with ``now() -> float`` seconds. Where none is
 given, ``bt_lab.clock.WallClock`` is used.
@@ -29,7 +29,6 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Optional
 
 __all__ = ["PROBE_UNITS", "PhProbe", "Probe", "ProbeError", "ProbeNotInLiquid", "Reading", "TemperatureProbe"]
 
@@ -65,14 +64,14 @@ class Probe(ABC):
         """Start one measurement (no-op while one is pending). Never blocks."""
 
     @abstractmethod
-    def poll(self) -> Optional[Reading]:
+    def poll(self) -> Reading | None:
         """The finished ``Reading`` once, else ``None``. Raises ``ProbeError`` on failure."""
 
     @abstractmethod
     def cancel(self) -> None:
         """Drop a pending request, if any."""
 
-    def next_deadline(self) -> Optional[float]:
+    def next_deadline(self) -> float | None:
         """Clock time at which a pending request should be answered (for a runner that jumps its clock),
         or None when nothing is pending or the probe cannot tell."""
         return None
@@ -90,7 +89,7 @@ class Probe(ABC):
                 raise ProbeError(f"{self.kind} probe gave no reading within {timeout_s:g} s")
             time.sleep(0.01)
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a default: a probe with nothing to release keeps it
         """Release the device. Safe to call twice."""
 
     def __enter__(self):

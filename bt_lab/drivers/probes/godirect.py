@@ -11,11 +11,15 @@ clock time the host received it (see ``GoDirectProbe``).
 from __future__ import annotations
 
 import logging
-from typing import Optional
+from concurrent.futures import Future
+from typing import TYPE_CHECKING
 
 from bt_lab.clock import WallClock
 
 from .base import PROBE_UNITS, PhProbe, Probe, ProbeError, Reading, TemperatureProbe
+
+if TYPE_CHECKING:
+    from bt_lab.drivers.godirect_link import GoDirectLink
 
 __all__ = ["GoDirectPhProbe", "GoDirectProbe", "GoDirectTemperatureProbe"]
 
@@ -30,7 +34,7 @@ _TEMPERATURE_TO_C = {
 _UNIT_SPELLINGS = {"c": "°C", "celsius": "°C", "f": "°F", "fahrenheit": "°F", "k": "K", "kelvin": "K"}
 
 
-def _temperature_unit(units: str) -> Optional[str]:
+def _temperature_unit(units: str) -> str | None:
     """A key of ``_TEMPERATURE_TO_C`` for a device's unit text ("°C", "ºC", "deg C", "K"...), else None."""
     word = units.lower().replace("°", "").replace("º", "").replace("deg", "").replace(" ", "")
     return _UNIT_SPELLINGS.get(word)
@@ -59,14 +63,14 @@ class GoDirectProbe(Probe):
     def __init__(
         self,
         kind: str = "ph",
-        device: Optional[str] = None,
-        sensor: Optional[int] = None,
+        device: str | None = None,
+        sensor: int | None = None,
         use_ble: bool = True,
         use_usb: bool = True,
         period_s: float = 1.0,
         timeout_s: float = 10.0,
         clock=None,
-        name: Optional[str] = None,
+        name: str | None = None,
         link=None,
     ):
         if kind not in PROBE_UNITS:
@@ -84,10 +88,10 @@ class GoDirectProbe(Probe):
         self.name = name or kind
         self._clock = clock if clock is not None else WallClock()
         self._given_link = link
-        self._link = None
-        self._handle: Optional[int] = None
-        self._future = None
-        self._requested_at: Optional[float] = None
+        self._link: GoDirectLink | None = None
+        self._handle: int | None = None
+        self._future: Future | None = None
+        self._requested_at: float | None = None
 
     # -- connection
 
@@ -96,7 +100,7 @@ class GoDirectProbe(Probe):
         return self._handle is not None
 
     @property
-    def device_name(self) -> Optional[str]:
+    def device_name(self) -> str | None:
         """The connected device's name ("GDX-PH 0F1002Q7"), or None when not open."""
         if self._link is None or self._handle is None:
             return None
@@ -153,7 +157,7 @@ class GoDirectProbe(Probe):
         return _TEMPERATURE_TO_C[unit]
 
     def close(self) -> None:
-        if self._handle is None:
+        if self._handle is None or self._link is None:  # the two are set together in open()
             return
         link, handle = self._link, self._handle
         self._link = self._handle = self._future = None
@@ -168,13 +172,14 @@ class GoDirectProbe(Probe):
     # -- request / poll
 
     def request(self) -> None:
-        if not self.is_open:
+        link, handle = self._link, self._handle
+        if not self.is_open or link is None or handle is None:
             raise ProbeError(f"Go Direct {self.kind} probe {self.name!r} is not open: call open() first")
         if self._future is None:
             self._requested_at = self._clock.now()
-            self._future = self._link.sample(self._handle, self._requested_at)
+            self._future = link.sample(handle, self._requested_at)
 
-    def poll(self) -> Optional[Reading]:
+    def poll(self) -> Reading | None:
         future = self._future
         if future is None:
             return None
@@ -187,7 +192,9 @@ class GoDirectProbe(Probe):
             except Exception as exc:
                 raise ProbeError(f"{self._what()}: {type(exc).__name__}: {exc}") from exc
             return Reading(sample.value, self.unit, sample.time_s)
-        if self._clock.now() - self._requested_at > self.timeout_s:
+        requested_at = self._requested_at
+        assert requested_at is not None, "set with the future in request()"
+        if self._clock.now() - requested_at > self.timeout_s:
             future.cancel()
             self._future = self._requested_at = None
             raise ProbeError(f"Go Direct {self.kind} probe {self.name!r} sent no sample within {self.timeout_s:g} s")
@@ -201,7 +208,7 @@ class GoDirectProbe(Probe):
     #: how often (clock seconds) a late sample is looked for once its period has passed
     LATE_POLL_S = 0.05
 
-    def next_deadline(self) -> Optional[float]:
+    def next_deadline(self) -> float | None:
         """When the next sample after a pending request is due (clock time), or None. Once that has
         passed with no sample (BLE latency, a dropout), every ``LATE_POLL_S`` until the timeout, so
         a runner on a wall clock naps between looks instead of ticking as fast as it can."""
