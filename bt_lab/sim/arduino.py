@@ -35,8 +35,8 @@ import tempfile
 import threading
 import time
 import tty
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from bt_lab.clock import Clock, WallClock
 from bt_lab.drivers.arduino import crc8
@@ -140,7 +140,8 @@ class CompiledCore:
     def __init__(self, library: Path, n_valves: int, n_relays: int, valve_cap_ms: int, watchdog_ms: int):
         lib = ctypes.CDLL(str(library))
         lib.btio_device_size.restype = ctypes.c_size_t
-        lib.btio_device_init.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint8, ctypes.c_uint16, ctypes.c_uint16]
+        lib.btio_device_init.argtypes = [ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint8, ctypes.c_uint16,
+                                         ctypes.c_uint16]
         lib.btio_device_feed.argtypes = [
             ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_uint32, ctypes.c_char_p, ctypes.c_size_t,
         ]
@@ -304,10 +305,14 @@ class PythonCore:
         self._host_seen = host_ms
         self._armed = True
         if seq is None:
-            return _reply(None, "ERR " + error)
+            return _reply(None, f"ERR {error}")  # parse_line names the error of every line without a seq
         if self._last is not None and self._last[:2] == (seq, crc):
             return self._last[2]
-        reply = _reply(seq, "ERR " + error) if error else self._execute(seq, command, args, valve_ms)
+        if error:
+            reply = _reply(seq, "ERR " + error)
+        else:
+            assert command is not None, "parse_line gives a command to every valid line"
+            reply = self._execute(seq, command, args, valve_ms)
         self._last = (seq, crc, reply)
         return reply
 
@@ -385,7 +390,7 @@ def _reply(seq: int | None, text: str) -> bytes:
 
 
 def make_core(kind: str = "auto", *, n_valves: int = 6, n_relays: int = 2, valve_cap_ms: int = 10000,
-              watchdog_ms: int = 2000):
+              watchdog_ms: int = 2000) -> CompiledCore | PythonCore:
     """A device core: ``"compiled"`` (the firmware code via g++), ``"python"``, or ``"auto"``.
 
     ``auto`` compiles when it can and otherwise falls back to the Python port with a
@@ -451,7 +456,7 @@ class ArduinoEmulator:
         self._poll_s = poll_s
         self._listeners: list[ChangeListener] = []
         self._lock = threading.RLock()
-        self._core = None
+        self._core: CompiledCore | PythonCore | None = None  # made by start(), again at each reset
         self._master: int | None = None
         self._slave: int | None = None
         self._thread: threading.Thread | None = None
@@ -505,10 +510,10 @@ class ArduinoEmulator:
         core = self._core
         if core is None:
             return "not started"
-        if core.kind == "compiled":
+        if isinstance(core, CompiledCore):
             return f"firmware protocol code compiled with g++ ({core.library})"
         return "pure-Python port of the firmware protocol code" + (
-            f" ({core.fallback_reason})" if getattr(core, "fallback_reason", None) else "")
+            f" ({core.fallback_reason})" if core.fallback_reason else "")
 
     def on_change(self, callback: ChangeListener) -> ChangeListener:
         """Registers ``callback(kind, channel, on, at)``; returns it."""
@@ -566,7 +571,7 @@ class ArduinoEmulator:
         if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.pty_path:
             self.link.unlink()
 
-    def __enter__(self) -> "ArduinoEmulator":
+    def __enter__(self) -> ArduinoEmulator:
         self.start()
         return self
 
@@ -588,16 +593,18 @@ class ArduinoEmulator:
         return int((time.monotonic() - self._wall0) * 1000.0)
 
     def _tick_locked(self) -> list:
+        core = self._core
+        assert core is not None, "the board is powered (start())"
         now_ms = self._valve_ms()
-        before = self._core.valves
-        deadlines = {c: self._unwrap(self._core.deadline(c), now_ms) for c in range(self.n_valves) if before >> c & 1}
-        self._core.tick(now_ms, self._host_ms())
+        before = core.valves
+        deadlines = {c: self._unwrap(core.deadline(c), now_ms) for c in range(self.n_valves) if before >> c & 1}
+        core.tick(now_ms, self._host_ms())
         events = []
         for c, deadline_ms in deadlines.items():
-            if not self._core.valves >> c & 1 and deadline_ms <= now_ms:
+            if not core.valves >> c & 1 and deadline_ms <= now_ms:
                 events.append(("valve", c, False, self._t0 + deadline_ms / 1000.0))
         self._shown = (self._shown[0] & ~sum(1 << e[1] for e in events), self._shown[1])
-        events += self._diff((self._core.valves, self._core.relays), self._t0 + now_ms / 1000.0)
+        events += self._diff((core.valves, core.relays), self._t0 + now_ms / 1000.0)
         return events
 
     @staticmethod
@@ -632,9 +639,11 @@ class ArduinoEmulator:
                 events = []
                 if byte == 0x0A:  # a line ends: apply time first, so expiries keep their deadline
                     events = self._tick_locked()
+                core = self._core
+                assert core is not None, "the board is powered (start())"
                 now_ms = self._valve_ms()
-                reply = self._core.feed(byte, now_ms, self._host_ms())
-                events += self._diff((self._core.valves, self._core.relays), self._t0 + now_ms / 1000.0)
+                reply = core.feed(byte, now_ms, self._host_ms())
+                events += self._diff((core.valves, core.relays), self._t0 + now_ms / 1000.0)
             self._dispatch(events)
             if reply and self.drop_replies > 0:
                 self.drop_replies -= 1
@@ -646,12 +655,14 @@ class ArduinoEmulator:
 
     def _write(self, data: bytes) -> None:
         # Like a UART nobody reads: wait briefly, then drop, but never stop serving.
+        master = self._master
+        assert master is not None, "the serving thread ends before the pty closes"
         give_up = time.monotonic() + 0.05
         while data and not self._stop.is_set() and time.monotonic() < give_up:
             try:
-                data = data[os.write(self._master, data):]
+                data = data[os.write(master, data):]
             except BlockingIOError:
-                select.select([], [self._master], [], self._poll_s)
+                select.select([], [master], [], self._poll_s)
             except OSError:
                 return
 
@@ -665,12 +676,14 @@ class ArduinoEmulator:
                                        watchdog_ms=int(round(self.watchdog_s * 1000)))
                 events = self._diff((0, 0), self._t0 + self._valve_ms() / 1000.0)
                 self.resets += 1
+                assert self.reset_on_open_s is not None, "watched only with reset_on_open_s"
                 self._booting_until = time.monotonic() + float(self.reset_on_open_s)
             self._dispatch(events)
         self._host_present = present
 
     def _serve(self) -> None:
         master = self._master
+        assert master is not None, "start() opened the pty"
         poller = None
         if self.reset_on_open_s is not None:
             poller = select.poll()

@@ -21,17 +21,17 @@ itself (no highlight, surface or wall): the ground truth for testing ``vial_colo
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable, Optional, Tuple, Union
 
 import cv2
 import numpy as np
 
+from bt_lab.clock import WallClock
 from bt_lab.drivers.cameras.base import Camera, CameraError
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_to_srgb
-from bt_lab.clock import WallClock
 
-Lab = Tuple[float, float, float]
+Lab = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -47,19 +47,19 @@ class VialView:
     height: float = 280.0
     fill_fraction: float = 0.6
     wall_px: float = 3.0
-    highlight_at: Optional[float] = -0.5
+    highlight_at: float | None = -0.5
 
-    def moved(self, **changes) -> "VialView":
+    def moved(self, **changes) -> VialView:
         return replace(self, **changes)
 
     @property
-    def click_point(self) -> Tuple[int, int]:
+    def click_point(self) -> tuple[int, int]:
         """A point in the middle of the liquid, as a chemist would click it."""
         liquid_top = self.bottom_y - self.fill_fraction * self.height
         return int(round(self.centre_x + 0.1 * self.width)), int(round(0.5 * (liquid_top + self.bottom_y)))
 
 
-def _background(size: Tuple[int, int], clutter: int, rng: np.random.Generator) -> np.ndarray:
+def _background(size: tuple[int, int], clutter: int, rng: np.random.Generator) -> np.ndarray:
     w, h = size
     yy = np.linspace(0.0, 1.0, h)[:, None, None]
     xx = np.linspace(-1.0, 1.0, w)[None, :, None]
@@ -83,12 +83,12 @@ def _background(size: Tuple[int, int], clutter: int, rng: np.random.Generator) -
 def render_vial_scene(
     liquid_lab: Lab,
     view: VialView = VialView(),
-    size: Tuple[int, int] = (640, 480),
+    size: tuple[int, int] = (640, 480),
     noise_sd: float = 3.0,
-    rng: Optional[np.random.Generator] = None,
-    background: Optional[np.ndarray] = None,
+    rng: np.random.Generator | None = None,
+    background: np.ndarray | None = None,
     clutter: int = 10,
-) -> Tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """Render one frame: ``(image_bgr uint8, liquid_mask bool)``; ``size`` is ``(width, height)``.
 
     ``background`` (linear RGB, ``H x W x 3``) is reused when given; else one with ``clutter``
@@ -151,7 +151,7 @@ def render_vial_scene(
     return np.ascontiguousarray(bgr), truth
 
 
-LiquidColour = Union[Lab, Callable[[float], Lab], object]
+LiquidColour = Lab | Callable[[float], Lab] | object
 
 
 class SimulatedCamera(Camera):
@@ -163,6 +163,9 @@ class SimulatedCamera(Camera):
     ``seed``; the bench clutter from ``clutter_seed`` and stays the same from frame to frame.
     """
 
+    width: int  # a rendered frame always has its size
+    height: int
+
     def __init__(
         self,
         liquid_colour: LiquidColour = (92.0, -5.0, 32.0),
@@ -171,9 +174,9 @@ class SimulatedCamera(Camera):
         width: int = 640,
         height: int = 480,
         noise_sd: float = 3.0,
-        seed: Optional[int] = None,
+        seed: int | None = None,
         clutter: int = 10,
-        clutter_seed: Optional[int] = 0,
+        clutter_seed: int | None = 0,
     ):
         self._clock = clock if clock is not None else WallClock()
         self.width, self.height = int(width), int(height)
@@ -182,7 +185,7 @@ class SimulatedCamera(Camera):
         self._rng = np.random.default_rng(seed)
         self._background = _background((self.width, self.height), clutter, np.random.default_rng(clutter_seed))
         self._liquid = liquid_colour
-        self.last_liquid_mask: Optional[np.ndarray] = None
+        self.last_liquid_mask: np.ndarray | None = None
         self._closed = False
 
     @property
@@ -193,7 +196,7 @@ class SimulatedCamera(Camera):
                 "exposure": {"mode": "fixed (simulated)", "value": None},
                 "white_balance": {"mode": "fixed (simulated, D65)", "value": None}}
 
-    def show(self, liquid_colour: LiquidColour, view: Optional[VialView] = None) -> None:
+    def show(self, liquid_colour: LiquidColour, view: VialView | None = None) -> None:
         """Put another vial (colour source, and optionally its place) before the camera."""
         self._liquid = liquid_colour
         if view is not None:

@@ -36,14 +36,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Tuple
+from typing import Any
 
 import numpy as np
 
-from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.clock import WallClock
+from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 
-Lab = Tuple[float, float, float]
+Lab = tuple[float, float, float]
 
 WATER_HEAT_CAPACITY_J_PER_ML_K = 4.18  # J / (mL K), water at about 1 g/mL
 
@@ -89,7 +89,7 @@ class TitrationModel:
         return 2.0 * (1.0 - self.ferric_fraction) * self.iron_mol
 
     @property
-    def equivalence_volumes_ml(self) -> Tuple[float, float]:
+    def equivalence_volumes_ml(self) -> tuple[float, float]:
         """NaOH volumes (mL) that neutralise the ferric pool, then both pools."""
         per_ml = self.base_concentration_m * 1e-3
         first = self.ferric_pool_mol / per_ml
@@ -385,7 +385,7 @@ class GoldReduction:
     def temperature_c(self) -> float:
         return self._temperature_c
 
-    def rates_per_s(self) -> Tuple[float, float]:
+    def rates_per_s(self) -> tuple[float, float]:
         """(k1, k2) in the vial's conditions now, 1/s."""
         f = self.stirring_factor if self._stirred else 1.0
         kelvin = self._temperature_c + 273.15

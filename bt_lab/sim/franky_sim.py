@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import signal
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -43,8 +44,13 @@ def main(argv=None) -> int:
 
     try:
         import franky_sim
-        from franky_sim.franka_robot_protocol import (AutomaticErrorRecoveryCommand, MoveStatus, RobotCommand,
-                                                      RobotMode, UDPCommand)
+        from franky_sim.franka_robot_protocol import (
+            AutomaticErrorRecoveryCommand,
+            MoveStatus,
+            RobotCommand,
+            RobotMode,
+            UDPCommand,
+        )
         from franky_sim.franka_server import BaseCommand
         from franky_sim.mujoco_simulator import MujocoSimulator
     except ImportError as exc:
@@ -60,7 +66,7 @@ def main(argv=None) -> int:
         robot = sim.add_robot()
         with franky_sim.SimulationServer(sim, hostname_candidates=[args.hostname]) as server:
             rs = server.robot_servers[0]
-            cls = type(rs)
+            cls: Any = type(rs)  # the server class franky-sim made, subclassed here (franky-sim is untyped)
 
             class FaultyServer(cls):  # the robot server, logging commands and reporting the injected error
                 def _handle_udp_command(self, command_data: bytes):

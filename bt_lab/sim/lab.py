@@ -39,8 +39,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -56,6 +57,9 @@ from bt_lab.sim.camera import SimulatedCamera, VialView
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 from bt_lab.sim.reservoir import GravityReservoir
 from bt_lab.sim.world import SimWorld
+
+if TYPE_CHECKING:
+    from bt_lab.sim.franky_arm import FrankyWorldArm
 
 __all__ = ["simulated_bench", "SimBench", "WorldArm", "WorldCamera", "FAULTS"]
 
@@ -85,7 +89,7 @@ class WorldArm(SimulatedRobot):
         super().__init__(robot, clock, **options)
         self.world = world
         self.miss_next_grasp = False  # the missed-grasp fault: the next close finds nothing
-        self._path: Optional[np.ndarray] = None
+        self._path: np.ndarray | None = None
         self._events: list[tuple[int, str]] = []
         self._next_event = 0
         self._swept = 0.0
@@ -130,8 +134,8 @@ class WorldArm(SimulatedRobot):
         super().stop()
         self.poll()
 
-    def inject_stop(self, reason: str = "robot-stop") -> None:
-        super().inject_stop(reason)
+    def inject_stop(self, reason: str = "robot-stop", auto_recover: bool = True) -> None:
+        super().inject_stop(reason, auto_recover)
         self.poll()
 
     def set_state(self, q, gripper_width=None) -> None:
@@ -147,6 +151,7 @@ class WorldArm(SimulatedRobot):
 
     def _q_at(self, row: float) -> np.ndarray:
         path = self._path
+        assert path is not None, "a motion is being followed"
         k = min(int(math.floor(row)), len(path) - 1)
         frac = row - k
         if k >= len(path) - 1 or frac <= 0.0:
@@ -201,13 +206,16 @@ class WorldCamera(Camera):
     ``fail()`` makes every capture raise ``CameraError`` until ``repair()``. ``last_subject`` names the
     vial in the last image (None: none)."""
 
+    width: int  # the renderer's frame size
+    height: int
+
     def __init__(self, world: SimWorld, renderer: SimulatedCamera, name: str = "camera"):
         self.world = world
         self.renderer = renderer
         self.name = name
         self.width, self.height = renderer.width, renderer.height
         self.failing = False
-        self.last_subject: Optional[str] = None
+        self.last_subject: str | None = None
         self._view = renderer.view
         self._closed = False
 
@@ -241,13 +249,16 @@ class WorldCamera(Camera):
         self.renderer.close()
 
 
-def _valve_closes_at(emulator: ArduinoEmulator, channel: int) -> Optional[float]:
+def _valve_closes_at(emulator: ArduinoEmulator, channel: int) -> float | None:
     """Clock time at which the firmware closes valve ``channel`` by itself (the end of its timed opening),
     or None if it cannot be told. Called from the emulator's own thread, in its change callback, where
     the core's state is the one just reported; the emulator has no public accessor for it."""
     try:
+        core = emulator._core
+        if core is None:  # a board powered off has no openings
+            return None
         now_ms = emulator._valve_ms()
-        return emulator._t0 + emulator._unwrap(int(emulator._core.deadline(channel)), now_ms) / 1000.0
+        return emulator._t0 + emulator._unwrap(int(core.deadline(channel)), now_ms) / 1000.0
     except Exception:  # an emulator without these internals: the restore then closes it at the save
         return None
 
@@ -264,7 +275,7 @@ def _channels(lab) -> tuple[int, int]:
     return n_valves, n_relays
 
 
-def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flow_error: float = 0.02,
+def simulated_bench(lab, clock, *, seed: int = 0, tcp: str | None = None, flow_error: float = 0.02,
                     ph_dropout_s: float = 120.0, core: str = "auto") -> Bench:
     """A ``Bench`` of simulated devices for ``lab`` (a ``bt_lab.config.lab.Lab``), on ``clock``.
 
@@ -311,9 +322,9 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         closers.append(emulator.stop)
         arduino = Arduino(port, lab.arduino.baud, watchdog_s=lab.arduino.watchdog_s)
         closers.append(arduino.close)
-        dispensers: dict[str, DispenserLike] = {reagent: Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml, clock=clock,
-                                         name=reagent)
-                      for reagent, d in lab.dispensers.items()}
+        dispensers: dict[str, DispenserLike] = {
+            reagent: Dispenser(arduino, d.valve, d.calibration, d.reservoir.volume_ml, clock=clock, name=reagent)
+            for reagent, d in lab.dispensers.items()}
         relays: dict[str, Relay] = {name: RelaySwitch(name, r.channel, arduino) for name, r in lab.relays.items()}
         sim_probes: dict[str, SimulatedProbe] = {}
         for k, (name, p) in enumerate(lab.probes.items()):
@@ -331,7 +342,7 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
         if lab.robot.backend == "franky":  # a real-protocol arm (a Franka, or franky-sim) in the simulated lab
             from bt_lab.sim.franky_arm import FrankyWorldArm
 
-            robot = FrankyWorldArm(lab.robot.host, Panda(tcp or lab.robot.tcp), clock, world,
+            robot: WorldArm | FrankyWorldArm = FrankyWorldArm(lab.robot.host, Panda(tcp or lab.robot.tcp), clock, world,
                                    model=lab.robot.model, realtime=lab.robot.realtime)
             closers.append(robot.close)
         else:
@@ -373,7 +384,8 @@ def simulated_bench(lab, clock, *, seed: int = 0, tcp: Optional[str] = None, flo
 
     def missed_grasp() -> None:
         world.note("fault", fault="missed-grasp")
-        robot.miss_next_grasp = True
+        if isinstance(robot, WorldArm):  # a franky arm has no such fault (it never had: nothing read it)
+            robot.miss_next_grasp = True
 
     bench.faults.update({"serial-disconnect": serial_disconnect, "ph-dropout": ph_dropout,
                          "camera-fail": camera_fail, "robot-stop": robot_stop, "missed-grasp": missed_grasp})

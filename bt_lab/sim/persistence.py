@@ -20,7 +20,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Optional
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -113,7 +113,8 @@ def restore(world: SimWorld, state: dict) -> None:
     never written: the world's ``on_change`` hook hears of the restore once, when it is whole.
     """
     if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
-        raise ValueError(f"not a saved simulated world (format {state.get('format') if isinstance(state, dict) else type(state).__name__!r})")
+        given = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"not a saved simulated world (format {given!r})")
     if state.get("version") != SNAPSHOT_VERSION:
         raise ValueError(f"saved simulated world has version {state.get('version')!r}; this bt-lab reads "
                          f"version {SNAPSHOT_VERSION}")
@@ -256,7 +257,7 @@ class WorldFile:
         self.writes += 1
 
 
-def persist_to(world: SimWorld, path) -> Optional[WorldFile]:
+def persist_to(world: SimWorld, path) -> WorldFile | None:
     """From now on keep ``world`` in ``path`` (a ``WorldFile``, installed as the world's ``on_change``);
     writes the current state at once. ``persist_to(world, None)`` stops (returns None)."""
     with world.lock:
@@ -276,7 +277,8 @@ def restore_from_file(world: SimWorld, path) -> None:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError([Problem(str(path), 1, 1, f"cannot read the saved simulated world: {exc.strerror or exc}")]) from None
+        raise ConfigError([Problem(str(path), 1, 1,
+                                   f"cannot read the saved simulated world: {exc.strerror or exc}")]) from None
     try:
         state = json.loads(text)
     except json.JSONDecodeError as exc:

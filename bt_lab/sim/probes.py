@@ -17,7 +17,7 @@ Faults, for fault-injection tests:
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 
@@ -42,8 +42,8 @@ class SimulatedProbe(Probe):
         clock=None,
         noise_sd: float = 0.0,
         latency_s: float = 0.0,
-        seed: Optional[int] = None,
-        resolution: Optional[float] = None,
+        seed: int | None = None,
+        resolution: float | None = None,
     ):
         if kind not in PROBE_UNITS:
             raise ValueError(f"probe kind must be one of {sorted(PROBE_UNITS)}, got {kind!r}")
@@ -57,14 +57,14 @@ class SimulatedProbe(Probe):
         self.latency_s = float(latency_s)
         self.resolution = resolution
         self._rng = np.random.default_rng(seed)
-        self._requested_at: Optional[float] = None
-        self._dropouts_left: Optional[int] = 0  # None: drop every measurement
-        self._stuck_value: Optional[float] = None
+        self._requested_at: float | None = None
+        self._dropouts_left: int | None = 0  # None: drop every measurement
+        self._stuck_value: float | None = None
         self.measurements = 0  # finished or failed measurements, for tests and the journal
 
     # -- faults
 
-    def inject_dropout(self, count: Optional[int] = 1) -> None:
+    def inject_dropout(self, count: int | None = 1) -> None:
         """Make the next ``count`` measurements fail (``None``: all of them, until cleared)."""
         if count is not None and count < 0:
             raise ValueError("dropout count must be >= 0 or None")
@@ -98,7 +98,7 @@ class SimulatedProbe(Probe):
         if self._requested_at is None:
             self._requested_at = self._clock.now()
 
-    def poll(self) -> Optional[Reading]:
+    def poll(self) -> Reading | None:
         if self._requested_at is None:
             return None
         if self._clock.now() - self._requested_at < self.latency_s:
@@ -109,7 +109,7 @@ class SimulatedProbe(Probe):
     def cancel(self) -> None:
         self._requested_at = None
 
-    def next_deadline(self) -> Optional[float]:
+    def next_deadline(self) -> float | None:
         """When a pending request will be answered (clock time), or None."""
         return None if self._requested_at is None else self._requested_at + self.latency_s
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from bt_lab.clock import Clock, WallClock
 
@@ -85,7 +85,7 @@ class GravityReservoir:
 
     @classmethod
     def from_calibration(cls, flow_ml_per_s: float, at_volume_ml: float, volume_ml: float, *,
-                         flow_error: float = 0.0, head_ml: float = 0.0, **kwargs) -> "GravityReservoir":
+                         flow_error: float = 0.0, head_ml: float = 0.0, **kwargs) -> GravityReservoir:
         """A reservoir whose true flow is the calibrated one times (1 + flow_error)."""
         return cls(volume_ml, flow_ml_per_s * (1.0 + flow_error), at_volume_ml, head_ml=head_ml, **kwargs)
 

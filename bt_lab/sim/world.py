@@ -64,8 +64,8 @@ import dataclasses
 import logging
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import numpy as np
 
@@ -73,8 +73,15 @@ from bt_lab.clock import WallClock
 from bt_lab.config.labware import VESSELS, Vessel, places_of
 from bt_lab.drivers.colour import lab_to_linear_rgb, linear_rgb_to_lab
 from bt_lab.drivers.probes.base import ProbeError, ProbeNotInLiquid
-from bt_lab.sim.chemistry import (GOLD_START_LAB, REFERENCE_KAUCL4_MM, GoldMix, GoldReduction, HeatingMantle,
-                                TitrationFlask, TitrationModel)
+from bt_lab.sim.chemistry import (
+    GOLD_START_LAB,
+    REFERENCE_KAUCL4_MM,
+    GoldMix,
+    GoldReduction,
+    HeatingMantle,
+    TitrationFlask,
+    TitrationModel,
+)
 
 __all__ = ["SimWorld", "Thing", "Spill", "KNOB", "PLATE_TOP", "HEATER_RELAY", "STIRRER_RELAY",
            "WRIST_CAMERA_MOUNT", "VIEW_DISTANCE_M",
@@ -147,13 +154,13 @@ class Thing:
     pose: np.ndarray
     movable: bool
     places: tuple = ()
-    at: Optional[str] = None
-    contents: Optional[dict] = None
+    at: str | None = None
+    contents: dict | None = None
     stir_bar: bool = False
-    gold: Optional[GoldReduction] = None
-    titration: Optional[TitrationFlask] = None
-    mantle: Optional[HeatingMantle] = None
-    gold_started_s: Optional[float] = None
+    gold: GoldReduction | None = None
+    titration: TitrationFlask | None = None
+    mantle: HeatingMantle | None = None
+    gold_started_s: float | None = None
 
     @property
     def is_container(self) -> bool:
@@ -203,8 +210,8 @@ def mixture_lab(contents: dict) -> tuple:
         lab = REAGENT_LAB.get(_key(reagent), CLEAR_LAB)
         transmittance = np.clip(lab_to_linear_rgb(np.asarray(lab, dtype=float)), 1e-4, 1.0)
         absorbance += (ml / total) * -np.log10(transmittance)
-    lab = linear_rgb_to_lab(10.0 ** -absorbance)
-    return (float(lab[0]), float(lab[1]), float(lab[2]))
+    mixed = linear_rgb_to_lab(10.0 ** -absorbance)
+    return (float(mixed[0]), float(mixed[1]), float(mixed[2]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -235,14 +242,14 @@ class SimWorld:
         self.log: list[dict] = []
         self.relays_on: dict[str, bool] = {name: False for name in lab.relays}
         self.knob_angle_rad = 0.0  # turn of the stir plate's knob from off; negative is clockwise
-        self.held: Optional[str] = None  # name of the held thing, or KNOB for the knob
-        self._offset: Optional[np.ndarray] = None  # tool_T_thing of the held thing
-        self._knob_tool_angle: Optional[float] = None
+        self.held: str | None = None  # name of the held thing, or KNOB for the knob
+        self._offset: np.ndarray | None = None  # tool_T_thing of the held thing
+        self._knob_tool_angle: float | None = None
         self._knob_turn = 0.0
         self._pouring = False
-        self._receivers: dict[str, Optional[str]] = {}  # reagent -> container chosen at valve opening
-        self._tool: Optional[np.ndarray] = None
-        self.tool_pose_now: Optional[Callable[[], np.ndarray]] = None  # set by the arm
+        self._receivers: dict[str, str | None] = {}  # reagent -> container chosen at valve opening
+        self._tool: np.ndarray | None = None
+        self.tool_pose_now: Callable[[], np.ndarray] | None = None  # set by the arm
         self._ph_dropout_until = -math.inf
         self._open_valves: dict[str, dict] = {}  # reagent -> {"opened_at_s", "closes_at_s"} while open
         #: the simulated hardware behind the bench (set by ``simulated_bench``)
@@ -251,11 +258,11 @@ class SimWorld:
         #: the simulated arm (a ``WorldArm`` sets itself here) and what it last reported: joint angles
         #: (rad) and gripper width (m); the arm reports them, the world never asks it from another thread
         self.arm = None
-        self.arm_q: Optional[list] = None
-        self.arm_gripper_width_m: Optional[float] = None
+        self.arm_q: list | None = None
+        self.arm_gripper_width_m: float | None = None
         #: called with ``force`` after every change (``force``: an action ended); ``bt_lab.sim.persistence``
         #: sets it to keep the world in a file
-        self.on_change: Optional[Callable[[bool], None]] = None
+        self.on_change: Callable[[bool], None] | None = None
         self.concentration_m = {_key(r): (d.concentration_mm / 1000.0 if d.concentration_mm else 0.45)
                                 for r, d in lab.dispensers.items()}
         self._build()
@@ -284,7 +291,7 @@ class SimWorld:
         if PLATE_TOP in objects:
             self._places[PLATE_TOP] = lab.pose(PLATE_TOP)
 
-    def note(self, event: str, time_s: Optional[float] = None, **fields) -> None:
+    def note(self, event: str, time_s: float | None = None, **fields) -> None:
         """Append ``event`` to ``log`` (at ``time_s``, default now)."""
         self.log.append({"time_s": self.clock.now() if time_s is None else float(time_s), "event": event,
                          **fields})
@@ -319,7 +326,7 @@ class SimWorld:
         with self._lock:
             return self.thing(name).pose.copy()
 
-    def at(self, name: str) -> Optional[str]:
+    def at(self, name: str) -> str | None:
         """The lab object thing ``name`` stands at (None while held or away from any known place)."""
         with self._lock:
             return self.thing(name).at
@@ -347,6 +354,7 @@ class SimWorld:
                 raise ProbeNotInLiquid(f"pH probe: the {c.name} is empty; the probe is not in liquid")
             if c.titration is not None:
                 return float(c.titration.ph())
+            assert c.contents is not None, "a vessel with liquid in it is a container"
             base_ml = sum(ml for r, ml in c.contents.items() if _key(r) == BASE)
             if base_ml > 0:
                 hydroxide = self.concentration_m.get(BASE, 0.45) * base_ml / volume
@@ -376,7 +384,7 @@ class SimWorld:
     def knob_on(self) -> bool:
         return self.knob_angle_rad <= -KNOB_ON_RAD
 
-    def in_view(self, tool_pose: np.ndarray) -> Optional[str]:
+    def in_view(self, tool_pose: np.ndarray) -> str | None:
         """The lab vial whose middle is nearest the wrist camera's view point (``VIEW_DISTANCE_M`` along
         the optical axis) for ``tool_pose``, within ``IN_VIEW_M``; None for an empty scene."""
         camera = np.asarray(tool_pose) @ WRIST_CAMERA_MOUNT
@@ -406,7 +414,7 @@ class SimWorld:
         """True while something is held: then every row of a motion matters (carrying, pouring, the knob)."""
         return self.held is not None
 
-    def arm_moved(self, tool_pose: np.ndarray, time_s: Optional[float] = None) -> None:
+    def arm_moved(self, tool_pose: np.ndarray, time_s: float | None = None) -> None:
         """The tool is at ``tool_pose`` (base_T_tool): move what is held, pour, turn the knob."""
         with self._lock:
             self._tool = np.array(tool_pose, dtype=float)
@@ -429,7 +437,7 @@ class SimWorld:
                 self._pouring = False
             self._changed(force=False)
 
-    def gripper(self, action: str, tool_pose: np.ndarray, time_s: Optional[float] = None) -> None:
+    def gripper(self, action: str, tool_pose: np.ndarray, time_s: float | None = None) -> None:
         """The gripper finished ``action`` ("close" or "open") with the tool at ``tool_pose``."""
         t = self.clock.now() if time_s is None else float(time_s)
         with self._lock:
@@ -441,6 +449,7 @@ class SimWorld:
     def _grip(self, action: str, tool_pose: np.ndarray, t: float) -> None:
         self.arm_moved(tool_pose, t)
         tool = self._tool
+        assert tool is not None, "arm_moved() has set it"
         if action == "close":
             if self.held is not None:
                 return
@@ -473,7 +482,7 @@ class SimWorld:
             self._offset = None
             self.update_stirring(t)
 
-    def knob_turned(self, on: bool = True, time_s: Optional[float] = None) -> None:
+    def knob_turned(self, on: bool = True, time_s: float | None = None) -> None:
         """Set the stir plate's knob by hand: on (turned 90 deg clockwise from off) or off."""
         with self._lock:
             t = self.clock.now() if time_s is None else float(time_s)
@@ -482,7 +491,7 @@ class SimWorld:
             self.update_stirring(t)
             self._changed(force=True)
 
-    def _nearest_graspable(self, point: np.ndarray) -> Optional[str]:
+    def _nearest_graspable(self, point: np.ndarray) -> str | None:
         best, best_d = None, GRASP_REACH_M
         for name, thing in self.things.items():
             if not thing.movable:
@@ -497,16 +506,18 @@ class SimWorld:
                 best = KNOB
         return best
 
-    def _knob_pose(self) -> Optional[np.ndarray]:
+    def _knob_pose(self) -> np.ndarray | None:
         return self.lab.objects[KNOB].pose if KNOB in self.lab.objects else None
 
     def _tool_angle_about_knob(self, tool: np.ndarray) -> float:
         knob = self._knob_pose()
+        assert knob is not None, "the knob is held, so the lab has one"
         x = tool[:3, 0]
         return math.atan2(float(x @ knob[:3, 1]), float(x @ knob[:3, 0]))
 
     def _follow_knob(self, tool: np.ndarray) -> None:
         angle = self._tool_angle_about_knob(tool)
+        assert self._knob_tool_angle is not None, "set when the knob was grasped"
         step = (angle - self._knob_tool_angle + math.pi) % (2.0 * math.pi) - math.pi
         self._knob_turn += step
         self._knob_tool_angle = angle
@@ -530,7 +541,7 @@ class SimWorld:
 
     # -- liquids -----------------------------------------------------------------------------------
 
-    def _receiver_below(self, point: np.ndarray, exclude: Optional[Thing] = None) -> Optional[Thing]:
+    def _receiver_below(self, point: np.ndarray, exclude: Thing | None = None) -> Thing | None:
         """The highest upright container whose mouth catches a stream falling from ``point``."""
         best, best_z = None, -math.inf
         held = self.things.get(self.held) if self.held not in (None, KNOB) else None
@@ -547,7 +558,7 @@ class SimWorld:
                 best, best_z = thing, z
         return best
 
-    def valve_opened(self, reagent: str, at: float, closes_at: Optional[float] = None) -> None:
+    def valve_opened(self, reagent: str, at: float, closes_at: float | None = None) -> None:
         """The valve of ``reagent`` opened at clock time ``at``: choose where its stream lands.
         ``closes_at``: when the firmware's timer will close it (clock s; None: not known), which is when a
         restored world closes a valve that was open when the state was saved."""
@@ -579,7 +590,7 @@ class SimWorld:
                 self._deposit(self.things[name], {reagent: volume_ml}, at, f"dispenser {reagent}")
             self._changed(force=True)
 
-    def _spout(self, reagent: str) -> Optional[np.ndarray]:
+    def _spout(self, reagent: str) -> np.ndarray | None:
         d = self.lab.dispensers.get(reagent)
         if d is None or d.at not in self.lab.objects:
             return None
@@ -590,7 +601,7 @@ class SimWorld:
         self.spills.append(spill)
         self.note("spill", at, source=source, contents=dict(contents), reason=reason)
 
-    def _pour(self, thing: Thing, time_s: Optional[float]) -> None:
+    def _pour(self, thing: Thing, time_s: float | None) -> None:
         t = self.clock.now() if time_s is None else float(time_s)
         if thing.volume_ml <= 0:
             return
@@ -599,6 +610,7 @@ class SimWorld:
         rim = down - float(down @ z) * z
         norm = float(np.linalg.norm(rim))
         lip = thing.mouth + (0.5 * thing.vessel.diameter_m * rim / norm if norm > 1e-9 else 0.0)
+        assert thing.contents is not None, "it holds liquid, so it is a container"
         contents, thing.contents = dict(thing.contents), {}
         if thing.gold is not None:
             thing.gold = None
@@ -611,6 +623,7 @@ class SimWorld:
         self._deposit(target, contents, t, thing.name)
 
     def _deposit(self, c: Thing, added: dict, at: float, source: str) -> None:
+        assert c.contents is not None, "a receiver is a container"
         room = c.vessel.capacity_ml - c.volume_ml
         total = sum(added.values())
         if total > room:  # it overflows: the excess runs down the outside
@@ -626,7 +639,8 @@ class SimWorld:
         self._update_chemistry(c, at)
 
     def _update_chemistry(self, c: Thing, at: float) -> None:
-        amounts = {}
+        assert c.contents is not None, "chemistry happens in a container"
+        amounts: dict[str, float] = {}
         for reagent, ml in c.contents.items():
             amounts[_key(reagent)] = amounts.get(_key(reagent), 0.0) + ml
         iron, base = amounts.get(IRON, 0.0), amounts.get(BASE, 0.0)

@@ -10,8 +10,9 @@ mock relays switched, so the shipped syntheses run on mocks as they do on the si
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -63,7 +64,7 @@ class MockRobot(_Recording):
         self._q = np.array(q0 if q0 is not None else [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398])
         self.seconds_per_row = seconds_per_row
         self.fail_with: str | None = None
-        self._path = None
+        self._path: np.ndarray | None = None
         self._end: float | None = None
         self._state = "idle"
         self._reason = ""
@@ -87,6 +88,7 @@ class MockRobot(_Recording):
             if self.fail_with is not None:
                 self._state, self._reason, self.fail_with = "failed", self.fail_with, None
             elif self.clock.now() >= self._end:
+                assert self._path is not None, "start() gave the path"
                 self._state = "done"
                 self._q = self._path[-1].copy()
         return MotionStub(self._state, self._reason)
