@@ -3,14 +3,22 @@
 py_trees' own ``Timeout`` reads wall time, and its ``Retry``/``Repeat`` keep their counters to themselves;
 a protocol needs both on the run's clock and in the journal, so these replace them:
 
-- ``ClockTimeout``: FAILURE when the child runs longer than ``duration`` seconds of the run's clock; the
-  child is stopped (so it cancels its device action) *without* being ticked once more.
-- ``Retry``: re-runs a failing child up to ``times`` attempts; the attempt number is a loop round.
+- ``ClockTimeout``: ``Sequence(memory=False)[within the time, child]``: FAILURE when the child runs longer
+  than ``duration`` seconds of the run's clock; the child is stopped (so it cancels its device action)
+  *without* being ticked once more.
+- ``Retry``: re-runs a failing child up to ``times`` attempts, ``pause`` apart (a gate before the attempt);
+  the attempt number is a loop round.
 - ``Repeat``: runs the child ``times`` times; the round number is a loop round.
-- ``RepeatUntil``: checks a condition before every round and stops (SUCCESS) when it holds; FAILURE if the
-  child fails, or after ``at_most`` rounds.
+- ``RepeatUntil``: checks a condition (a real child) before every round and stops (SUCCESS) when it holds;
+  FAILURE if the child fails, or after ``at_most`` rounds.
+- ``WaitUntil``: SUCCESS when a condition (a real child) holds, read every ``ctx.probe_poll_s``.
 - ``Guard``: ticks a condition on every tick while the child runs; stops the child and fails when the
-  condition fails.
+  condition fails. (The one decorator that still ticks its condition by hand, in ``tick()``: a pending
+  reading must count as holding without stopping the child.)
+
+The gates and checks these add inside themselves are ``Internal``: not nodes of the protocol, so neither
+journaled nor shown as the current step. ``update()`` does each decorator's work; none but ``Guard``
+overrides ``tick()``.
 
 Rounds go to ``ctx.rounds[path]`` so that the leaves inside build stable action ids from them.
 """
@@ -20,9 +28,9 @@ from __future__ import annotations
 import py_trees
 from py_trees.common import Status
 
-from .context import RunContext
+from .context import RunContext, next_deadline_of
 
-__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard"]
+__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Step"]
 
 
 def deepest_reason(node) -> str:
@@ -36,7 +44,7 @@ def deepest_reason(node) -> str:
     return best
 
 
-def _adopt_child(decorator):
+def _adopt_child(decorator):  # (Guard's: ticks the child and takes its status)
     """Tick a decorator's child and take its status (stopping the decorator when the child ended)."""
     for node in decorator.decorated.tick():
         yield node
@@ -69,27 +77,55 @@ class _Looping(py_trees.decorators.Decorator):
         return self.ctx.now() if self._between else None
 
 
+class Internal:
+    """A behaviour a factory adds inside a node (a gate, a time check): not a node of the protocol, so it
+    is neither journaled nor shown as the current step."""
+
+
+class Step:
+    """A behaviour shown as one step of the protocol while it runs, whatever runs inside it (a wait
+    reading its condition): the runner's current step is it, not the leaves below it."""
+
+
+class _PauseOver(Internal, py_trees.behaviour.Behaviour):
+    """RUNNING until the retry's pause after a failed attempt is over (SUCCESS at once otherwise)."""
+
+    def __init__(self, retry: "Retry"):
+        super().__init__(name="pause")
+        self.retry = retry
+
+    def update(self) -> Status:
+        return Status.RUNNING if self.retry.ctx.now() < self.retry._not_before else Status.SUCCESS
+
+    def next_deadline(self) -> float | None:
+        return self.retry._not_before
+
+
 class Retry(_Looping):
     """SUCCESS when an attempt succeeds; FAILURE when ``times`` attempts failed. After a failed attempt
-    it waits ``pause`` seconds of the run's clock before the next (a probe's dropout takes a while)."""
+    it waits ``pause`` seconds of the run's clock before the next (a probe's dropout takes a while).
+
+    Its py_trees child is ``Sequence(memory=True)[pause over, attempt]``: the attempt is not ticked while
+    the pause runs. ``body`` is the attempt (the protocol's child)."""
 
     def __init__(self, name, child, ctx, path, times: int, pause: float = 0.0):
-        super().__init__(name, child, ctx, path)
+        self._not_before = 0.0
+        self.body = child
+        gate = py_trees.composites.Sequence("attempt after the pause", memory=True,
+                                            children=[_PauseOver(self), child])
+        super().__init__(name, gate, ctx, path)
         self.times = int(times)
         self.pause = float(pause or 0.0)
-        self._not_before = 0.0
 
-    def tick(self):
-        if self.status == Status.RUNNING and self._between and self.ctx.now() < self._not_before:
-            yield self  # waiting out the pause between attempts: the child is not ticked
-            return
-        yield from super().tick()
+    def initialise(self) -> None:
+        super().initialise()
+        self._not_before = 0.0
 
     def update(self) -> Status:
         status = self.decorated.status
         self._between = False
         if status == Status.FAILURE:
-            reason = deepest_reason(self.decorated)
+            reason = deepest_reason(self.body)
             if self.round + 1 >= self.times:
                 self.feedback_message = f"failed {self.times} attempts: {reason}"
                 return Status.FAILURE
@@ -124,30 +160,37 @@ class Repeat(_Looping):
         return status
 
 
-class ClockTimeout(py_trees.decorators.Decorator):
-    """FAILURE when the child is still running ``duration`` seconds (run clock) after it started."""
+class _Within(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS while the timeout's child may still run, FAILURE once its time is up (never RUNNING)."""
+
+    def __init__(self, timeout: "ClockTimeout"):
+        super().__init__(name="within the time")
+        self.timeout = timeout
+
+    def update(self) -> Status:
+        t = self.timeout
+        if t.ctx.now() - t.started >= t.duration:
+            self.feedback_message = t.feedback_message = f"timed out after {t.duration:g} s"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class ClockTimeout(py_trees.composites.Sequence):
+    """FAILURE when the child is still running ``duration`` seconds (run clock) after it started.
+
+    A ``Sequence(memory=False)[within the time, child]``: the time is checked before the child on every
+    tick, so once it is up the child is stopped (and cancels its device action) without being ticked."""
 
     def __init__(self, name, child, ctx: RunContext, duration: float):
-        super().__init__(name=name, child=child)
         self.ctx = ctx
         self.duration = float(duration)
         self.started = 0.0
+        self.body = child
+        super().__init__(name, memory=False, children=[_Within(self), child])
 
     def initialise(self) -> None:
         self.started = self.ctx.now()
-
-    def tick(self):
-        if self.status != Status.RUNNING:
-            self.initialise()
-        if self.ctx.now() - self.started >= self.duration:
-            self.feedback_message = f"timed out after {self.duration:g} s"
-            self.stop(Status.FAILURE)  # stops the running child, which cancels its action
-            yield self
-            return
-        yield from _adopt_child(self)
-
-    def update(self) -> Status:
-        return self.decorated.status
+        self.feedback_message = ""
 
     def next_deadline(self) -> float | None:
         return self.started + self.duration
@@ -171,83 +214,127 @@ class _WithCondition(py_trees.decorators.Decorator):
         super().stop(new_status)
 
 
-class RepeatUntil(_WithCondition):
-    """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more."""
+class _Check(Internal, py_trees.decorators.Decorator):
+    """A repeat-until's live check of its condition (a real child): SUCCESS when the condition does not
+    hold yet (run the round), FAILURE when it holds or cannot be evaluated (``loop.outcome`` says which).
+    The outcome is journaled as a ``check`` event, so that a resumed run takes it instead of reading."""
 
-    def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None):
-        super().__init__(name, child, ctx, condition)
-        self.path = path
+    def __init__(self, loop: "RepeatUntil", condition):
+        super().__init__(name="check", child=condition)
+        self.loop = loop
+
+    def update(self) -> Status:
+        loop, cond = self.loop, self.decorated
+        held = cond.status
+        if held == Status.RUNNING:
+            return Status.RUNNING
+        reason = getattr(cond, "reason", None)
+        if reason:
+            loop.outcome = "error"
+            return Status.FAILURE
+        loop.ctx.recorder.event("check", check_id=loop.check_id(), status=held.name, detail=cond.feedback_message)
+        if held == Status.SUCCESS:
+            loop.outcome = "held"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class _RecordedNotHeld(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS when a resumed run recorded this round's check as not holding (the condition is not read)."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="recorded: not held")
+        self.loop = loop
+
+    def update(self) -> Status:
+        return Status.SUCCESS if self.loop.recorded_check() == "FAILURE" else Status.FAILURE
+
+
+class _NotRecordedHeld(Internal, py_trees.behaviour.Behaviour):
+    """FAILURE (the loop ends: held) when a resumed run recorded this round's check as holding."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="recorded: held")
+        self.loop = loop
+
+    def update(self) -> Status:
+        if self.loop.recorded_check() == "SUCCESS":
+            self.loop.outcome = "held"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class _WithinRounds(Internal, py_trees.behaviour.Behaviour):
+    """FAILURE once ``at_most`` rounds ran (checked after the condition, before the round)."""
+
+    def __init__(self, loop: "RepeatUntil"):
+        super().__init__(name="within at_most")
+        self.loop = loop
+
+    def update(self) -> Status:
+        loop = self.loop
+        if loop.at_most is not None and loop.round >= loop.at_most:
+            loop.outcome = "limit"
+            return Status.FAILURE
+        return Status.SUCCESS
+
+
+class RepeatUntil(_Looping):
+    """Before each round, checks ``condition``: SUCCESS when it holds, else runs the child once more;
+    FAILURE when a round fails, when the condition cannot be evaluated, or after ``at_most`` rounds.
+
+    The condition and the body are real children, ticked by py_trees; a round is
+    ``Sequence(memory=True)[check, within at_most, body]`` where the check is the recorded outcome of a
+    resumed run's round, else the live condition:
+    ``Sequence(memory=False)[not recorded held, Selector(memory=False)[recorded not held, check(condition)]]``.
+    ``update()`` reads how the round ended and starts the next one."""
+
+    def __init__(self, name, child, ctx, condition, path: str, at_most: int | None = None,
+                 loops: tuple[str, ...] = ()):
+        self.body = child
+        self.condition = condition
         self.at_most = at_most
-        self.round = 0
-        self._checking = True
+        self.loops = tuple(loops)  # the loops around this one (the check's id carries their rounds)
+        self.outcome: str | None = None
+        check = py_trees.composites.Sequence("check", memory=False, children=[
+            _NotRecordedHeld(self),
+            py_trees.composites.Selector("recorded or read", memory=False,
+                                         children=[_RecordedNotHeld(self), _Check(self, condition)])])
+        round_ = py_trees.composites.Sequence("round", memory=True, children=[check, _WithinRounds(self), child])
+        super().__init__(name, round_, ctx, path)
 
-    def tick(self):
-        if self.status != Status.RUNNING:
-            self.round = 0
-            self.ctx.rounds[self.path] = 0
-            self._checking = True
-            self.initialise()
-        while True:
-            if self._checking:
-                self.ctx.rounds[self.path] = self.round
-                held = self._check_round()
-                if held == Status.RUNNING:
-                    self.status = Status.RUNNING
-                    yield self
-                    return
-                if held == Status.SUCCESS:
-                    self.feedback_message = f"condition held after {self.round} rounds"
-                    self.stop(Status.SUCCESS)
-                    yield self
-                    return
-                reason = getattr(self.condition, "reason", None)
-                if reason:
-                    self.feedback_message = f"cannot check the condition: {reason}"
-                    self.stop(Status.FAILURE)
-                    yield self
-                    return
-                if self.at_most is not None and self.round >= self.at_most:
-                    self.feedback_message = f"condition not met after {self.at_most} rounds"
-                    self.stop(Status.FAILURE)
-                    yield self
-                    return
-                self._checking = False
-                self.ctx.rounds[self.path] = self.round
-            for node in self.decorated.tick():
-                yield node
-            status = self.decorated.status
-            if status == Status.RUNNING:
-                self.status = Status.RUNNING
-                yield self
-                return
-            if status == Status.FAILURE:
-                self.feedback_message = f"round {self.round + 1} failed: {deepest_reason(self.decorated)}"
-                self.stop(Status.FAILURE)
-                yield self
-                return
-            self.round += 1
-            self._checking = True
+    def initialise(self) -> None:
+        super().initialise()
+        self.outcome = None
 
-    def _check_round(self) -> Status:
-        """The condition before round ``self.round``: its recorded outcome when a resumed run replays
-        this round, else a live check (recorded when it ends)."""
-        check_id = self.ctx.action_id(self.path + "/until", tuple(getattr(self, "bt_loops", ())) + (self.path,))
-        replay = getattr(self.ctx, "replay", None)
-        if replay is not None and check_id in replay.checks:
-            return Status[replay.checks[check_id]]
-        held = self._check()
-        if held != Status.RUNNING and not getattr(self.condition, "reason", None):
-            self.ctx.recorder.event("check", check_id=check_id, status=held.name,
-                                    detail=self.condition.feedback_message)
-        return held
+    def check_id(self) -> str:
+        return self.ctx.action_id(self.path + "/until", self.loops + (self.path,))
 
-    def update(self) -> Status:  # not used: tick() is the logic
-        return self.status
+    def recorded_check(self) -> str | None:
+        replay = self.ctx.replay
+        return replay.checks.get(self.check_id()) if replay is not None else None
 
-    def next_deadline(self) -> float | None:
-        if self._checking and self.condition.status == Status.RUNNING:
-            return self.condition.next_deadline()
-        return None
+    def update(self) -> Status:
+        status = self.decorated.status
+        self._between = False
+        if status == Status.RUNNING:
+            return Status.RUNNING
+        if status == Status.SUCCESS:  # a round ran: check again before the next
+            self.set_round(self.round + 1)
+            self.outcome = None
+            self._between = True
+            return Status.RUNNING
+        outcome, self.outcome = self.outcome, None
+        if outcome == "held":
+            self.feedback_message = f"condition held after {self.round} rounds"
+            return Status.SUCCESS
+        if outcome == "error":
+            self.feedback_message = f"cannot check the condition: {getattr(self.condition, 'reason', '')}"
+        elif outcome == "limit":
+            self.feedback_message = f"condition not met after {self.at_most} rounds"
+        else:
+            self.feedback_message = f"round {self.round + 1} failed: {deepest_reason(self.body)}"
+        return Status.FAILURE
 
 
 class Guard(_WithCondition):
@@ -274,5 +361,59 @@ class Guard(_WithCondition):
     def next_deadline(self) -> float | None:
         """While the child runs, the condition is read again at least every ``ctx.probe_poll_s``."""
         if self.condition.status == Status.RUNNING:
-            return self.condition.next_deadline()
+            return next_deadline_of(self.condition)
         return getattr(self, "last_check", self.ctx.now()) + self.ctx.probe_poll_s
+
+
+class _CheckDue(Internal, py_trees.behaviour.Behaviour):
+    """RUNNING until the wait's next reading of its condition is due."""
+
+    def __init__(self, wait: "WaitUntil"):
+        super().__init__(name="until the next reading")
+        self.wait = wait
+
+    def update(self) -> Status:
+        return Status.RUNNING if self.wait.ctx.now() < self.wait.next_check else Status.SUCCESS
+
+    def next_deadline(self) -> float | None:
+        return self.wait.next_check
+
+
+class WaitUntil(Step, py_trees.decorators.Decorator):
+    """``wait: {until: condition}``: SUCCESS when the condition holds, read every ``ctx.probe_poll_s``
+    seconds of the run's clock; FAILURE when it cannot be evaluated (a device error: its ``reason``).
+
+    The condition is a real child, ticked by py_trees: ``Sequence(memory=True)[reading due, condition]``;
+    this decorator's ``update()`` reads the outcome and sets the next reading."""
+
+    def __init__(self, spec, ctx: RunContext, loops: tuple[str, ...], condition: py_trees.behaviour.Behaviour):
+        self.spec = spec
+        self.ctx = ctx
+        self.loops = tuple(loops)
+        self.condition = condition
+        self.reason: str | None = None
+        self.next_check = 0.0
+        gate = py_trees.composites.Sequence("read when due", memory=True, children=[_CheckDue(self), condition])
+        super().__init__(name=spec.name, child=gate)
+
+    def initialise(self) -> None:
+        self.reason = None
+        self.feedback_message = ""
+        self.next_check = self.ctx.now()  # the first reading at once
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        if status != Status.FAILURE:
+            return status
+        reason = getattr(self.condition, "reason", None)
+        if reason:  # the condition could not be evaluated: a device error
+            self.reason = self.feedback_message = reason
+            self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
+            return Status.FAILURE
+        self.next_check = self.ctx.now() + self.ctx.probe_poll_s
+        return Status.RUNNING
+
+    def next_deadline(self) -> float | None:
+        """The next reading, while the gate that waits for it has not started yet (once it runs, the gate
+        and the condition, children, carry the deadlines)."""
+        return self.next_check if self.decorated.status != Status.RUNNING else None
