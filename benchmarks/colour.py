@@ -15,12 +15,14 @@ from bt_lab.sim.chemistry import gold_colour_lab
 
 def main(repeats: int = 20) -> None:
     rng = np.random.default_rng(0)
-    views = [VialView(), VialView(centre_x=120, bottom_y=470, width=90, height=200), VialView(centre_x=330, bottom_y=250, width=60, height=150)]
+    views = [VialView(), VialView(centre_x=120, bottom_y=470, width=90, height=200),
+             VialView(centre_x=330, bottom_y=250, width=60, height=150)]
     for view in views:
         lab = gold_colour_lab(0.5)
         image, _ = render_vial_scene(lab, view, noise_sd=4.0, rng=rng)
-        for name, fn in (("vial_colour", lambda: vial_colour(image, view.click_point)),
-                         ("liquid_mask without GrabCut", lambda: liquid_mask(image, view.click_point, refine=False))):
+        for name, fn in (("vial_colour", lambda image=image, view=view: vial_colour(image, view.click_point)),
+                         ("liquid_mask without GrabCut",
+                          lambda image=image, view=view: liquid_mask(image, view.click_point, refine=False))):
             fn()
             times = []
             for _ in range(repeats):

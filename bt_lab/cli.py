@@ -222,8 +222,7 @@ def _dispatch(args, ap, out, err) -> int:
         from bt_lab.tree.loader import add_include_paths
 
         add_include_paths(args.include_path)
-        from bt_lab.run.session import (Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run,
-                                        run_protocol)
+        from bt_lab.run.session import Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run, run_protocol
 
         try:
             faults = [parse_fault(f) for f in args.fault]

@@ -12,8 +12,8 @@ import pytest
 import serial
 
 from bt_lab.drivers.arduino import (
-    ArduinoBooting,
     Arduino,
+    ArduinoBooting,
     ArduinoDisconnected,
     ArduinoProtocolError,
     ArduinoRefused,

@@ -10,8 +10,8 @@ import time
 import pytest
 import serial
 
-from bt_lab.drivers.arduino import Arduino, frame_request, parse_reply
 from bt_lab.clock import SimulatedClock
+from bt_lab.drivers.arduino import Arduino, frame_request, parse_reply
 from bt_lab.sim.arduino import ArduinoEmulator
 
 

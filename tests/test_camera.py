@@ -414,7 +414,8 @@ def test_the_camera_table_holds_every_real_driver_a_lab_file_may_name(tmp_path):
     section (an OpenCV camera here, on an image sequence); a driver not in it is refused, named."""
     import dataclasses
 
-    from bt_lab.config.lab import CAMERA_DRIVERS as LAB_CAMERA_DRIVERS, load_lab
+    from bt_lab.config.lab import CAMERA_DRIVERS as LAB_CAMERA_DRIVERS
+    from bt_lab.config.lab import load_lab
     from bt_lab.drivers.cameras import CAMERA_DRIVERS, make_camera
 
     assert set(CAMERA_DRIVERS) == set(LAB_CAMERA_DRIVERS) - {"sim"}

@@ -5,17 +5,18 @@ packages (godirect, pyrealsense2)."""
 import json
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import cv2
-import serial
 import numpy as np
 import pytest
+import serial
+from test_camera import fake_pyrealsense2
+from test_godirect import PH, TMP, stand_in_godirect
 
-from bt_lab.config.located import ConfigError
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
+from bt_lab.config.located import ConfigError
 from bt_lab.drivers.cameras.opencv import OpenCVCamera
 from bt_lab.run.devices_check import check_devices, format_table
 from bt_lab.run.journal import read_journal
@@ -23,9 +24,6 @@ from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.testing import make_context, mock_bench, tick_until
 from bt_lab.tree.builder import build_tree
 from bt_lab.tree.loader import loads_protocol
-
-from test_camera import fake_pyrealsense2
-from test_godirect import PH, TMP, stand_in_godirect
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]

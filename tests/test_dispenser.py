@@ -20,20 +20,20 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from bt_lab.clock import SimulatedClock
 from bt_lab.drivers.arduino import Arduino
 from bt_lab.drivers.dispenser import (
     Calibration,
     ConstantFlow,
     DispenseError,
-    DispenseRefused,
     Dispenser,
+    DispenseRefused,
     GravityFeed,
     calibration_from_weighing,
     split_opening,
 )
 from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.reservoir import GravityReservoir, drain_volume_ml
-from bt_lab.clock import SimulatedClock
 
 CAL = Calibration(flow_ml_per_s=0.80, at_volume_ml=400.0)
 

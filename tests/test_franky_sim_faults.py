@@ -20,7 +20,6 @@ pytest.importorskip("mujoco", reason="franky-sim's MuJoCo simulator is not insta
 
 from test_franky_sim import HOST, LAB, LIBFRANKA_PORT, ROOT, _journal, _wait_for_port  # noqa: E402
 
-
 # -- what the arm was commanded, and a reflex mid-motion: bt_lab.sim.franky_sim (franky-sim + log + fault) --
 
 class _Server:

@@ -4,8 +4,6 @@ pick that closes on nothing, vials and probe vessels that are not labware."""
 import json
 from pathlib import Path
 
-import pytest
-
 from bt_lab.cli import main
 from bt_lab.run.journal import read_journal
 

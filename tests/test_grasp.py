@@ -106,8 +106,8 @@ def test_missed_grasp_fault_fails_the_pick_and_ends_the_run_safe(tmp_path):
 
 
 def test_a_good_grasp_reports_the_things_width(tmp_path):
-    from bt_lab.sim.lab import simulated_bench
     from bt_lab.learning.library import SkillLibrary
+    from bt_lab.sim.lab import simulated_bench
 
     lab = load_lab(ROOT / "devices" / "sim_lab.yaml")
     bench = simulated_bench(lab, SimulatedClock())

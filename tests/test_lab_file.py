@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bt_lab.config.lab import (default_lab_path, load_lab, loads_lab, rotation_from_rpy,
-                               rpy_from_rotation)
+from bt_lab.config.lab import default_lab_path, load_lab, loads_lab, rotation_from_rpy, rpy_from_rotation
 from bt_lab.config.located import ConfigError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

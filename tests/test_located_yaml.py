@@ -4,8 +4,18 @@
 import pytest
 
 from bt_lab.config import located
-from bt_lab.config.located import (ConfigError, Mark, Problem, Problems, YMap, YRefused,
-                                   YSeq, load_yaml, loads_yaml, to_plain)
+from bt_lab.config.located import (
+    ConfigError,
+    Mark,
+    Problem,
+    Problems,
+    YMap,
+    YRefused,
+    YSeq,
+    load_yaml,
+    loads_yaml,
+    to_plain,
+)
 
 
 def load(text, tmp_path=None):

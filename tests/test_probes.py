@@ -15,7 +15,6 @@ from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectProbe, GoDir
 from bt_lab.sim.chemistry import HeatingMantle, TitrationFlask
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 
-
 # --------------------------------------------------------------------------- simulated
 
 
@@ -304,7 +303,8 @@ def test_godirect_old_sample_does_not_answer_a_new_request(monkeypatch):
 def test_the_probe_table_holds_every_real_driver_and_kind_a_lab_file_may_name():
     import dataclasses
 
-    from bt_lab.config.lab import PROBE_DRIVERS as LAB_PROBE_DRIVERS, load_lab
+    from bt_lab.config.lab import PROBE_DRIVERS as LAB_PROBE_DRIVERS
+    from bt_lab.config.lab import load_lab
     from bt_lab.drivers.probes import PROBE_DRIVERS, make_probe
     from bt_lab.drivers.probes.base import PROBE_UNITS, Probe
 

@@ -10,12 +10,19 @@ import textwrap
 
 import pytest
 
+from bt_lab.cli import main as cli_main
 from bt_lab.config.lab import load_lab
 from bt_lab.config.located import ConfigError
 from bt_lab.tree import registry
-from bt_lab.cli import main as cli_main
-from bt_lab.tree.loader import (NodeSpec, load_protocol, loads_protocol, protocol_schema, schema_command,
-                                validate_command, validate_files)
+from bt_lab.tree.loader import (
+    NodeSpec,
+    load_protocol,
+    loads_protocol,
+    protocol_schema,
+    schema_command,
+    validate_command,
+    validate_files,
+)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SIM_LAB = os.path.join(ROOT, "devices", "sim_lab.yaml")

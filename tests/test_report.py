@@ -15,8 +15,16 @@ import cv2
 import numpy as np
 import pytest
 
-from bt_lab.run.report import (_actions, _tree, main_report, node_outcomes, read_run, summarise_results,
-                               tree_snapshot, write_report)
+from bt_lab.run.report import (
+    _actions,
+    _tree,
+    main_report,
+    node_outcomes,
+    read_run,
+    summarise_results,
+    tree_snapshot,
+    write_report,
+)
 from bt_lab.run.session import RunOptions, run_protocol
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -68,7 +76,7 @@ def _titration_rows(folder: Path) -> list[dict]:
 
 
 def _svg(page: str, cls: str) -> str | None:
-    m = re.search(r'<svg class="plot %s".*?</svg>' % re.escape(cls), page, re.S)
+    m = re.search(rf'<svg class="plot {re.escape(cls)}".*?</svg>', page, re.S)
     return m.group(0) if m else None
 
 

@@ -10,15 +10,17 @@ import numpy as np
 import pytest
 
 from bt_lab.clock import SimulatedClock
-from bt_lab.robot import READY_Q, Panda, plan_through
 from bt_lab.robot import (
+    READY_Q,
     FrankyRobot,
     MotionState,
+    Panda,
     PandaPythonRobot,
     RobotError,
     SimulatedRobot,
     check_joint_path,
     make_robot,
+    plan_through,
 )
 from bt_lab.robot.limits import check
 from bt_lab.robot.timelaw import trajectory
@@ -589,7 +591,7 @@ def test_panda_python_adapter_steps_the_controller_along_the_time_law(panda, pic
     traj = trajectory(pick_plan, model="panda", speed_scale=0.3, robot=panda)
     # It streams the motion's Trajectory: each reference is the trajectory's state at the controller's time
     # (position and velocity feedforward), and the trajectory itself passes the checker.
-    for t, q, dq in refs[:: max(1, len(refs) // 40)]:
+    for _t, _q, dq in refs[:: max(1, len(refs) // 40)]:
         assert (np.abs(dq) <= 0.3 * panda.v_max * (1 + 1e-6)).all()
     np.testing.assert_allclose(refs[-1][1], pick_plan.joint_path[-1])
     np.testing.assert_allclose(refs[-1][2], 0.0)

@@ -13,15 +13,14 @@ import pytest
 
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
+from bt_lab.config.labware import VESSELS
 from bt_lab.drivers.arduino import ArduinoDisconnected
 from bt_lab.drivers.cameras.base import CameraError
 from bt_lab.drivers.colour import delta_e, vial_colour
 from bt_lab.drivers.probes.base import ProbeError
 from bt_lab.learning.library import SkillLibrary
 from bt_lab.learning.synthetic import load_demo_scene
-from bt_lab.robot.backends.base import RobotError
 from bt_lab.sim.lab import FAULTS, simulated_bench
-from bt_lab.config.labware import VESSELS
 from bt_lab.sim.world import VIEW_DISTANCE_M, WRIST_CAMERA_MOUNT, SimWorld
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -268,7 +267,7 @@ def test_gold_vials_change_colour_over_hours_and_the_stirred_one_first(bench, sk
             image = camera.capture()
             assert camera.last_subject == vial
             colours[vial].append(vial_colour(image, bench.vials[vial]))
-    for vial, series in colours.items():
+    for series in colours.values():
         assert series[0][2] > 25.0  # pale yellow at first
         assert series[-1][1] > 45.0 and delta_e(series[0], series[-1]) > 30.0  # ruby red after 5 h
     change_1h = {v: delta_e(s[0], s[1]) for v, s in colours.items()}

@@ -20,12 +20,12 @@ import pytest
 
 from bt_lab.clock import SimulatedClock
 from bt_lab.config.lab import load_lab
+from bt_lab.config.labware import VESSELS
 from bt_lab.config.located import ConfigError
+from bt_lab.sim import persistence
 from bt_lab.sim.chemistry import TitrationModel
 from bt_lab.sim.lab import simulated_bench
 from bt_lab.sim.reservoir import drain_volume_ml
-from bt_lab.config.labware import VESSELS
-from bt_lab.sim import persistence
 from bt_lab.sim.world import POUR_TILT_RAD, SimWorld
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -66,7 +66,7 @@ def test_transfer_is_new_object_times_inverse_old_times_pose(scene):
     for (name, G), (i, _) in zip(out, chronological):
         np.testing.assert_allclose(G, new[name] @ transform_inverse(objects[name]) @ P[i], atol=1e-12)
     # unchanged task instance: the demonstrated poses come back
-    for (name, G), (i, _) in zip(skill.transfer(objects), chronological):
+    for (_name, G), (i, _) in zip(skill.transfer(objects), chronological):
         np.testing.assert_allclose(G, P[i], atol=1e-12)
 
 

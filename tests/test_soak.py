@@ -103,7 +103,7 @@ def scenario(soak: Soak, kind: str) -> None:
     elif kind == "kill-chain":
         first = rng.randint(1, 30)
         soak.kill_after(soak.run("--speed", "600"), first)
-        for n in range(rng.randint(1, 2)):
+        for _ in range(rng.randint(1, 2)):
             first += rng.randint(2, 15)
             proc = soak.resume("--speed", "600", *soak.decision())
             soak.kill_after(proc, first)

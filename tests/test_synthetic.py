@@ -147,7 +147,7 @@ def test_a_bad_scene_file_is_a_located_error(tmp_path):
     with pytest.raises(ConfigError) as e:
         S.load_demo_scene(str(bad))
     assert f"{bad}:26:32: object 'beaker' position (metres) must be a list of 3 numbers" in str(e.value)
-    assert S.main([str("nonsense")]) == 2
+    assert S.main(["nonsense"]) == 2
 
 
 @pytest.fixture(scope="module")

@@ -70,8 +70,8 @@ def test_mock_bench_has_a_mock_for_every_device_of_the_lab(bench, lab):
 
 
 # --8<-- [start:protocol]
-from bt_lab.tree.builder import build_tree
-from bt_lab.tree.loader import load_protocol
+from bt_lab.tree.builder import build_tree  # noqa: E402 - docs/testing.md shows this snippet whole, imports first
+from bt_lab.tree.loader import load_protocol  # noqa: E402
 
 
 @pytest.mark.parametrize("tree", ["trees/gold_nanoparticles.yaml", "trees/magnetite.yaml",

@@ -3,7 +3,8 @@
 import math
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from bt_lab.config import units
 from bt_lab.config.units import QuantityError, format_quantity, parse_ph, parse_quantity, ureg

@@ -122,7 +122,7 @@ def test_animation_plays_every_motion_at_the_journal_pace(scene, ppp_run):
     assert [m["frames"] for m in manifest["motions"]] == counts
     panda = Panda()
     link7 = tracks["/meshcat/panda/visuals/panda_link7_0"][".position"]
-    for (ev, _, path), n, start in zip(journal_motions(ppp_run), counts, starts):
+    for (_ev, _, path), n, start in zip(journal_motions(ppp_run), counts, starts):
         np.testing.assert_allclose(key_at(link7, start), panda.frame_pose(path[0], "panda_link7")[:3, 3], atol=1e-6)
         np.testing.assert_allclose(key_at(link7, start + n - 1), panda.frame_pose(path[-1], "panda_link7")[:3, 3],
                                    atol=1e-6)

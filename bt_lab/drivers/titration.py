@@ -14,8 +14,8 @@ a parabola through the three slopes around it, and reads the pH there off the cu
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import List, Optional, Sequence
 
 import numpy as np
 
@@ -37,9 +37,9 @@ class TitrationCurve:
     ``ph_first_derivative``'s central one). A titration's first row is the pH read before the first
     addition, at 0 mL, when there was such a reading."""
 
-    rows: List[tuple] = field(default_factory=list)
+    rows: list[tuple] = field(default_factory=list)
 
-    def slope_to(self, total_ml: float, ph: float) -> Optional[float]:
+    def slope_to(self, total_ml: float, ph: float) -> float | None:
         """dpH/dV from the last row to (``total_ml``, ``ph``), pH/mL; None on the first row or when no
         titrant was added since the last one."""
         if not self.rows:
@@ -49,7 +49,7 @@ class TitrationCurve:
             return None
         return (ph - p0) / (total_ml - v0)
 
-    def add(self, total_ml: float, ph: float) -> Optional[float]:
+    def add(self, total_ml: float, ph: float) -> float | None:
         """Append a row; returns its slope from the row before (``slope_to``)."""
         slope = self.slope_to(total_ml, ph)
         self.rows.append((float(total_ml), float(ph)))
@@ -79,7 +79,7 @@ def ph_first_derivative(volumes_ml: Sequence[float], ph: Sequence[float]) -> np.
     return np.gradient(p, v)
 
 
-def _prominences(values: np.ndarray, peaks: List[int]) -> List[float]:
+def _prominences(values: np.ndarray, peaks: list[int]) -> list[float]:
     out = []
     for i in peaks:
         left = values[: i + 1][::-1]
@@ -96,7 +96,7 @@ def find_inflections(
     volumes_ml: Sequence[float],
     ph: Sequence[float],
     min_prominence_fraction: float = 0.2,
-) -> List[Inflection]:
+) -> list[Inflection]:
     """The maxima of dpH/dV of a titration curve, in order of volume.
 
     A maximum counts when its prominence is at least ``min_prominence_fraction`` times the

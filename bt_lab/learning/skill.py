@@ -29,6 +29,7 @@ from .segmentation import filter_poses, segment
 __all__ = ["Skill", "SkillError", "DEFAULT_SETTINGS", "SKILL_FILE"]
 
 from .layout import SKILL_FILE  # noqa: E402  (the learned skill's file name)
+
 #: The paper's settings (eps_p in m, eps_phi a quaternion chord, radius in m) and the reference filter.
 DEFAULT_SETTINGS = {"eps_p": 0.01, "eps_phi": 0.15, "radius": 0.15, "delta_p": 0.005, "delta_phi": 0.01}
 

@@ -21,8 +21,8 @@ and white balance, as read back) and each Go Direct probe's device to the run's 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from . import events as ev
 

@@ -25,8 +25,9 @@ import copy
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping, Union
+from typing import Any, ClassVar
 
 __all__ = ["ABSENT", "Event", "EventError", "UnknownEvent", "EVENTS", "build", "parse", "to_json",
            "at_resolution", "RESOLUTION"]
@@ -35,7 +36,7 @@ __all__ = ["ABSENT", "Event", "EventError", "UnknownEvent", "EVENTS", "build", "
 class _Absent:
     """The value of a field an event was written without (not ``None``: that is written as ``null``)."""
 
-    _it: "_Absent | None" = None
+    _it: _Absent | None = None
 
     def __new__(cls):
         if cls._it is None:
@@ -602,7 +603,7 @@ def _concrete(cls: type[Event]) -> list[type[Event]]:
 #: every event type by its journal name
 EVENTS: dict[str, type[Event]] = {c.EVENT: c for c in _concrete(Event)}
 
-AnyEvent = Union[Event, Mapping[str, Any], str, bytes]
+AnyEvent = Event | Mapping[str, Any] | str | bytes
 
 
 # -- writer and parser ---------------------------------------------------------------------------------------

@@ -19,8 +19,8 @@ it is filled from, the flask it pours into). Everything else is a collision.
 
 What is checked is the motion as the arm executes it: its ``Trajectory`` (``bt_lab.robot.timelaw``, the
 lab's ``robot.model`` at the ``SimulatedRobot``'s speed scale), its spline's path timed by its ``s(t)``
-(``phase_samples``), densified as ever to 5 mm, not the planner's rows; times are the trajectory's, the arm standing still
-for 0.8 s per gripper action.
+(``phase_samples``), densified as ever to 5 mm, not the planner's rows; times are the trajectory's, the arm standing
+still for 0.8 s per gripper action.
 """
 
 from __future__ import annotations

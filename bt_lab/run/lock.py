@@ -38,7 +38,7 @@ class RunFolderLock:
     def held(self) -> bool:
         return self._fd is not None
 
-    def acquire(self) -> "RunFolderLock":
+    def acquire(self) -> RunFolderLock:
         if self._fd is not None:
             return self
         try:

@@ -32,21 +32,21 @@ from bt_lab.config.located import ConfigError, Problem
 from bt_lab.config.units import QuantityError, parse_quantity
 from bt_lab.learning import SkillLibrary
 from bt_lab.robot import Panda
+from bt_lab.tree import ledger
 from bt_lab.tree.builder import build_tree
 from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
-from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
 from . import events as ev
 from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
-from .lock import RunFolderLock
-from .volumes import refuse_bad_volumes
-from .journal import JournalRecorder, read_journal, write_clean_journal
 from .geometry import geometry_fields, protocol_guard, resume_guard
+from .journal import JournalRecorder, read_journal, write_clean_journal
+from .lock import RunFolderLock
 from .preflight import preflight
 from .runner import Progress, Runner, RunOutcome, render_status
+from .volumes import refuse_bad_volumes
 
 #: a dose missing less than this (mL) is complete: ``--interrupted rest`` then records it as done
 REST_MIN_ML = 0.01

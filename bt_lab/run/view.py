@@ -9,11 +9,11 @@ inside the page.
 Conventions:
 
 * The animation's clock: each motion plays on the trajectory the arm executes
-  (``bt_lab.robot.timelaw.trajectory``, with ``SimulatedRobot``'s defaults: its speed scale and tool
-  speed, the arm at rest at gripper events, each gripper action its ``gripper_time_s``), stretched to the motion's journal duration (``motion_path`` to
-  its ``action_finished``) when the journal has it; a motion that failed (stopped) is cut where the
-  journal ended it. Motions are placed back to back with ``GAP_S`` of stillness between them: the run
-  clock between motions (waiting, dispensing, heating) is compressed away; the page's overlay gives each
+  (``bt_lab.robot.timelaw.trajectory``, with ``SimulatedRobot``'s defaults: its speed scale and tool speed, the
+  arm at rest at gripper events, each gripper action its ``gripper_time_s``), stretched to the motion's journal
+  duration (``motion_path`` to its ``action_finished``) when the journal has it; a motion that failed (stopped) is
+  cut where the journal ended it. Motions are placed back to back with ``GAP_S`` of stillness between them: the
+  run clock between motions (waiting, dispensing, heating) is compressed away; the page's overlay gives each
   motion's run-clock time.
 * Frames: ``FRAME_RATE`` keyframes per second of motion (``ceil(duration * FRAME_RATE) + 1`` per
   motion, the last one at the motion's end), every robot link and every carried object a keyframe at
@@ -47,11 +47,11 @@ import sys
 import tempfile
 import time
 import webbrowser
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from string import Template
-from typing import Callable, Sequence
 
 import numpy as np
 

@@ -1,10 +1,10 @@
 """Pre-flight chemistry: the protocol's volumes run forward before the first drop.
 
-``check_volumes(protocol, lab)`` walks the expanded tree in the order a run meets it (every child of a
-selector, in order: a later one runs after an earlier one failed, perhaps after it dosed) and keeps, after every dispense and every pour, each vessel's
-fill and each reservoir's level. Loops run their largest possible number of rounds: ``repeat: {times}``
-and ``retry: {times}`` that many, ``repeat: {until, at_most}`` ``at_most`` rounds. It refuses, located at
-the node (path:line:col), a protocol that can
+``check_volumes(protocol, lab)`` walks the expanded tree in the order a run meets it (every child of a selector,
+in order: a later one runs after an earlier one failed, perhaps after it dosed) and keeps, after every dispense
+and every pour, each vessel's fill and each reservoir's level. Loops run their largest possible number of rounds:
+``repeat: {times}`` and ``retry: {times}`` that many, ``repeat: {until, at_most}`` ``at_most`` rounds. It refuses,
+located at the node (path:line:col), a protocol that can
 
 - overflow a vessel (its capacity: ``vessel_capacity_ml``, from the lab's labware model),
 - draw a reservoir below empty (the lab file's ``reservoir: {volume}``),
@@ -188,7 +188,7 @@ class _Walk:
         self.steps += 1
         if self.steps > MAX_STEPS:
             raise _Budget()
-        t, p = spec.type, spec.params
+        t = spec.type
         if spec.kind == "skill":
             self.skill(spec)
         elif t == "dispense":

@@ -10,8 +10,9 @@ publishes it to the recorder's subscribers (``subscribe``). The run layer's jour
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from bt_lab.run import events as ev
 

@@ -46,8 +46,7 @@ def deepest_reason(node) -> str:
 
 def _adopt_child(decorator):  # (Guard's: ticks the child and takes its status)
     """Tick a decorator's child and take its status (stopping the decorator when the child ended)."""
-    for node in decorator.decorated.tick():
-        yield node
+    yield from decorator.decorated.tick()
     status = decorator.decorated.status
     if status != Status.RUNNING:
         decorator.stop(status)
@@ -90,7 +89,7 @@ class Step:
 class _PauseOver(Internal, py_trees.behaviour.Behaviour):
     """RUNNING until the retry's pause after a failed attempt is over (SUCCESS at once otherwise)."""
 
-    def __init__(self, retry: "Retry"):
+    def __init__(self, retry: Retry):
         super().__init__(name="pause")
         self.retry = retry
 
@@ -163,7 +162,7 @@ class Repeat(_Looping):
 class _Within(Internal, py_trees.behaviour.Behaviour):
     """SUCCESS while the timeout's child may still run, FAILURE once its time is up (never RUNNING)."""
 
-    def __init__(self, timeout: "ClockTimeout"):
+    def __init__(self, timeout: ClockTimeout):
         super().__init__(name="within the time")
         self.timeout = timeout
 
@@ -219,7 +218,7 @@ class _Check(Internal, py_trees.decorators.Decorator):
     hold yet (run the round), FAILURE when it holds or cannot be evaluated (``loop.outcome`` says which).
     The outcome is journaled as a ``check`` event, so that a resumed run takes it instead of reading."""
 
-    def __init__(self, loop: "RepeatUntil", condition):
+    def __init__(self, loop: RepeatUntil, condition):
         super().__init__(name="check", child=condition)
         self.loop = loop
 
@@ -242,7 +241,7 @@ class _Check(Internal, py_trees.decorators.Decorator):
 class _RecordedNotHeld(Internal, py_trees.behaviour.Behaviour):
     """SUCCESS when a resumed run recorded this round's check as not holding (the condition is not read)."""
 
-    def __init__(self, loop: "RepeatUntil"):
+    def __init__(self, loop: RepeatUntil):
         super().__init__(name="recorded: not held")
         self.loop = loop
 
@@ -253,7 +252,7 @@ class _RecordedNotHeld(Internal, py_trees.behaviour.Behaviour):
 class _NotRecordedHeld(Internal, py_trees.behaviour.Behaviour):
     """FAILURE (the loop ends: held) when a resumed run recorded this round's check as holding."""
 
-    def __init__(self, loop: "RepeatUntil"):
+    def __init__(self, loop: RepeatUntil):
         super().__init__(name="recorded: held")
         self.loop = loop
 
@@ -267,7 +266,7 @@ class _NotRecordedHeld(Internal, py_trees.behaviour.Behaviour):
 class _WithinRounds(Internal, py_trees.behaviour.Behaviour):
     """FAILURE once ``at_most`` rounds ran (checked after the condition, before the round)."""
 
-    def __init__(self, loop: "RepeatUntil"):
+    def __init__(self, loop: RepeatUntil):
         super().__init__(name="within at_most")
         self.loop = loop
 
@@ -368,7 +367,7 @@ class Guard(_WithCondition):
 class _CheckDue(Internal, py_trees.behaviour.Behaviour):
     """RUNNING until the wait's next reading of its condition is due."""
 
-    def __init__(self, wait: "WaitUntil"):
+    def __init__(self, wait: WaitUntil):
         super().__init__(name="until the next reading")
         self.wait = wait
 

@@ -10,9 +10,11 @@ modules are imported when a tree is built, not when the registry is read (``bt-l
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
-__all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait"]
+__all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard",
+           "wait"]
 
 BuildChild = Callable[[Any, tuple], Any]
 

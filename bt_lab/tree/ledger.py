@@ -29,7 +29,7 @@ runs to its end; ``delivered_ml``: when it was closed), so a dose killed at any 
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 from bt_lab.run import events as ev
 from bt_lab.run.events import ABSENT

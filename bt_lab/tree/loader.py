@@ -21,14 +21,27 @@ import json
 import os
 import re
 import sys
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Collection, Iterator, Mapping, Sequence
+from typing import Any
 
 from bt_lab.config.fields import INVALID, Reader, one_of, suggest
 from bt_lab.config.lab import TOP_KEYS as LAB_TOP_KEYS
 from bt_lab.config.lab import Lab, lab_from_yaml, read_lab
-from bt_lab.config.located import (ConfigError, Mark, Problem, Problems, YMap, YNode, YRefused,
-                                   YScalar, YSeq, describe_value, key_text, load_yaml)
+from bt_lab.config.located import (
+    ConfigError,
+    Mark,
+    Problem,
+    Problems,
+    YMap,
+    YNode,
+    YRefused,
+    YScalar,
+    YSeq,
+    describe_value,
+    key_text,
+    load_yaml,
+)
 from bt_lab.config.units import example_for
 from bt_lab.tree import registry
 from bt_lab.tree.registry import LABEL, NodeType, Param
@@ -72,7 +85,7 @@ class NodeSpec:
     type: str
     kind: str
     params: Mapping[str, Any]
-    children: tuple["NodeSpec", ...]
+    children: tuple[NodeSpec, ...]
     name: str
     path: str
     source: Mark
@@ -80,7 +93,7 @@ class NodeSpec:
     subtree: str | None = None
     call_site: Mark | None = None
 
-    def walk(self) -> Iterator["NodeSpec"]:
+    def walk(self) -> Iterator[NodeSpec]:
         """This node and every node below it, depth first (condition parameters included)."""
         yield self
         for value in self.params.values():

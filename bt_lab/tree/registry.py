@@ -26,8 +26,9 @@ Every node also takes ``label`` (a text shown in displays and journals).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Union
+from typing import Any
 
 from . import factories
 
@@ -55,8 +56,8 @@ class Param:
     ``unit`` is the unit the loaded value is in (quantities only). ``positive`` / ``minimum``
     bound numbers and quantities. ``probe_kind`` restricts a probe parameter to 'ph' or
     'temperature' probes (``maximum`` bounds from above: counts, durations, volumes have sane
-    limits, ``MAX_ROUNDS``, ``MAX_DURATION_S``, ``MAX_VOLUME_ML``); ``default_from`` says how a missing value is filled when a lab is
-    known ('lab-camera', 'lab-probe', 'node-type', 'reagent-spout': the spout object of the
+    limits, ``MAX_ROUNDS``, ``MAX_DURATION_S``, ``MAX_VOLUME_ML``); ``default_from`` says how a missing value is
+    filled when a lab is known ('lab-camera', 'lab-probe', 'node-type', 'reagent-spout': the spout object of the
     dispenser named by the node's ``reagent``).
     """
 
@@ -123,7 +124,7 @@ class NodeType:
 
 
 Build = Callable[..., Any]
-Describe = Union[str, Callable[[Mapping[str, Any]], str]]
+Describe = str | Callable[[Mapping[str, Any]], str]
 
 
 class _Shown(dict):

@@ -35,7 +35,7 @@ class Replay:
     events: list[dict] = field(default_factory=list)
 
     @classmethod
-    def from_events(cls, events: list[dict]) -> "Replay":
+    def from_events(cls, events: list[dict]) -> Replay:
         r = cls(events=list(events))
         for e in events:
             try:

@@ -32,7 +32,7 @@ class TreeNode:
     kind: str
     name: str
     role: str = "child"
-    children: list["TreeNode"] = field(default_factory=list)
+    children: list[TreeNode] = field(default_factory=list)
 
     def walk(self):
         yield self
