@@ -14,10 +14,10 @@ a parabola through the three slopes around it, and reads the pH there off the cu
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ def _check_curve(volumes_ml, ph) -> tuple[np.ndarray, np.ndarray]:
     return v, p
 
 
-def ph_first_derivative(volumes_ml: Sequence[float], ph: Sequence[float]) -> np.ndarray:
+def ph_first_derivative(volumes_ml: ArrayLike, ph: ArrayLike) -> np.ndarray:
     """dpH/dV (pH per mL) at every addition: central differences inside, one-sided at the ends.
 
     Uses second-order differences for uneven spacing (``numpy.gradient``). Needs 2 points.
@@ -93,8 +93,8 @@ def _prominences(values: np.ndarray, peaks: list[int]) -> list[float]:
 
 
 def find_inflections(
-    volumes_ml: Sequence[float],
-    ph: Sequence[float],
+    volumes_ml: ArrayLike,
+    ph: ArrayLike,
     min_prominence_fraction: float = 0.2,
 ) -> list[Inflection]:
     """The maxima of dpH/dV of a titration curve, in order of volume.

@@ -20,6 +20,7 @@ and white balance, as read back) and each Go Direct probe's device to the run's 
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -148,7 +149,7 @@ def _check_bench(lab, clock, probe_timeout_s: float, seed: int) -> list[DeviceCh
         for name, p in lab.probes.items():
             probe = bench.probes.get(name)
             rows.append(_row(name, f"sim {p.kind}" + (f" (lab: {named[name]})" if name in named else ""),
-                             lambda probe=probe: _read_probe(probe, clock, probe_timeout_s)))
+                             functools.partial(_read_probe, probe, clock, probe_timeout_s)))
         if lab.camera is not None:
             camera = lab.camera.name
             rows.append(_row(camera, "sim" + (f" (lab: {named[camera]})" if camera in named else ""),
@@ -214,7 +215,7 @@ def _check_real(lab, clock, probe_timeout_s: float) -> list[DeviceCheck]:
             if name in failed:
                 rows.append(DeviceCheck(name, driver, "FAIL", failed[name]))
             else:
-                rows.append(_row(name, driver, lambda probe=probes[name]: _read_probe(probe, clock, probe_timeout_s)))
+                rows.append(_row(name, driver, functools.partial(_read_probe, probes[name], clock, probe_timeout_s)))
     finally:
         for probe in probes.values():
             _close_quietly(probe)

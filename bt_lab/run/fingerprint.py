@@ -78,7 +78,8 @@ def identities(nodes: list[dict]) -> dict[str, str]:
     ident: dict[str, str] = {}
     seen: dict[str, int] = {}
     for n in nodes:
-        parent = ident.get(n.get("parent"), "") if n.get("parent") is not None else ""
+        parent_path = n.get("parent")
+        parent = ident.get(parent_path, "") if parent_path is not None else ""
         own = json.dumps([n.get("type"), n.get("role", "child"), n.get("params", {})], sort_keys=True, default=str)
         key = parent + "/" + own
         rank = seen.get(key, 0)
@@ -104,7 +105,8 @@ def path_map(old_nodes: list[dict], new_nodes: list[dict]) -> dict[str, str | No
     for n in old_nodes:  # parents come first, so a changed parent's children can follow it
         if mapping.get(n["path"]) is not None:
             continue
-        parent = mapping.get(n.get("parent")) if n.get("parent") is not None else None
+        parent_path = n.get("parent")
+        parent = mapping.get(parent_path) if parent_path is not None else None
         spot = free.get((parent, n.get("type"), n.get("role", "child")))
         if spot:
             mapping[n["path"]] = spot.pop(0)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bt_lab.config.labware import lowest_z
-from bt_lab.robot.collision import BENCH, FINGERS, HAND, CollisionChecker, MotionGeometry, Scene
+from bt_lab.robot.collision import BENCH, FINGERS, HAND, Collision, CollisionChecker, MotionGeometry, Scene
 from bt_lab.robot.timelaw import TrajectoryError, trajectory
 
 __all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "protocol_guard", "resume_guard",
@@ -42,6 +42,13 @@ PLACE_SNAP_M = 0.05    # a released item stands at the place pose this close to 
 OPEN_WIDTH_M = 0.08
 SUPPORT_GAP_M = 0.003  # an item stands on a surface this close under its lowest point
 SPEED_SCALE, GRIPPER_TIME_S = 0.3, 0.8  # the simulated arm's defaults (bt_lab.robot.backends.sim.SimulatedRobot)
+
+
+def _first_collision(g: MotionGeometry) -> Collision:
+    """The first collision of a motion that has one (said where the motion is not ``ok``)."""
+    first = g.first
+    assert first is not None, "a motion that is not ok has a collision"
+    return first
 
 
 @dataclass
@@ -71,7 +78,7 @@ class GeometryResult:
     def refusal(self) -> str:
         """Why the motion is refused, after "<skill> at <object> " ("" when it is not)."""
         if self.geometry is not None and not self.geometry.ok:
-            return "collides: " + self.geometry.first.describe()
+            return "collides: " + _first_collision(self.geometry).describe()
         return self.grasp_problem
 
     def clearance_text(self) -> str:
@@ -79,7 +86,7 @@ class GeometryResult:
         if g is None:
             return f"geometry not checked ({self.note})" if self.note else ""
         if g.collisions:
-            return "COLLISION " + g.first.describe()
+            return "COLLISION " + _first_collision(g).describe()
         if self.grasp_problem:
             return "NO GRASP: " + self.grasp_problem
         if g.clearance is None:
@@ -275,6 +282,7 @@ def _event(scene: Scene, panda, q, action: str, place_pose, involved: set) -> st
             return why
         involved.add(best)
         item = scene.labware[best]
+        assert item.grasp_width_m is not None, "only items with a grasp width were candidates"
         scene.width_m = float(item.grasp_width_m)
         if item.movable:
             inv = np.linalg.inv(tool)
@@ -325,15 +333,15 @@ def check_geometry(checks, lab, panda, checker: CollisionChecker | None = None) 
 def geometry_fields(check) -> dict:
     """The journal fields of a check's geometry: smallest clearance (m) and its bodies, the collision."""
     result = getattr(check, "geometry", None)
-    g = result.geometry if result is not None else None
-    if g is None:
+    if result is None or result.geometry is None:
         return {}
-    out = {}
+    g = result.geometry
+    out: dict[str, object] = {}
     if g.clearance is not None:
         out.update(clearance_m=round(g.clearance.distance_m, 6),
                    clearance_bodies=[g.clearance.body_a, g.clearance.body_b])
     if g.collisions:
-        c = g.first
+        c = _first_collision(g)
         out.update(collision={"bodies": [c.body_a, c.body_b], "time_s": round(c.time_s, 3),
                               "depth_m": round(c.depth_m, 6)})
     if result.grasp_problem:
@@ -391,7 +399,7 @@ class GeometryGuard:
         problems: list[str] = []
         g, _ = motion_geometry(self.checker, scene, self.panda, plan, self.lab, obj, problems)
         if not g.ok:
-            return "collides: " + g.first.describe()
+            return "collides: " + _first_collision(g).describe()
         return problems[0] if problems else None
 
 

@@ -60,7 +60,8 @@ class JournalRecorder(Recorder):
         (self.folder / "images").mkdir(exist_ok=True)
         self.clock = clock
         self.titration = Titration(titrant)
-        self.temperature_probe = None  # set by the runner: a callable giving the latest temperature
+        # set by the runner: a callable giving the latest temperature
+        self.temperature_probe: Callable[[], float | None] | None = None
         self._titration = TitrationFile(self.folder, self.titration, fresh=resume)
         self._colour = ColourFile(self.folder, fresh=resume)
         if resume:

@@ -11,11 +11,16 @@ the leaf, the two bodies, the time in the motion and the depth).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bt_lab.tree.leaves import plan_skill, skill_of
 from bt_lab.tree.registry import children_on_success_path
+
+if TYPE_CHECKING:
+    from bt_lab.robot.planner import Plan
+    from bt_lab.run.geometry import GeometryResult
 
 __all__ = ["MotionCheck", "preflight", "skill_leaves_in_order"]
 
@@ -27,9 +32,9 @@ class MotionCheck:
     skill: str
     object: str
     where: str  # path:line:col of the leaf in the protocol
-    plan: object
+    plan: Plan
     model: str = "panda"  # the robot model whose limits the motion's trajectory keeps (lab robot.model)
-    geometry: object = None  # a run.geometry.GeometryResult once the geometry pre-flight ran
+    geometry: GeometryResult | None = None  # once the geometry pre-flight ran
 
     @property
     def planned(self) -> bool:
@@ -47,6 +52,7 @@ class MotionCheck:
             return f"cannot plan {self.skill} at {self.object}: " + (f"{p.failure}: {p.message}" if p is not None
                                                                       else "no plan")
         if not self.ok:
+            assert self.geometry is not None, "planned and not ok: the geometry refused it"
             return f"{self.skill} at {self.object} {self.geometry.refusal()}"
         return ""
 
@@ -65,6 +71,7 @@ class MotionCheck:
                     f"deviation {p.max_deviation_m * 1e3:.2f} mm / chord {p.max_deviation_chord:.1e}"
                     + self.timing_text(self.model) + clearance)
         if self.planned:
+            assert self.geometry is not None, "planned and not ok: the geometry refused it"
             return f"FAIL  {self.path:<28} {self.name:<36} {self.geometry.clearance_text()}"
         reason = f"{p.failure}: {p.message}" if p is not None else "no plan"
         return f"FAIL  {self.path:<28} {self.name:<36} {reason}"

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import py_trees
@@ -96,7 +97,8 @@ class Runner:
         self.stop_requested = stop_requested
         self.extra_deadline = extra_deadline  # e.g. a scheduled fault: the clock stops there too
         self.before_tick = before_tick  # called with the clock time before every tick
-        self.pause_control = None  # called before every tick; may hold the run at a safe point
+        # called before every tick (with the runner); may hold the run at a safe point
+        self.pause_control: Callable[[Runner], object] | None = None
         self.flush = flush  # called after every tick (the journal writes out what it held back)
         self.ticks = 0
         self._scan: _Scan | None = None

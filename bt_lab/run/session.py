@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import cast
 
 from py_trees.common import Status
 
@@ -612,6 +613,7 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
                 used(e)
             elif e.kind == "image" and e.vial is not None and e.vial is not ABSENT and e.L is not ABSENT:
                 when = e.time_s if e.time_s is not ABSENT else e.time
+                assert when is not None, "an event read from the journal has its time"
                 ctx.colours.setdefault(e.vial, []).append((when, (e.L, e.a, e.b)))
             ctx.last_change = max(ctx.last_change, float(e.time or 0.0))
         elif isinstance(e, ev.InterruptedMarkedDone):
@@ -750,8 +752,9 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
                     least, most = bounds  # an opening sent and never confirmed is not counted, but named
                     sent = most - least
+                    # (cast: the journal's action_started dicts are untyped; a dose's names its reagent)
                     cut = ev.at_resolution(ev.DispenseCancelled(
-                        time=t, action_id=aid, reagent=a.get("reagent"), volume_ml=least,
+                        time=t, action_id=aid, reagent=cast(str, a.get("reagent")), volume_ml=least,
                         requested_ml=a.get("volume_ml"), estimated=True, unconfirmed_ml=most - least,
                         reason="the run died during the dose; rebuilt from its valve events")).to_json()
                     decisions.append(cut)
@@ -783,12 +786,12 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 replay.finished.pop(aid, None)
                 replay.rest[aid] = round(asked - delivered, 6)
                 decisions.append(ev.at_resolution(ev.InterruptedRest(
-                    time=t, action_id=aid, kind="dispense", reagent=a.get("reagent"), delivered_ml=delivered,
+                    time=t, action_id=aid, kind="dispense", reagent=cast(str, a.get("reagent")), delivered_ml=delivered,
                     rest_ml=replay.rest[aid])).to_json())
             else:  # redo (and rest of an action that is not a dose: it is done again)
                 replay.finished.pop(aid, None)
                 replay.rest.pop(aid, None)
-                decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=a.get("kind")).to_json())
+                decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=cast(str, a.get("kind"))).to_json())
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, raw + head + decisions)
     elif head:

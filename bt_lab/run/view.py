@@ -52,6 +52,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from string import Template
+from typing import IO, Any
 
 import numpy as np
 
@@ -274,7 +275,8 @@ def _motion_time_law(panda, motion: RunMotion):
     grips: dict[int, list[str]] = {}
     for row, action in events:
         grips.setdefault(row, []).append(action)
-    phases = []
+    # (kind, t0, t1, row0, row1 of a move | the action of a grip, the move's start on the trajectory)
+    phases: list[tuple[str, float, float, int, int | str, float]] = []
     pause = 0.0
     for action in grips.get(0, []):  # events at the first row: the gripper acts before the arm moves
         phases.append(("grip", pause, pause + grip_s, 0, action, 0.0))
@@ -579,7 +581,7 @@ def _animation(vis, frames: list[_MotionFrames], kin: _Kinematics, carried: dict
 
 def _template(name: str) -> str:
     """A template of the page (package data: ``bt_lab/run/templates/``)."""
-    return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
+    return resources.files(__package__).joinpath("templates").joinpath(name).read_text(encoding="utf-8")
 
 
 def _meshcat_js() -> str:
@@ -667,7 +669,7 @@ def write_scene(folder, lab=None, *, fps: int = FRAME_RATE, compress: bool = Tru
     protocol = str(started.get("protocol", "")) or folder.name
     total_s = sum(mf.duration_s for mf in frames)
     span_s = max((m.end_s if m.end_s is not None else m.start_s) for m in motions) - motions[0].start_s
-    manifest = {
+    manifest: dict[str, Any] = {
         "fps": fps,
         "gzip": bool(compress),
         "gap_s": GAP_S,
@@ -813,7 +815,7 @@ class _ZmqWindow:
         import zmq
 
         self._zmq = zmq
-        self.context = zmq.Context.instance()
+        self.context: Any = zmq.Context.instance()  # zmq's Context is generic over its socket type
         self.socket = self.context.socket(zmq.REQ)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
@@ -922,8 +924,9 @@ class LiveView:
         self.server_pid: int | None = None  # the server process we started, for diagnostics
         self._proc: subprocess.Popen | None = None
         self._window: _ZmqWindow | None = None
-        self._vis = None
+        self._vis: Any = None  # meshcat's Visualizer (meshcat is untyped)
         self._kin: _Kinematics | None = None
+        self._log: IO[bytes] | None = None  # the server's stderr, kept for a failure's message
         self._finger = FINGER_OPEN_M
         self._pending: tuple[np.ndarray, float] | None = None
         self._last_sent = -math.inf
@@ -936,6 +939,7 @@ class LiveView:
     def start(self) -> str | None:
         try:
             self._start_server()
+            assert self.zmq_url is not None, "the started server said its zmq url"
             self._window = _ZmqWindow(self.zmq_url)
             self._vis = _visualizer(self._window)
             urdf = _urdf()
@@ -969,9 +973,11 @@ class LiveView:
             left = deadline - self.wall()
             if left <= 0:
                 raise RuntimeError(f"the meshcat server did not start within {self.start_timeout_s:.0f} s")
-            ready, _, _ = select.select([self._proc.stdout], [], [], min(left, 0.2))
+            stdout = self._proc.stdout
+            assert stdout is not None, "started with stdout=PIPE"
+            ready, _, _ = select.select([stdout], [], [], min(left, 0.2))
             if ready:
-                chunk = os.read(self._proc.stdout.fileno(), 4096)
+                chunk = os.read(stdout.fileno(), 4096)
                 if not chunk:
                     self._proc.wait(timeout=5)
                     raise RuntimeError(f"the meshcat server exited ({self._proc.returncode}): {self._server_log()}")
@@ -986,8 +992,10 @@ class LiveView:
 
     def _server_log(self) -> str:
         try:
-            self._log.seek(0)
-            text = self._log.read().decode("utf-8", "replace").strip().splitlines()
+            log = self._log
+            assert log is not None, "the server was started with this log"
+            log.seek(0)
+            text = log.read().decode("utf-8", "replace").strip().splitlines()
             return text[-1] if text else "no message"
         except Exception:
             return "no message"
@@ -1024,6 +1032,7 @@ class LiveView:
         q, t = self._pending
         self._pending = None
         try:
+            assert self._kin is not None, "running: start() made the kinematics"
             poses, _ = self._kin.placements(q, self._finger)
             for name, T in zip(self._kin.names, poses):
                 self._vis["panda/visuals"][name].set_transform(T)
@@ -1051,7 +1060,7 @@ class LiveView:
                 proc.wait(timeout=5)
         if proc is not None and proc.stdout is not None:
             proc.stdout.close()
-        log, self._log = getattr(self, "_log", None), None
+        log, self._log = self._log, None
         if log is not None:
             log.close()
 

@@ -270,6 +270,7 @@ class _Walk:
                                         "at the start): refill it, or dispense less")
         self.level[reagent] = left - volume
         self.out.reservoirs[reagent] = min(self.out.reservoirs[reagent], self.level[reagent])
+        receiver: str | None
         if self.held is not None and self.under == reagent:
             receiver = self.held
         else:

@@ -151,6 +151,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         return self.ctx.action_id(self.spec.path, self.loops)
 
     def start_action(self, **fields: Any) -> None:
+        assert self.kind is not None, "a leaf that acts names its kind"
         world = getattr(self.bench, "world", None)
         self._spills_seen = len(getattr(world, "spills", ()) or ())
         self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, **fields)
@@ -158,6 +159,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         self.ctx.last_change = self.ctx.now()
 
     def finish_action(self, ok: bool = True, **fields: Any) -> None:
+        assert self.kind is not None, "a leaf that acts names its kind"
         self._action_open = False
         self.ctx.last_change = self.ctx.now()
         self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, **fields)
@@ -237,7 +239,7 @@ class SkillLeaf(BenchLeaf):
         q = robot.q()
         plan = self.ctx.plans.get(self.spec.path)
         replanned = plan is None or not plan.success or np.abs(plan.joint_path[0] - q).max() > 1e-6
-        if replanned:
+        if plan is None or replanned:
             plan = self.make_plan(q)
         self.plan = plan
         if not plan.success:
@@ -364,7 +366,7 @@ class DispenseLeaf(BenchLeaf):
         self._record_cut(float(delivered), estimated=False)
 
     def cut_fields(self) -> dict:
-        return dict(self._cut) if getattr(self, "_cut", None) else {}
+        return dict(self._cut) if self._cut else {}
 
     def work_deadline(self) -> float | None:
         return self.dispenser.next_deadline()

@@ -394,7 +394,7 @@ class _Loader:
             if lib is INVALID:
                 continue
             if "tree" in lib:
-                self.problems.add(lib.key_node("tree"), "an included file provides subtrees only; "
+                self.problems.add(lib.where_key("tree"), "an included file provides subtrees only; "
                                                         "'tree' is not allowed here")
             self.includes(lib, target, stack + (key,))
             self.subtree_defs(lib, target)
@@ -436,6 +436,7 @@ class _Loader:
         defaults: dict[str, YNode] = {}
         if node is None:
             return params, defaults
+        pairs: list[tuple[YNode, YNode | None]]
         if isinstance(node, YSeq):
             pairs = [(item, None) for item in node.items]
         elif isinstance(node, YMap):
@@ -478,7 +479,7 @@ class _Loader:
 
     # -- substitution -------------------------------------------------------------------------
 
-    def subst(self, node: YNode, env: dict[str, YNode], subtree: str | None) -> YNode:
+    def subst(self, node: YNode, env: Mapping[str, YNode], subtree: str | None) -> YNode:
         """``node`` with ``$param`` / ``${param}`` replaced from ``env`` (``$$`` is a ``$``)."""
         if isinstance(node, YScalar) and not isinstance(node, (YPlaceholder, YSubst)):
             if isinstance(node.value, str) and "$" in node.value:
@@ -826,6 +827,7 @@ class _Loader:
                 else:
                     params[p.name] = self.lab.camera.name
             elif p.default_from == "lab-probe":
+                assert p.probe_kind is not None, "a 'lab-probe' default names its probe kind (registry)"
                 probes = self.lab.probes_of_kind(p.probe_kind)
                 words = _kind_words(p.probe_kind)
                 if len(probes) == 1:

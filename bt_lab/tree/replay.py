@@ -67,8 +67,8 @@ class Replay:
         elif kind == "interrupted_rest" and e.get("rest_ml") is not None:
             r.rest[e["action_id"]] = float(e["rest_ml"])
             r.finished.pop(e["action_id"], None)
-        elif kind == "interrupted_redo":
-            r.rest.pop(e.get("action_id"), None)
+        elif kind == "interrupted_redo" and "action_id" in e:
+            r.rest.pop(e["action_id"], None)
 
     @property
     def interrupted(self) -> list[dict]:

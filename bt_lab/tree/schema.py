@@ -118,6 +118,7 @@ def _node_schema(t: NodeType, name: str, lab, skills) -> dict:
         forms.append({"type": "null"})
     if t.shorthand:
         sp = t.param(t.shorthand)
+        assert sp is not None, "a shorthand names one of the type's parameters"
         forms.append(_param_schema(sp, lab, skills))
     return {
         "type": "object",

@@ -89,6 +89,9 @@ class Probe(ABC):
                 raise ProbeError(f"{self.kind} probe gave no reading within {timeout_s:g} s")
             time.sleep(0.01)
 
+    def open(self, timeout_s: float = 60.0) -> None:  # noqa: B027 - a default: a probe with nothing to connect
+        """Connect to the device (a real probe's driver; ``bt_lab.run.bench`` opens each one it makes)."""
+
     def close(self) -> None:  # noqa: B027 - a default: a probe with nothing to release keeps it
         """Release the device. Safe to call twice."""
 

@@ -45,7 +45,7 @@ MAX_THUMBNAILS = 60  # per report: a long run's images are thinned evenly, first
 
 
 def _template(name: str) -> str:
-    return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
+    return resources.files(__package__).joinpath("templates").joinpath(name).read_text(encoding="utf-8")
 
 
 def _esc(x) -> str:
@@ -213,10 +213,10 @@ def _header_html(run: RunFolder, results: dict) -> str:
     summary = run.summary or {}
     protocol = summary.get("protocol") or started.get("protocol") or run.folder.name
     durations = summary.get("durations") or {}
+    clock = started.get("clock")
     rows = [("protocol file", started.get("protocol")), ("lab", started.get("lab")),
             ("backend", started.get("backend")),
-            ("clock", started.get("clock") + (f" x{started['speed']:g}" if started.get("speed") else "")
-             if started.get("clock") else None)]
+            ("clock", clock + (f" x{started['speed']:g}" if started.get("speed") else "") if clock else None)]
     run_clock = durations.get("run_clock_s", run.rel(run.t_end))
     rows.append(("duration (run clock)", f"{_hms(float(run_clock))} ({float(run_clock):.1f} s)"))
     if summary.get("sessions", 1) > 1:

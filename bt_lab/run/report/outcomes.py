@@ -69,7 +69,8 @@ def _tree_from_nodes(nodes: list[dict]) -> TreeNode | None:
         node = TreeNode(str(n.get("path")), str(n.get("type", "?")), str(n.get("kind", "?")),
                         str(n.get("name", n.get("path"))), str(n.get("role", "child")))
         by_path[node.path] = node
-        parent = by_path.get(n.get("parent")) if n.get("parent") is not None else None
+        parent_path = n.get("parent")
+        parent = by_path.get(parent_path) if parent_path is not None else None
         if parent is not None:
             parent.children.append(node)
         elif root is None:

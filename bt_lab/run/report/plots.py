@@ -19,6 +19,7 @@ from __future__ import annotations
 import html
 import io
 import re
+from typing import Any
 
 from .reading import RunFolder
 from .summary import (
@@ -40,8 +41,9 @@ SERIES_COLOURS = ("#4e79a7", "#e15759", "#59a14f", "#f28e2b", "#b07aa1", "#76b7b
 #: what the colour plot's axis says: the values are drivers.colour.delta_e's
 DELTA_E_LABEL = "ΔE (CIEDE2000)"
 WIDTH_IN = 9.0
-_RC = {"svg.fonttype": "none", "svg.hashsalt": "bt-lab", "path.simplify": False, "font.size": 9.0,
-       "font.family": "sans-serif", "axes.spines.top": False}
+#: matplotlib's rc settings for every plot (keys as matplotlib's RcKeyType, checked by matplotlib when used)
+_RC: dict[Any, Any] = {"svg.fonttype": "none", "svg.hashsalt": "bt-lab", "path.simplify": False, "font.size": 9.0,
+                       "font.family": "sans-serif", "axes.spines.top": False}
 
 
 def time_unit(span_s: float) -> tuple[str, float]:
@@ -285,16 +287,18 @@ def timeline_svg(run: RunFolder, steps: list[tuple[str, str]] | None = None) -> 
                            + (" (still on when its session ended: the safe state switched it off)"
                               if span["open"] else ""))
     for n, a in enumerate(acts):
-        y = lane_of(a) + 0.15
+        bar_y = lane_of(a) + 0.15
         x0 = a["start"] / scale
         x1 = (a["end"] if a["end"] is not None else a["cut"]) / scale
         state = "pending" if a["ok"] is None else "ok" if a["ok"] else "failed"
         colour = KIND_COLOURS.get(str(a["kind"]), "#888888")
-        style = {"ok": dict(facecolor=colour, edgecolor="none"),
-                 "failed": dict(facecolor="#ef9a9a", edgecolor="#c62828", linewidth=1.5),
-                 "pending": dict(facecolor=colour, edgecolor="#333333", linestyle="--", alpha=0.5)}[state]
+        styles: dict[str, dict[str, Any]] = {
+            "ok": dict(facecolor=colour, edgecolor="none"),
+            "failed": dict(facecolor="#ef9a9a", edgecolor="#c62828", linewidth=1.5),
+            "pending": dict(facecolor=colour, edgecolor="#333333", linestyle="--", alpha=0.5)}
+        style = styles[state]
         gid = f"bar-{_safe(a['kind'])}-{state}-{n}"
-        ax.add_patch(Rectangle((x0, y), max(min_w, x1 - x0), 0.7, gid=gid, **style))
+        ax.add_patch(Rectangle((x0, bar_y), max(min_w, x1 - x0), 0.7, gid=gid, **style))
         fin = a["finished"] or {}
         started = a["started"] or {}
         detail = ", ".join(f"{k} {fin.get(k) if k in fin else started.get(k)}"

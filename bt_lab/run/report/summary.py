@@ -50,7 +50,7 @@ def titrant(run: RunFolder) -> str | None:
             last = e.get("reagent")
         elif e.get("event") == "measurement" and e.get("kind") == "ph" and last:
             counts[last] = counts.get(last, 0) + 1
-    return max(counts, key=counts.get) if counts else None
+    return max(counts, key=lambda reagent: counts[reagent]) if counts else None
 
 
 def analyse_titration(run: RunFolder) -> dict:
