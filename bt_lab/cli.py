@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+from collections.abc import Callable
 
 from bt_lab import __version__
 
@@ -193,7 +194,7 @@ def _dispatch(args, ap, out, err) -> int:
     if args.command == "validate":
         from bt_lab.tree.loader import validate_command
 
-        more_checks = None
+        more_checks: Callable[..., list] | None = None
         if args.lab:  # with --lab, the chemistry too (numpy's import is paid only then)
             from bt_lab.run.volumes import validate_volumes as more_checks
         return validate_command(args.files, lab=args.lab, include_paths=args.include_path, skills=args.skills,
@@ -228,8 +229,7 @@ def _dispatch(args, ap, out, err) -> int:
         from bt_lab.tree.loader import add_include_paths
 
         add_include_paths(args.include_path)
-        from bt_lab.run.session import (Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run,
-                                        run_protocol)
+        from bt_lab.run.session import Interrupted, PreflightFailed, RunOptions, parse_fault, resume_run, run_protocol
 
         try:
             faults = [parse_fault(f) for f in args.fault]

@@ -5,10 +5,9 @@ Imports only numpy, ruamel.yaml and pint (pint on first need: ``ureg`` is made w
 
 from typing import Any
 
-
-from bt_lab.config.located import ConfigError, Mark, Problem, Problems, load_yaml
-from bt_lab.config.units import QuantityError, parse_quantity, parse_ph
 from bt_lab.config.lab import Lab, load_lab
+from bt_lab.config.located import ConfigError, Mark, Problem, Problems, load_yaml
+from bt_lab.config.units import QuantityError, parse_ph, parse_quantity
 
 __all__ = [
     "ConfigError", "Mark", "Problem", "Problems", "load_yaml",

@@ -15,8 +15,9 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -59,7 +60,8 @@ class JournalRecorder(Recorder):
         (self.folder / "images").mkdir(exist_ok=True)
         self.clock = clock
         self.titration = Titration(titrant)
-        self.temperature_probe = None  # set by the runner: a callable giving the latest temperature
+        # set by the runner: a callable giving the latest temperature
+        self.temperature_probe: Callable[[], float | None] | None = None
         self._titration = TitrationFile(self.folder, self.titration, fresh=resume)
         self._colour = ColourFile(self.folder, fresh=resume)
         if resume:

@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import cast
 
 from py_trees.common import Status
 
@@ -32,22 +33,22 @@ from bt_lab.config.located import ConfigError, Problem
 from bt_lab.config.units import QuantityError, parse_quantity
 from bt_lab.learning import SkillLibrary
 from bt_lab.robot import Panda
+from bt_lab.tree import ledger
 from bt_lab.tree.builder import build_tree
 from bt_lab.tree.context import RunContext
 from bt_lab.tree.loader import load_protocol
-from bt_lab.tree import ledger
 from bt_lab.tree.replay import Replay, instrument
 
 from . import events as ev
+from .console import Console, StepGate, tick_status
 from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
-from .lock import RunFolderLock
-from .volumes import refuse_bad_volumes
-from .journal import JournalRecorder, read_journal, write_clean_journal
 from .geometry import geometry_fields, protocol_guard, resume_guard
+from .journal import JournalRecorder, read_journal, write_clean_journal
+from .lock import RunFolderLock
 from .preflight import preflight
-from .console import Console, StepGate, tick_status
 from .runner import Runner, RunOutcome
+from .volumes import refuse_bad_volumes
 
 #: a dose missing less than this (mL) is complete: ``--interrupted rest`` then records it as done
 REST_MIN_ML = 0.01
@@ -629,6 +630,7 @@ def _restore(replay: Replay, ctx: RunContext, bench, recorder: JournalRecorder) 
                 used(e)
             elif e.kind == "image" and e.vial is not None and e.vial is not ABSENT and e.L is not ABSENT:
                 when = e.time_s if e.time_s is not ABSENT else e.time
+                assert when is not None, "an event read from the journal has its time"
                 ctx.colours.setdefault(e.vial, []).append((when, (e.L, e.a, e.b)))
             ctx.last_change = max(ctx.last_change, float(e.time or 0.0))
         elif isinstance(e, ev.InterruptedMarkedDone):
@@ -768,8 +770,9 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 if bounds is not None:  # killed mid-dose: the journal gets what its valve events say it delivered
                     least, most = bounds  # an opening sent and never confirmed is not counted, but named
                     sent = most - least
+                    # (cast: the journal's action_started dicts are untyped; a dose's names its reagent)
                     cut = ev.at_resolution(ev.DispenseCancelled(
-                        time=t, action_id=aid, reagent=a.get("reagent"), volume_ml=least,
+                        time=t, action_id=aid, reagent=cast(str, a.get("reagent")), volume_ml=least,
                         requested_ml=a.get("volume_ml"), estimated=True, unconfirmed_ml=most - least,
                         reason="the run died during the dose; rebuilt from its valve events")).to_json()
                     decisions.append(cut)
@@ -801,12 +804,12 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 replay.finished.pop(aid, None)
                 replay.rest[aid] = round(asked - delivered, 6)
                 decisions.append(ev.at_resolution(ev.InterruptedRest(
-                    time=t, action_id=aid, kind="dispense", reagent=a.get("reagent"), delivered_ml=delivered,
+                    time=t, action_id=aid, kind="dispense", reagent=cast(str, a.get("reagent")), delivered_ml=delivered,
                     rest_ml=replay.rest[aid])).to_json())
             else:  # redo (and rest of an action that is not a dose: it is done again)
                 replay.finished.pop(aid, None)
                 replay.rest.pop(aid, None)
-                decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=a.get("kind")).to_json())
+                decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=cast(str, a.get("kind"))).to_json())
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, raw + head + decisions)
     elif head:

@@ -21,14 +21,27 @@ import json
 import os
 import re
 import sys
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Collection, Iterator, Mapping, Sequence
+from typing import Any
 
 from bt_lab.config.fields import INVALID, Reader, one_of, suggest
 from bt_lab.config.lab import TOP_KEYS as LAB_TOP_KEYS
 from bt_lab.config.lab import Lab, lab_from_yaml, read_lab
-from bt_lab.config.located import (ConfigError, Mark, Problem, Problems, YMap, YNode, YRefused,
-                                   YScalar, YSeq, describe_value, key_text, load_yaml)
+from bt_lab.config.located import (
+    ConfigError,
+    Mark,
+    Problem,
+    Problems,
+    YMap,
+    YNode,
+    YRefused,
+    YScalar,
+    YSeq,
+    describe_value,
+    key_text,
+    load_yaml,
+)
 from bt_lab.config.units import example_for
 from bt_lab.tree import registry
 from bt_lab.tree.registry import LABEL, NodeType, Param
@@ -72,7 +85,7 @@ class NodeSpec:
     type: str
     kind: str
     params: Mapping[str, Any]
-    children: tuple["NodeSpec", ...]
+    children: tuple[NodeSpec, ...]
     name: str
     path: str
     source: Mark
@@ -80,7 +93,7 @@ class NodeSpec:
     subtree: str | None = None
     call_site: Mark | None = None
 
-    def walk(self) -> Iterator["NodeSpec"]:
+    def walk(self) -> Iterator[NodeSpec]:
         """This node and every node below it, depth first (condition parameters included)."""
         yield self
         for value in self.params.values():
@@ -381,7 +394,7 @@ class _Loader:
             if lib is INVALID:
                 continue
             if "tree" in lib:
-                self.problems.add(lib.key_node("tree"), "an included file provides subtrees only; "
+                self.problems.add(lib.where_key("tree"), "an included file provides subtrees only; "
                                                         "'tree' is not allowed here")
             self.includes(lib, target, stack + (key,))
             self.subtree_defs(lib, target)
@@ -423,6 +436,7 @@ class _Loader:
         defaults: dict[str, YNode] = {}
         if node is None:
             return params, defaults
+        pairs: list[tuple[YNode, YNode | None]]
         if isinstance(node, YSeq):
             pairs = [(item, None) for item in node.items]
         elif isinstance(node, YMap):
@@ -465,7 +479,7 @@ class _Loader:
 
     # -- substitution -------------------------------------------------------------------------
 
-    def subst(self, node: YNode, env: dict[str, YNode], subtree: str | None) -> YNode:
+    def subst(self, node: YNode, env: Mapping[str, YNode], subtree: str | None) -> YNode:
         """``node`` with ``$param`` / ``${param}`` replaced from ``env`` (``$$`` is a ``$``)."""
         if isinstance(node, YScalar) and not isinstance(node, (YPlaceholder, YSubst)):
             if isinstance(node.value, str) and "$" in node.value:
@@ -813,6 +827,7 @@ class _Loader:
                 else:
                     params[p.name] = self.lab.camera.name
             elif p.default_from == "lab-probe":
+                assert p.probe_kind is not None, "a 'lab-probe' default names its probe kind (registry)"
                 probes = self.lab.probes_of_kind(p.probe_kind)
                 words = _kind_words(p.probe_kind)
                 if len(probes) == 1:

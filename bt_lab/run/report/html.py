@@ -46,7 +46,7 @@ MAX_THUMBNAILS = 60  # per report: a long run's images are thinned evenly, first
 
 
 def _template(name: str) -> str:
-    return resources.files(__package__).joinpath("templates", name).read_text(encoding="utf-8")
+    return resources.files(__package__).joinpath("templates").joinpath(name).read_text(encoding="utf-8")
 
 
 def _esc(x) -> str:
@@ -165,7 +165,7 @@ def _tree_html(root: TreeNode, outcomes: dict[str, Outcome]) -> str:
 _LOG_SKIP = {"time", "event", "q_end", "nodes"}
 
 
-def _fields_text(e: dict) -> str:
+def _fields_text(e: ev.Event) -> str:
     parts = []
     for k, v in e.to_json().items():
         if k in _LOG_SKIP:
@@ -178,8 +178,9 @@ def _fields_text(e: dict) -> str:
         if len(text) > 160:
             text = text[:157] + "..."
         parts.append(f"{k}={text}")
-    if isinstance(e.get("nodes"), list):
-        parts.append(f"nodes={len(e.get('nodes'))}")
+    nodes = e.get("nodes")
+    if isinstance(nodes, list):
+        parts.append(f"nodes={len(nodes)}")
     return "  ".join(parts)
 
 
@@ -210,14 +211,14 @@ def _log_html(run: RunFolder) -> str:
 
 def _header_html(run: RunFolder, results: dict) -> str:
     status, reason = run_status(run)
-    started = run.first(ev.RunStarted) or {}
+    started: ev.Event | dict = run.first(ev.RunStarted) or {}
     summary = run.summary or {}
     protocol = summary.get("protocol") or started.get("protocol") or run.folder.name
     durations = summary.get("durations") or {}
+    clock = started.get("clock")
     rows = [("protocol file", started.get("protocol")), ("lab", started.get("lab")),
             ("backend", started.get("backend")),
-            ("clock", started.get("clock") + (f" x{started['speed']:g}" if started.get("speed") else "")
-             if started.get("clock") else None)]
+            ("clock", clock + (f" x{started.get('speed'):g}" if started.get("speed") else "") if clock else None)]
     run_clock = durations.get("run_clock_s", run.rel(run.t_end))
     rows.append(("duration (run clock)", f"{_hms(float(run_clock))} ({float(run_clock):.1f} s)"))
     if summary.get("sessions", 1) > 1:

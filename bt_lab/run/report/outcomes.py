@@ -33,7 +33,7 @@ class TreeNode:
     kind: str
     name: str
     role: str = "child"
-    children: list["TreeNode"] = field(default_factory=list)
+    children: list[TreeNode] = field(default_factory=list)
 
     def walk(self):
         yield self
@@ -70,7 +70,8 @@ def _tree_from_nodes(nodes: list[dict]) -> TreeNode | None:
         node = TreeNode(str(n.get("path")), str(n.get("type", "?")), str(n.get("kind", "?")),
                         str(n.get("name", n.get("path"))), str(n.get("role", "child")))
         by_path[node.path] = node
-        parent = by_path.get(n.get("parent")) if n.get("parent") is not None else None
+        parent_path = n.get("parent")
+        parent = by_path.get(parent_path) if parent_path is not None else None
         if parent is not None:
             parent.children.append(node)
         elif root is None:
@@ -80,8 +81,8 @@ def _tree_from_nodes(nodes: list[dict]) -> TreeNode | None:
 
 def _tree_from_protocol(run: RunFolder) -> tuple[TreeNode | None, str]:
     """Re-read the protocol the run names (``run_started.protocol``). Returns the tree and a note."""
-    started = run.first(ev.RunStarted) or {}
-    path = started.get("protocol")
+    started = run.first(ev.RunStarted)
+    path = started.get("protocol") if started is not None else None
     if not path:
         return None, "the journal does not name the protocol file"
     if not os.path.exists(path):
@@ -90,11 +91,12 @@ def _tree_from_protocol(run: RunFolder) -> tuple[TreeNode | None, str]:
     from bt_lab.tree.loader import load_protocol
 
     lab = None
-    if started.get("lab") and os.path.exists(started.get("lab")):
+    lab_path = started.get("lab") if started is not None else None
+    if lab_path and os.path.exists(lab_path):
         try:
             from bt_lab.config.lab import load_lab
 
-            lab = load_lab(started.get("lab"))
+            lab = load_lab(lab_path)
         except (ConfigError, OSError):
             lab = None
     try:
@@ -171,7 +173,7 @@ class Outcome:
     last: float | None = None
 
 
-def node_path(e: dict) -> str | None:
+def node_path(e: ev.Event) -> str | None:
     if isinstance(e, ev.Check) and e.get("check_id"):
         return str(e.get("check_id")).split("#")[0]
     if e.get("path"):

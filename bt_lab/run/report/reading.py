@@ -10,9 +10,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 from .. import events as ev
 
@@ -124,7 +124,7 @@ def read_run(folder) -> RunFolder:
         raise NotARunFolder(f"{folder}: no such directory")
     if not journal.exists() and not summary_path.exists():
         raise NotARunFolder(f"{folder}: not a run folder (no journal.jsonl or summary.json)")
-    events: list[dict] = []
+    events: list[ev.Event] = []
     torn = 0
     if journal.exists():
         for line in journal.read_text(encoding="utf-8", errors="replace").splitlines():
