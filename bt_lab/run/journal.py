@@ -136,8 +136,9 @@ class JournalRecorder(Recorder):
         """A probe reading. A pH reading is also a titration row: the journal line carries the row's
         fields (so a resumed run can write the file again from the journal), then the row is appended."""
         dispensed = fields.pop("dispensed_ml", {}) or {}
-        if kind != "ph" or fields.get("source") == "condition":
-            # a condition's check is kept in the journal; the titration has a row per addition (measure)
+        if kind != "ph" or fields.get("source") in ("condition", "reused"):
+            # a condition's check (or a titrate's reuse of a fresh reading) is kept in the journal; the
+            # titration has a row per addition (measure)
             super().measurement(kind, value, **fields)
             return
         reagent = self.titrant or self._last_reagent

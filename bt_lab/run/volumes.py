@@ -2,7 +2,8 @@
 
 ``check_volumes(protocol, lab)`` walks the expanded tree in the order a run meets it (every child of a
 selector, in order: a later one runs after an earlier one failed, perhaps after it dosed) and keeps, after every dispense and every pour, each vessel's
-fill and each reservoir's level. Loops run their largest possible number of rounds: ``repeat: {times}``
+fill and each reservoir's level (a ``titrate`` counts its whole ``total``: its doses depend on readings).
+Loops run their largest possible number of rounds: ``repeat: {times}``
 and ``retry: {times}`` that many, ``repeat: {until, at_most}`` ``at_most`` rounds. It refuses, located at
 the node (path:line:col), a protocol that can
 
@@ -193,6 +194,8 @@ class _Walk:
             self.skill(spec)
         elif t == "dispense":
             self.dispense(spec)
+        elif t == "titrate":  # doses computed from readings: the most it may add, its total, in one
+            self.dispense(spec, float(p["total"]))
         elif t == "selector":  # a later child runs when an earlier one failed, which may have dosed:
             for child in spec.children:  # the worst case is every child, in order
                 self.visit(child)
@@ -208,7 +211,7 @@ class _Walk:
         until = p.get("until") or p.get("while")
         if times is None and until is not None:
             at_most = p.get("at_most")
-            changes = any(n.type == "dispense" or n.type == "pour" for n in spec.walk())
+            changes = any(n.type in ("dispense", "titrate", "pour") for n in spec.walk())
             if at_most is None:
                 rounds = 1
                 if changes:
@@ -259,8 +262,9 @@ class _Walk:
                 return
             self.add(spec, target, contents)
 
-    def dispense(self, spec) -> None:
-        reagent, volume = spec.params["reagent"], float(spec.params["volume"])
+    def dispense(self, spec, volume: float | None = None) -> None:
+        reagent = spec.params["reagent"]
+        volume = float(spec.params["volume"]) if volume is None else volume
         if reagent not in self.level:
             return
         left = self.level[reagent]

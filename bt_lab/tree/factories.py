@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-__all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait"]
+__all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard", "wait", "titrate"]
 
 BuildChild = Callable[[Any, tuple], Any]
 
@@ -112,3 +112,9 @@ def wait(spec, ctx, loops, build_child):
     from . import control
 
     return control.WaitUntil(spec, ctx, loops, build_child(cond, loops, journaled=False))
+
+
+def titrate(spec, ctx, loops, build_child):
+    from . import titrate as titration
+
+    return titration.build(spec, ctx, loops, build_child)

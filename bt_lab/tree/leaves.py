@@ -293,7 +293,7 @@ class DispenseLeaf(BenchLeaf):
 
     def start(self) -> None:
         self.reagent = self.spec.params["reagent"]
-        self.requested_ml = float(self.spec.params["volume"])
+        self.requested_ml = self.requested_volume_ml()
         self.volume_ml = self.requested_ml
         replay = self.ctx.replay
         rest = getattr(replay, "rest", {}).get(self.action_id) if replay is not None else None
@@ -302,7 +302,7 @@ class DispenseLeaf(BenchLeaf):
         self.dispenser = self.bench.dispensers[self.reagent]
         self._cut: dict | None = None
         self.start_action(reagent=self.reagent, volume_ml=self.volume_ml, requested_ml=self.requested_ml,
-                          **({"rest_of_cut_dose": True} if rest is not None else {}))
+                          **({"rest_of_cut_dose": True} if rest is not None else {}), **self.started_fields())
         aid, recorder = self.action_id, self.ctx.recorder
 
         self._sent_up_to: float | None = None
@@ -321,6 +321,14 @@ class DispenseLeaf(BenchLeaf):
                 self._record_cut(float(self._sent_up_to), estimated=True,
                                  reason=f"the opening was sent and not confirmed: {_describe(exc)}")
             raise
+
+    def requested_volume_ml(self) -> float:
+        """The dose asked for: the node's ``volume`` (a ``titrate`` dose computes its own)."""
+        return float(self.spec.params["volume"])
+
+    def started_fields(self) -> dict:
+        """More fields for the dose's ``action_started`` (a computed dose: the reading it came from)."""
+        return {}
 
     def poll(self) -> Status:
         try:

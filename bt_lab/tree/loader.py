@@ -669,6 +669,11 @@ class _Loader:
         if not ok:
             return None
         self.fill_from_lab(t, key, params, items)
+        for small, large in t.ordered:
+            a, b = params.get(small), params.get(large)
+            if isinstance(a, float) and isinstance(b, float) and a > b:
+                self.problems.add(items[small][0] if small in items and items[small][0] else key,
+                                  f"'{small}' of {t.name} ({a:g}) is more than '{large}' ({b:g})")
         if any(v is PLACEHOLDER for v in params.values()) or any(
                 c is PLACEHOLDER for c in children):
             children = [c for c in children if c is not PLACEHOLDER]

@@ -102,6 +102,9 @@ class NodeType:
     fallback: bool = False
     #: the library skills shipped for a skill node type (its default skill first)
     library_skills: tuple[str, ...] = ()
+    #: (smaller, larger): pairs of parameters the loader refuses in the wrong order (a smallest dose
+    #: above the largest)
+    ordered: tuple[tuple[str, str], ...] = ()
 
     def display_name(self, params: Mapping[str, Any]) -> str:
         """The name a node of this type is shown with when it has no label."""
@@ -345,6 +348,40 @@ register(NodeType(
     (Param("probe", "probe", required=True, doc="a probe of the lab"),),
     shorthand="probe", build=factories.leaf("MeasureLeaf"), describe="measure {probe}",
     example="measure: {probe: ph}\n"))
+
+register(NodeType(
+    "titrate", "action",
+    "Doses `reagent` until the pH probe reads `target` +- `tolerance`, each dose computed from the "
+    "readings: the first dose is `largest_dose`; then a damped secant (Newton) step on the measured "
+    "curve, `damping` x (target - pH) x dV/dpH from the last two readings, at most twice the previous "
+    "dose, clamped to [`smallest_dose`, `largest_dose`] and to what is left of `total`, so doses get "
+    "smaller near the target. Each round reads the pH (a fresh reading is reused), then doses, then "
+    "waits `settle` before the next reading. SUCCESS within the tolerance; FAILURE past the target by "
+    "more than the tolerance (overshoot), or when `total` is used up. Each dose is an ordinary "
+    "journaled dispense; pre-flight counts the whole `total` against the reservoir and the vessel.",
+    (Param("reagent", "reagent", required=True, doc="the dispenser of the titrant, by reagent"),
+     Param("probe", "probe", probe_kind="ph", default_from="lab-probe",
+           doc="a pH probe of the lab; default: the lab's only pH probe"),
+     Param("target", "ph", required=True, doc="the pH to stop at (a bare number, 0 to 14)"),
+     Param("tolerance", "number", default=0.2, positive=True, maximum=7.0,
+           doc="SUCCESS within target +- tolerance, in pH (default 0.2)"),
+     Param("largest_dose", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
+           doc="the largest dose (mL), also the first"),
+     Param("smallest_dose", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
+           doc="the smallest dose (mL), at most largest_dose"),
+     Param("total", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
+           doc="the most it may add in all (mL); pre-flight checks this much against the reservoir and "
+               "the vessel"),
+     Param("settle", "duration", default=30.0, minimum=0, maximum=MAX_DURATION_S,
+           doc="mixing time after each dose, before the next reading (default 30 s)"),
+     Param("attempts", "int", default=1, minimum=1, maximum=100,
+           doc="attempts at each reading, `settle` apart (a probe's dropout; default 1)"),
+     Param("damping", "number", default=0.15, positive=True, maximum=1.0,
+           doc="the fraction of the secant step taken (default 0.15)")),
+    build=factories.titrate, describe="titrate {reagent} to pH {target}",
+    ordered=(("smallest_dose", "largest_dose"), ("largest_dose", "total")),
+    example="titrate: {reagent: NaOH, probe: ph, target: 10, largest_dose: 10 mL, smallest_dose: 0.1 mL,\n"
+            "          total: 300 mL, settle: 30 s}\n"))
 
 # --------------------------------------------------------------------------------------------
 # Conditions
