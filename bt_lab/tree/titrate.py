@@ -202,6 +202,8 @@ class TitrationDose(DispenseLeaf):
 
     def start(self) -> None:
         super().start()
+        # the console logs a leaf by its name as it starts: the name carries the computed volume
+        self.name = f"dose {self.volume_ml:.2f} mL {self.reagent}"
         self.feedback_message = f"{self.volume_ml:.2f} mL {self.reagent}"
 
 
