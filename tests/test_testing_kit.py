@@ -75,7 +75,7 @@ from bt_lab.tree.loader import load_protocol
 
 
 @pytest.mark.parametrize("tree", ["trees/gold_nanoparticles.yaml", "trees/magnetite.yaml",
-                                  "trees/pick_pour_place.yaml"])
+                                  "trees/magnetite_ph10.yaml", "trees/pick_pour_place.yaml"])
 def test_a_shipped_protocol(btlab_context, btlab_clock, tree):
     protocol = load_protocol(os.path.join(ROOT, tree), lab=btlab_context.bench.lab)
     root = build_tree(protocol.root, btlab_context)

@@ -27,7 +27,8 @@ Made by `bt-lab init`. Everything here is yours to edit:
 - `devices/sim_lab.yaml`: the simulated bench (object poses, dispensers, relays, probes, camera);
   copy it to describe your real bench (`docs/lab-file.md` in the bt-lab repository).
 - `skills/`: the skill library, one folder per skill (a demonstration and its learned `skill.json`).
-- `trees/`: the protocols: `magnetite.yaml`, `gold_nanoparticles.yaml` and `pick_pour_place.yaml`.
+- `trees/`: the protocols: `magnetite.yaml`, `magnetite_ph10.yaml` (stopped at pH 10 with `titrate`),
+  `gold_nanoparticles.yaml` and `pick_pour_place.yaml`.
 
 From this folder:
 
