@@ -16,7 +16,7 @@ from bt_lab.run.journal import read_journal
 from bt_lab.run.volumes import check_volumes
 from bt_lab.testing import TickFailed, make_context, mock_bench, tick_until
 from bt_lab.tree.builder import build_tree
-from bt_lab.tree.loader import load_protocol, loads_protocol
+from bt_lab.tree.loader import loads_protocol
 from bt_lab.tree.titrate import next_dose_ml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,7 +122,7 @@ def test_a_probe_error_fails_the_titration_after_its_attempts():
 def test_a_smallest_dose_above_the_largest_is_a_located_error(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(titrate_tree(smallest_dose="20 mL"))
-    r = subprocess.run(CLI + ["validate", str(bad)], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(CLI + ["validate", str(bad)], check=False, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"{bad}:3:" in r.stderr and "'smallest_dose' of titrate (20) is more than 'largest_dose' (10)" in r.stderr
 
@@ -139,7 +139,7 @@ def test_preflight_bounds_the_total_a_flask_overflow_and_an_empty_reservoir_are_
     assert any("draws 460 mL of NaOH with 450 mL left" in p.message for p in empty.problems)
     bad = tmp_path / "over.yaml"
     bad.write_text(text.replace("total: 300 mL", "total: 420 mL"))
-    r = subprocess.run(CLI + ["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"], cwd=ROOT,
+    r = subprocess.run(CLI + ["run", str(bad), "--out", str(tmp_path / "run"), "--quiet"], check=False, cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode in (1, 2) and "would overflow" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "run").exists() or not any(
@@ -179,7 +179,8 @@ def test_magnetite_ph10_ends_within_the_tolerance_where_fixed_doses_overshoot(tm
     assert volumes[0] == 10.0 and min(volumes) < 0.5  # doses got smaller near the target
     assert f"dose {volumes[-1]:.2f} mL NaOH" in out  # the console shows each computed volume
     rows = (tmp_path / "titrate" / "data" / "titration.csv").read_text().splitlines()[1:]
-    assert len(rows) == len(volumes) + 1  # the 0 mL row and one per dose
+    assert len(rows) == len(volumes) + 1  # the 0 mL row and one per dose, on the NaOH axis
+    assert rows[0].startswith("0.0,") and float(rows[-1].split(",")[0]) == pytest.approx(sum(volumes), abs=1e-3)
     # today's fixed-dose loop, stopping at pH 10 instead of 12, overshoots (to about 11.2)
     fixed = tmp_path / "fixed.yaml"
     fixed.write_text((ROOT / "trees" / "magnetite.yaml").read_text().replace("value: 12}", "value: 10}"))
@@ -210,7 +211,7 @@ def test_a_kill_in_the_middle_of_the_titration_and_a_resume_give_no_dose_twice(t
     assert 5 <= len(done_before) and not any(e["event"] == "titration_finished" for e in before)
     open_doses = [e for e in doses(before) if e["action_id"] not in done_before and e.get("reagent") == "NaOH"]
     args = ["resume", str(folder), "--quiet"] + (["--interrupted", "done"] if open_doses else [])
-    r = subprocess.run(CLI + args, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(CLI + args, check=False, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     events = read_journal(folder)
     finished = [e["action_id"] for e in events if e["event"] == "action_finished" and e.get("ok", True)]

@@ -141,7 +141,7 @@ class JournalRecorder(Recorder):
             # titration has a row per addition (measure)
             super().measurement(kind, value, **fields)
             return
-        reagent = self.titrant or self._last_reagent
+        reagent = fields.pop("titrant", None) or self.titrant or self._last_reagent  # a titrate's read names it
         total = round(float(dispensed.get(reagent, 0.0)) if reagent else 0.0, 4)
         derivative = ""
         if self._titration_rows:

@@ -43,8 +43,16 @@ from py_trees.common import Status
 from . import control
 from .leaves import DispenseLeaf, MeasureLeaf, WaitLeaf
 
-__all__ = ["Titrate", "Titration", "TitrationRead", "TitrationDose", "next_dose_ml", "build", "DAMPING",
-           "GROWTH"]
+__all__ = [
+    "DAMPING",
+    "GROWTH",
+    "Titrate",
+    "Titration",
+    "TitrationDose",
+    "TitrationRead",
+    "build",
+    "next_dose_ml",
+]
 
 #: the default damping of the secant step (a fraction of the step that would reach the target)
 DAMPING = 0.15
@@ -108,7 +116,7 @@ class Titration:
 
     def decide(self) -> str | None:
         """After a reading: None (dose ``dose_ml`` next) or the outcome."""
-        v, ph = self.readings[-1]
+        ph = self.readings[-1][1]
         past = (ph - self.target) * self.direction  # > 0: beyond the target
         if abs(ph - self.target) <= self.tolerance + 1e-9:
             self.outcome = "within"
@@ -176,8 +184,8 @@ class TitrationRead(MeasureLeaf):
         probe = self.bench.lab.probes[self.probe_name()]
         self.ctx.recorder.measurement(probe.kind, float(reading.value), probe=self.probe_name(),
                                       unit=reading.unit, time_s=reading.time_s,
-                                      dispensed_ml=dict(self.ctx.dispensed_ml), titrant_ml=self._titrant_ml(),
-                                      action_id=self.action_id)
+                                      dispensed_ml=dict(self.ctx.dispensed_ml), titrant=self.titration.reagent,
+                                      titrant_ml=self._titrant_ml(), action_id=self.action_id)
         self.titration.read(self._titrant_ml(), float(reading.value))
         self.feedback_message = f"pH {float(reading.value):.2f}"
         return Status.SUCCESS
