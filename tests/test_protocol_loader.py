@@ -407,7 +407,7 @@ def run_validate(argv):
 
 def test_main_validate_exit_codes_and_stderr_format():
     code, out, err = run_validate(TREES + ["--lab", SIM_LAB])
-    assert code == 0 and err == "" and "valid: 3 files" in out
+    assert code == 0 and err == "" and f"valid: {len(TREES)} files" in out
     bad = os.path.join(BAD, "wrong_units.yaml")
     code, out, err = run_validate([bad, "--lab", SIM_LAB])
     assert code == 2 and out == ""
