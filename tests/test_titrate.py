@@ -228,3 +228,12 @@ def test_a_kill_in_the_middle_of_the_titration_and_a_resume_give_no_dose_twice(t
         k = next(i for i, (v, _) in enumerate(ph) if v >= ph[0][0] + dose["titration_used_ml"] - 1e-6)
         expected = next_dose_ml(ph[:k + 1], 10.0, 10.0, 0.1, 300.0 - dose["titration_used_ml"])
         assert dose["volume_ml"] == pytest.approx(expected)
+
+
+def test_a_probe_dropout_is_retried_settle_apart_and_the_titration_goes_on():
+    bench, ctx, root = run_on_mocks(lambda v: 2.0 + 8.0 * (v / 100.0) ** 4, attempts="3")
+    bench.probes["ph"].drop = {2}  # the third reading drops out
+    assert tick_until(root, bench.clock) == Status.SUCCESS
+    assert len(bench.probes["ph"].called("request")) == len(doses(ctx.recorder.events)) + 2
+    ids = [e["action_id"] for e in ctx.recorder.events if e["event"] == "measurement"]
+    assert "root/read#r2.r1" in ids and "root/read#r2.r0" not in ids  # round 2's second attempt

@@ -7,7 +7,7 @@ node reference in ``docs/protocols.md`` are generated from it, and the py_trees 
 Kinds:
   composite  children in order (``sequence``, ``selector``, ``parallel``)
   decorator  one child under ``do`` (``retry``, ``timeout``, ``repeat``, ``invert``, ``guard``)
-  action     a device action (``dispense``, ``relay``, ``capture``, ``wait``, ``measure``)
+  action     a device action (``dispense``, ``relay``, ``capture``, ``wait``, ``measure``, ``titrate``)
   condition  a check that is SUCCESS or FAILURE (``elapsed``, ``ph_at_least``...)
   skill      a learned manipulation skill from the skill library (``pick``, ``pour``...)
 
