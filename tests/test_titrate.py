@@ -178,6 +178,9 @@ def test_magnetite_ph10_ends_within_the_tolerance_where_fixed_doses_overshoot(tm
     volumes = [e["volume_ml"] for e in doses(events) if e.get("reagent") == "NaOH"]
     assert volumes[0] == 10.0 and min(volumes) < 0.5  # doses got smaller near the target
     assert f"dose {volumes[-1]:.2f} mL NaOH" in out  # the console shows each computed volume
+    report = (tmp_path / "titrate" / "report.html").read_text()  # and the report's titration section
+    assert f"{len(volumes)} doses computed from the readings" in report
+    assert ", ".join(f"{v:.2f}" for v in volumes) + " mL" in report
     rows = (tmp_path / "titrate" / "data" / "titration.csv").read_text().splitlines()[1:]
     assert len(rows) == len(volumes) + 1  # the 0 mL row and one per dose, on the NaOH axis
     assert rows[0].startswith("0.0,") and float(rows[-1].split(",")[0]) == pytest.approx(sum(volumes), abs=1e-3)

@@ -296,7 +296,7 @@ def _plots_html(run: RunFolder, results: dict, root: TreeNode) -> list[str]:
         sections.append('<h2 id="titration">Titration</h2>'
                         f'<p class="note">{len(run.titration)} pH readings (data/titration.csv); the first '
                         f'derivative dpH/dV on the right axis; {n_inf} inflection point(s) found from this curve '
-                        f'(maxima of dpH/dV).</p>' + titration)
+                        f'(maxima of dpH/dV).</p>' + titration + _computed_doses_html(run))
     else:
         sections.append('<h2 id="titration">Titration</h2><p>No pH readings in this run.</p>')
     temperature = temperature_svg(run)
@@ -313,6 +313,17 @@ def _plots_html(run: RunFolder, results: dict, root: TreeNode) -> list[str]:
         sections.append('<h2 id="colour">Colour</h2>' + note + (colour or "<p>No colour measurements.</p>")
                         + pictures)
     return sections
+
+
+def _computed_doses_html(run: RunFolder) -> str:
+    """The doses a ``titrate`` node computed from its readings, in order, by titration (its path)."""
+    by_path: dict[str, list[float]] = {}
+    for e in run.events:
+        if e.get("event") == "action_started" and e.get("computed") and as_float(e.get("volume_ml")) is not None:
+            path = str(e.get("path") or "").rsplit("/dose", 1)[0]
+            by_path.setdefault(path, []).append(float(e["volume_ml"]))
+    return "".join(f'<p class="note">{_esc(path)}: {len(doses)} doses computed from the readings: '
+                   f'{_esc(", ".join(f"{v:.2f}" for v in doses))} mL.</p>' for path, doses in by_path.items())
 
 
 def render_report(folder) -> str:
