@@ -240,3 +240,13 @@ def test_a_probe_dropout_is_retried_settle_apart_and_the_titration_goes_on():
     assert len(bench.probes["ph"].called("request")) == len(doses(ctx.recorder.events)) + 2
     ids = [e["action_id"] for e in ctx.recorder.events if e["event"] == "measurement"]
     assert "root/read#r2.r1" in ids and "root/read#r2.r0" not in ids  # round 2's second attempt
+
+
+def test_a_falling_curve_is_titrated_down_to_the_target_and_its_overshoot_is_below_it():
+    bench, ctx, root = run_on_mocks(lambda v: 12.0 - 3.0 * (v / 50.0) ** 2)  # pH 10 at about 40.8 mL
+    assert tick_until(root, bench.clock) == Status.SUCCESS
+    assert abs(bench.chemistry.ph() - 10.0) <= 0.2
+    bench, ctx, root = run_on_mocks(lambda v: 12.0 if v < 5.0 else 8.0)
+    with pytest.raises(TickFailed) as failed:
+        tick_until(root, bench.clock)
+    assert "overshoot: pH 8.00 is past the target 10" in failed.value.reason
