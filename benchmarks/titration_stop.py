@@ -1,7 +1,11 @@
 """Stopping a titration at pH 10 on the simulated lab: `titrate` (trees/magnetite_ph10.yaml) against
 today's fixed-dose loop (trees/magnetite.yaml with `ph_at_least: 10` for 12). Prints the final pH, the
-doses and the NaOH used of each. Usage: python benchmarks/titration_stop.py"""
+doses and the NaOH used of each; then the dose rule alone (``next_dose_ml``) on the simulated lab's
+titration model with the pH probe's noise (0.02 pH, 0.01 resolution), over many noise seeds, for a few
+targets: how often it ends within +- 0.2, and in how many doses.
+Usage: python benchmarks/titration_stop.py [--seeds N]"""
 
+import argparse
 import io
 import sys
 import tempfile
@@ -22,7 +26,32 @@ def run(tree: Path, folder: Path) -> None:
           f"last doses {', '.join(f'{d:.2f}' for d in doses[-4:])} mL")
 
 
+def rule_on_model(target: float, seeds: int, noise_sd: float = 0.02) -> str:
+    import numpy as np
+
+    from bt_lab.sim.chemistry import TitrationModel
+    from bt_lab.tree.titrate import Titration
+
+    model, ends, rounds = TitrationModel(), {"within": 0, "overshoot": 0, "used up": 0}, []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        t = Titration("NaOH", target, 0.2, largest_ml=10.0, smallest_ml=0.1, total_ml=300.0)
+        added = 0.0
+        while True:
+            t.read(added, round(float(model.ph(added) + rng.normal(0.0, noise_sd)), 2))
+            if t.decide() is not None:
+                break
+            added += t.dose_ml
+        ends[t.outcome] += 1
+        rounds.append(len(t.readings) - 1)
+    return (f"target pH {target:5.1f}: {ends['within']}/{seeds} within +- 0.2, {ends['overshoot']} overshoot, "
+            f"{ends['used up']} used up; {np.mean(rounds):.1f} doses on average (most {max(rounds)})")
+
+
 if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description="titrate against fixed doses at pH 10")
+    parser.add_argument("--seeds", type=int, default=200)
+    seeds = parser.parse_args().seeds
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         fixed = tmp / "magnetite_fixed_ph10.yaml"
@@ -38,3 +67,6 @@ if __name__ == "__main__":
             sys.stdout = saved
         print(line1.strip().splitlines()[-1])
         print(line2.strip().splitlines()[-1])
+    print(f"the dose rule on the titration model (largest 10 mL, smallest 0.1 mL, damping 0.15), {seeds} seeds:")
+    for target in (8.0, 9.0, 9.5, 10.0, 10.5, 11.0, 11.5):
+        print("  " + rule_on_model(target, seeds))
