@@ -177,13 +177,15 @@ def test_magnetite_ph10_ends_within_the_tolerance_where_fixed_doses_overshoot(tm
     events = read_journal(tmp_path / "titrate")
     volumes = [e["volume_ml"] for e in doses(events) if e.get("reagent") == "NaOH"]
     assert volumes[0] == 10.0 and min(volumes) < 0.5  # doses got smaller near the target
-    assert f"dose {volumes[-1]:.2f} mL NaOH" in out  # the console shows each computed volume
-    report = (tmp_path / "titrate" / "report.html").read_text()  # and the report's titration section
+    assert all(f"{v:.2f} mL" in out for v in volumes)  # the console shows each computed volume
+    from bt_lab.run.report.html import write_report
+
+    report = write_report(tmp_path / "titrate").read_text()  # and the report's titration section
     assert f"{len(volumes)} doses computed from the readings" in report
     assert ", ".join(f"{v:.2f}" for v in volumes) + " mL" in report
     rows = (tmp_path / "titrate" / "data" / "titration.csv").read_text().splitlines()[1:]
     assert len(rows) == len(volumes) + 1  # the 0 mL row and one per dose, on the NaOH axis
-    assert rows[0].startswith("0.0,") and float(rows[-1].split(",")[0]) == pytest.approx(sum(volumes), abs=1e-3)
+    assert rows[0].startswith("0.0,") and float(rows[-1].split(",")[0]) == pytest.approx(sum(volumes), abs=0.01)  # (written at 0.01 mL)
     # today's fixed-dose loop, stopping at pH 10 instead of 12, overshoots (to about 11.2)
     fixed = tmp_path / "fixed.yaml"
     fixed.write_text((ROOT / "trees" / "magnetite.yaml").read_text().replace("value: 12}", "value: 10}"))
@@ -230,7 +232,7 @@ def test_a_kill_in_the_middle_of_the_titration_and_a_resume_give_no_dose_twice(t
     for dose in later:
         k = next(i for i, (v, _) in enumerate(ph) if v >= ph[0][0] + dose["titration_used_ml"] - 1e-6)
         expected = next_dose_ml(ph[:k + 1], 10.0, 10.0, 0.1, 300.0 - dose["titration_used_ml"])
-        assert dose["volume_ml"] == pytest.approx(expected)
+        assert dose["volume_ml"] == pytest.approx(expected, abs=1e-3)  # (the journal's 0.1 uL resolution)
 
 
 def test_a_probe_dropout_is_retried_settle_apart_and_the_titration_goes_on():

@@ -319,9 +319,10 @@ def _computed_doses_html(run: RunFolder) -> str:
     """The doses a ``titrate`` node computed from its readings, in order, by titration (its path)."""
     by_path: dict[str, list[float]] = {}
     for e in run.events:
-        if e.get("event") == "action_started" and e.get("computed") and as_float(e.get("volume_ml")) is not None:
+        volume = as_float(e.get("volume_ml"))
+        if e.get("event") == "action_started" and e.get("computed") and volume is not None:
             path = str(e.get("path") or "").rsplit("/dose", 1)[0]
-            by_path.setdefault(path, []).append(float(e["volume_ml"]))
+            by_path.setdefault(path, []).append(volume)
     return "".join(f'<p class="note">{_esc(path)}: {len(doses)} doses computed from the readings: '
                    f'{_esc(", ".join(f"{v:.2f}" for v in doses))} mL.</p>' for path, doses in by_path.items())
 
