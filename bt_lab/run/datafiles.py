@@ -95,11 +95,11 @@ class Titration:
             return None
         return before
 
-    def row_fields(self, value: float, dispensed_ml: dict, temperature: Any) -> dict:
+    def row_fields(self, value: float, dispensed_ml: dict, temperature: Any, titrant: str | None = None) -> dict:
         """The titration fields of a ``measure``'s pH reading of ``value`` when ``dispensed_ml`` had been
         dispensed (the journal line carries them): ``total_dispensed_ml``, ``pH_first_derivative`` (from
         the row before, the 0 mL row included; ``""`` on the first), ``titrant``, ``temperature_C``."""
-        reagent = self.reagent()
+        reagent = titrant or self.reagent()  # a titrate's reading names its titrant
         total = _r(float(dispensed_ml.get(reagent, 0.0)) if reagent else 0.0, "total")
         ph = _r(value, "ph")
         initial = self._initial(reagent, total)

@@ -316,6 +316,11 @@ class _ActionFields(Event):
     volume_ml: float = _opt("volume")
     requested_ml: float | None = _opt("volume")
     rest_of_cut_dose: bool = _opt()
+    # a titrate's computed dose (action_started): the reading it came from
+    computed: bool = _opt()
+    ph: float = _opt("ph")
+    target_ph: float = _opt("ph")
+    titration_used_ml: float = _opt("volume")
     # motion
     skill: str = _opt()
     object: str = _opt()
@@ -470,6 +475,7 @@ class Measurement(Event):
     pH_first_derivative: float | str = _opt("derivative")
     titrant: str | None = _opt()
     temperature_C: float | str = _opt("temperature")
+    titrant_ml: float = _opt("volume")  # a titrate's reading: the titrant's total when read
 
 
 @dataclass(frozen=True, kw_only=True, repr=False)
@@ -564,6 +570,20 @@ class Check(Event):
     check_id: str = _req()
     status: str = _req()
     detail: str = _opt()
+
+
+@dataclass(frozen=True, kw_only=True, repr=False)
+class TitrationFinished(Event):
+    """A ``titrate`` node ended: ``status``, ``reason`` (within, overshoot, the total used), the last ``ph``,
+    the mL it ``used``, its ``rounds``."""
+
+    EVENT = "titration_finished"
+    path: str = _opt()
+    status: str = _req()
+    reason: str = _opt()
+    ph: float = _opt("ph")
+    used_ml: float = _opt("volume")
+    rounds: int = _opt()
 
 
 @dataclass(frozen=True, kw_only=True, repr=False)

@@ -125,12 +125,14 @@ class JournalRecorder(Recorder):
         """A probe reading. A pH reading of a ``measure`` is also a titration row: the journal line carries
         the row's fields (``Titration.row_fields``), so a resumed run can write the file again from it."""
         dispensed = fields.pop("dispensed_ml", {}) or {}
-        if kind != "ph" or fields.get("source") == "condition":
-            # a condition's check is kept in the journal; the titration has a row per addition (measure)
+        if kind != "ph" or fields.get("source") in ("condition", "reused"):
+            # a condition's check (or a titrate's reuse of a fresh reading) is kept in the journal; the
+            # titration has a row per addition (measure)
             super().measurement(kind, value, **fields)
             return
+        titrant = fields.pop("titrant", None)  # a titrate's reading names its titrant
         temperature = self.temperature_probe() if self.temperature_probe else None
-        row = self.titration.row_fields(value, dispensed, temperature)
+        row = self.titration.row_fields(value, dispensed, temperature, titrant=titrant)
         super().measurement(kind, value, **fields, **row)
 
     def motion(self, action_id: str, joint_path, events=(), **fields: Any) -> str | None:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 __all__ = ["leaf", "leaf_class", "sequence", "selector", "parallel", "retry", "repeat", "timeout", "invert", "guard",
-           "wait"]
+           "wait", "titrate"]
 
 BuildChild = Callable[[Any, tuple], Any]
 
@@ -114,3 +114,9 @@ def wait(spec, ctx, loops, build_child):
     from . import control
 
     return control.WaitUntil(spec, ctx, loops, build_child(cond, loops, journaled=False))
+
+
+def titrate(spec, ctx, loops, build_child):
+    from . import titrate as titration
+
+    return titration.build(spec, ctx, loops, build_child)
