@@ -97,11 +97,20 @@ class TickStatus:
 
 
 def tick_status(root, now_s: float) -> TickStatus:
-    """The status of a ticked py_trees tree: its first running leaf that is a protocol node."""
+    """The status of a ticked py_trees tree: its first running leaf that is a protocol node (a guard's
+    condition, watched beside its child, is not it)."""
     from py_trees.common import Status
 
-    for node in root.iterate():
-        if node.status == Status.RUNNING and not node.children:
+    from bt_lab.tree.control import Beside
+
+    stack = [root]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Beside):
+            continue
+        if node.children:
+            stack.extend(reversed(node.children))
+        elif node.status == Status.RUNNING:
             spec = getattr(node, "spec", None)
             if spec is not None:
                 return TickStatus(now_s, spec.path, node.name)

@@ -12,13 +12,12 @@ a protocol needs both on the run's clock and in the journal, so these replace th
 - ``RepeatUntil``: checks a condition (a real child) before every round and stops (SUCCESS) when it holds;
   FAILURE if the child fails, or after ``at_most`` rounds.
 - ``WaitUntil``: SUCCESS when a condition (a real child) holds, read every ``ctx.probe_poll_s``.
-- ``Guard``: ticks a condition on every tick while the child runs; stops the child and fails when the
-  condition fails. (The one decorator that still ticks its condition by hand, in ``tick()``: a pending
-  reading must count as holding without stopping the child.)
+- ``Guard``: ticks a condition (a real child) on every tick while the child runs; stops the child and fails
+  when the condition fails; a pending reading counts as holding without stopping the child.
 
 The gates and checks these add inside themselves are ``Internal``: not nodes of the protocol, so neither
-journaled nor shown as the current step. ``update()`` does each decorator's work; none but ``Guard``
-overrides ``tick()``.
+journaled nor shown as the current step. ``update()`` does each decorator's work; none overrides
+``tick()``.
 
 Rounds go to ``ctx.rounds[path]`` so that the leaves inside build stable action ids from them.
 """
@@ -28,9 +27,9 @@ from __future__ import annotations
 import py_trees
 from py_trees.common import Status
 
-from .context import RunContext, next_deadline_of
+from .context import RunContext
 
-__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Step"]
+__all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Beside", "Step"]
 
 
 def deepest_reason(node) -> str:
@@ -42,17 +41,6 @@ def deepest_reason(node) -> str:
             if reason:
                 best = f"{n.name}: {reason}" if n is not node else reason
     return best
-
-
-def _adopt_child(decorator):  # (Guard's: ticks the child and takes its status)
-    """Tick a decorator's child and take its status (stopping the decorator when the child ended)."""
-    for node in decorator.decorated.tick():
-        yield node
-    status = decorator.decorated.status
-    if status != Status.RUNNING:
-        decorator.stop(status)
-    decorator.status = status
-    yield decorator
 
 
 class _Looping(py_trees.decorators.Decorator):
@@ -80,6 +68,11 @@ class _Looping(py_trees.decorators.Decorator):
 class Internal:
     """A behaviour a factory adds inside a node (a gate, a time check): not a node of the protocol, so it
     is neither journaled nor shown as the current step."""
+
+
+class Beside(Internal):
+    """A condition watched beside the running step (a guard's): neither it nor anything below it is the
+    current step, even while it reads its probe."""
 
 
 class Step:
@@ -194,24 +187,6 @@ class ClockTimeout(py_trees.composites.Sequence):
 
     def next_deadline(self) -> float | None:
         return self.started + self.duration
-
-
-class _WithCondition(py_trees.decorators.Decorator):
-    """A decorator that also owns a condition behaviour (not a py_trees child: it is ticked by hand)."""
-
-    def __init__(self, name, child, ctx: RunContext, condition: py_trees.behaviour.Behaviour):
-        super().__init__(name=name, child=child)
-        self.ctx = ctx
-        self.condition = condition
-
-    def _check(self) -> Status:
-        self.condition.tick_once()
-        return self.condition.status
-
-    def stop(self, new_status: Status = Status.INVALID) -> None:
-        if self.condition.status == Status.RUNNING:
-            self.condition.stop(Status.INVALID)
-        super().stop(new_status)
 
 
 class _Check(Internal, py_trees.decorators.Decorator):
@@ -337,32 +312,69 @@ class RepeatUntil(_Looping):
         return Status.FAILURE
 
 
-class Guard(_WithCondition):
-    """Runs the child while ``condition`` holds (checked every tick); when it fails, stops the child and
-    fails. A condition still reading its probe counts as holding until the reading says otherwise."""
+class _Watch(Beside, py_trees.decorators.Decorator):
+    """A guard's condition (a real child): its status as it is, RUNNING while a reading is pending. Not a
+    step of the protocol: the guarded child is the step shown while both run."""
 
-    def tick(self):
-        if self.status != Status.RUNNING:
-            self.initialise()
-        held = self._check()
-        if held != Status.RUNNING:
-            self.last_check = self.ctx.now()
-        if held == Status.FAILURE:
-            reason = getattr(self.condition, "reason", None) or f"{self.condition.name} no longer holds"
-            self.feedback_message = f"guard: {reason}"
-            self.stop(Status.FAILURE)
-            yield self
-            return
-        yield from _adopt_child(self)
+    def __init__(self, condition):
+        super().__init__(name="watch", child=condition)
 
     def update(self) -> Status:
         return self.decorated.status
 
+
+class _Held(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS while the guard's condition holds or its reading is pending, FAILURE once it failed (then
+    the memoryless sequence it heads stops the child without ticking it). Ticked right after the
+    condition, every tick; notes when the condition last gave an answer."""
+
+    def __init__(self, guard: "Guard"):
+        super().__init__(name="while it holds")
+        self.guard = guard
+
+    def update(self) -> Status:
+        guard = self.guard
+        held = guard.condition.status
+        if held != Status.RUNNING:
+            guard.last_check = guard.ctx.now()
+        return Status.FAILURE if held == Status.FAILURE else Status.SUCCESS
+
+
+class Guard(py_trees.decorators.Decorator):
+    """Runs the child while ``condition`` holds (checked every tick); when it fails, stops the child and
+    fails. A condition still reading its probe counts as holding until the reading says otherwise.
+
+    The condition and the child are real children, ticked by py_trees:
+    ``Parallel(success on the child)[watch(condition), Sequence(memory=False)[while it holds, child]]``.
+    The condition is ticked first; a pending reading is RUNNING beside the running child (a memoryless
+    sequence would stop the child behind it); once the condition failed, the gate fails before the
+    child, so the sequence stops it without ticking it again, and the parallel fails. ``update()``
+    takes the parallel's status and says why."""
+
+    def __init__(self, name, child, ctx: RunContext, condition: py_trees.behaviour.Behaviour):
+        self.ctx = ctx
+        self.condition = condition
+        self.body = child
+        self.last_check: float | None = None
+        guarded = py_trees.composites.Sequence("while it holds", memory=False, children=[_Held(self), child])
+        both = py_trees.composites.Parallel(
+            "guarded", policy=py_trees.common.ParallelPolicy.SuccessOnSelected([guarded], synchronise=False),
+            children=[_Watch(condition), guarded])
+        super().__init__(name=name, child=both)
+
+    def update(self) -> Status:
+        status = self.decorated.status
+        if status == Status.FAILURE and self.condition.status == Status.FAILURE:
+            reason = getattr(self.condition, "reason", None) or f"{self.condition.name} no longer holds"
+            self.feedback_message = f"guard: {reason}"
+        return status
+
     def next_deadline(self) -> float | None:
-        """While the child runs, the condition is read again at least every ``ctx.probe_poll_s``."""
+        """While the child runs, the condition is read again at least every ``ctx.probe_poll_s`` (while a
+        reading is pending, the condition's own deadline stands)."""
         if self.condition.status == Status.RUNNING:
-            return next_deadline_of(self.condition)
-        return getattr(self, "last_check", self.ctx.now()) + self.ctx.probe_poll_s
+            return None
+        return (self.last_check if self.last_check is not None else self.ctx.now()) + self.ctx.probe_poll_s
 
 
 class _CheckDue(Internal, py_trees.behaviour.Behaviour):
