@@ -7,9 +7,10 @@ for the journal: one ``node_finished`` line per node per tick). Three ways to ti
 - bare:      ``root.tick_once()`` in a loop (py_trees alone);
 - runner:    ``Runner.tick()`` + ``Runner.next_deadline()`` (the one walk per tick for deadlines/progress);
 - journaled: the same, with every node journaling its outcome to a ``journal.jsonl`` (``tree.replay``'s
-             instrumentation, ``run.journal.JournalRecorder``) flushed once per tick.
+             ``NodeJournal`` visitor, ``run.journal.JournalRecorder``), written once per tick.
 
-Prints the mean time per tick of each and the ratios to bare. Run: ``python benchmarks/tick_overhead.py``.
+Prints the mean time per tick of each (the process's CPU time, user and system, so that other processes on
+a shared machine count less; the best of ``REPEATS`` interleaved runs) and the ratios to bare. Run: ``python benchmarks/tick_overhead.py``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from bt_lab.tree.loader import loads_protocol
 from bt_lab.tree.replay import instrument
 
 ROUNDS = 200
+REPEATS = 7
 GROUPS, LEAVES = 10, 49
 
 
@@ -44,17 +46,16 @@ def build(journal_folder=None):
     recorder = JournalRecorder(journal_folder, clock) if journal_folder else None
     ctx = make_context(bench, recorder=recorder)
     root = build_tree(loads_protocol(protocol_text(), lab=bench.lab).root, ctx)
-    if recorder is not None:
-        instrument(root, ctx)
-    return root, clock, recorder, sum(1 for _ in root.iterate())
+    visitors = [instrument(root, ctx)] if recorder is not None else []
+    return root, clock, recorder, visitors, sum(1 for _ in root.iterate())
 
 
 def per_tick(kind: str) -> tuple[float, int]:
     with tempfile.TemporaryDirectory() as folder:
-        root, clock, recorder, n = build(folder if kind == "journaled" else None)
-        runner = Runner(root, clock, flush=recorder.flush if recorder is not None else None)
+        root, clock, recorder, visitors, n = build(folder if kind == "journaled" else None)
+        runner = Runner(root, clock, flush=recorder.flush if recorder is not None else None, visitors=visitors)
         ticks = 0
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         while ticks < ROUNDS:
             if kind == "bare":
                 root.tick_once()
@@ -62,7 +63,7 @@ def per_tick(kind: str) -> tuple[float, int]:
                 runner.tick()
                 runner.next_deadline()
             ticks += 1
-        dt = (time.perf_counter() - t0) / ticks
+        dt = (time.process_time() - t0) / ticks
         if recorder is not None:
             recorder.flush()
         return dt, n
@@ -71,7 +72,7 @@ def per_tick(kind: str) -> tuple[float, int]:
 def main() -> int:
     best: dict[str, float] = {}
     nodes = 0
-    for _ in range(3):  # best of three: a shared machine
+    for _ in range(REPEATS):  # the best of several, interleaved: a shared machine
         for kind in ("bare", "runner", "journaled"):
             dt, nodes = per_tick(kind)
             best[kind] = min(best.get(kind, dt), dt)

@@ -75,8 +75,9 @@ def test_nodes_journal_their_outcome_without_being_patched(tmp_path):
         assert "tick" not in vars(node) and "stop" not in vars(node), f"{node.name} was patched"
     finished = [(e["node_id"], e["status"]) for e in read_journal(tmp_path) if e["event"] == "node_finished"]
     # each node once a round, as it ends, child before parent; the retry's own gates write nothing
-    assert finished == [("root/0/0/0#r0", "SUCCESS"), ("root/0/0/1#r0", "FAILURE"), ("root/0/0#r0", "FAILURE"),
-                        ("root/0/0/0#r1", "SUCCESS"), ("root/0/0/1#r1", "FAILURE"), ("root/0/0#r1", "FAILURE"),
+    attempt = "root/0/retry"
+    assert finished == [(f"{attempt}/0#r0", "SUCCESS"), (f"{attempt}/1#r0", "FAILURE"), (f"{attempt}#r0", "FAILURE"),
+                        (f"{attempt}/0#r1", "SUCCESS"), (f"{attempt}/1#r1", "FAILURE"), (f"{attempt}#r1", "FAILURE"),
                         ("root/0", "FAILURE"), ("root", "FAILURE")]
     reasons = {e["node_id"]: e.get("reason") for e in read_journal(tmp_path) if e["event"] == "node_finished"}
     assert reasons["root/0"].startswith("failed 2 attempts")
@@ -87,7 +88,7 @@ def test_a_resumed_run_skips_what_finished_without_patching_a_node(tmp_path):
     _journaled_run(first, RETRY)
     # as if killed after the first attempt: its three outcomes are recorded
     events = read_journal(first)
-    cut = next(i for i, e in enumerate(events) if e.get("node_id") == "root/0/0#r0") + 1
+    cut = next(i for i, e in enumerate(events) if e.get("node_id") == "root/0/retry#r0") + 1
     replay = Replay.from_events(events[:cut])
     again = tmp_path / "again"
     root, outcome = _journaled_run(again, RETRY, replay=replay)
@@ -95,9 +96,9 @@ def test_a_resumed_run_skips_what_finished_without_patching_a_node(tmp_path):
     for node in root.iterate():
         assert "tick" not in vars(node) and "stop" not in vars(node), f"{node.name} was patched"
     finished = [e["node_id"] for e in read_journal(again) if e["event"] == "node_finished"]
-    assert finished == ["root/0/0/0#r1", "root/0/0/1#r1", "root/0/0#r1", "root/0", "root"]
+    assert finished == ["root/0/retry/0#r1", "root/0/retry/1#r1", "root/0/retry#r1", "root/0", "root"]
     # the first attempt's wait was not waited again
-    assert [e for e in read_journal(again) if e["event"] == "wait_started"][0]["wait_id"] == "root/0/0/0#r1"
+    assert [e["wait_id"] for e in read_journal(again) if e["event"] == "wait_started"] == ["root/0/retry/0#r1"]
 
 
 def test_a_resumed_timeout_that_failed_is_not_run_again(tmp_path):

@@ -148,6 +148,8 @@ class Titration:
 class TitrationFile:
     """``data/titration.csv``, a subscriber: ``titration.follow`` makes its rows."""
 
+    EVENTS = (ev.ActionFinished, ev.DispenseCancelled, ev.Measurement)  # what ``follow`` reads
+
     def __init__(self, folder: Path, titration: Titration, fresh: bool = False):
         self.titration = titration
         self._csv = _Csv(Path(folder) / "data" / "titration.csv", TITRATION_COLUMNS, fresh)
@@ -161,6 +163,8 @@ class TitrationFile:
 
 class ColourFile:
     """``data/colour.csv``, a subscriber: a row per finished image of a vial."""
+
+    EVENTS = (ev.ActionFinished,)
 
     def __init__(self, folder: Path, fresh: bool = False):
         self._csv = _Csv(Path(folder) / "data" / "colour.csv", COLOUR_COLUMNS, fresh)

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bt_lab.tree.context import Recorder
+from bt_lab.tree.context import NodeLine, Recorder
 
 from . import events as ev
 from .datafiles import COLOUR_COLUMNS, TITRATION_COLUMNS, ColourFile, Titration, TitrationFile
@@ -65,8 +65,12 @@ class JournalRecorder(Recorder):
         if resume:
             self._rebuild_from_journal()
         self._journal = open(self.folder / "journal.jsonl", "a", encoding="utf-8")
-        self.subscribe(self._titration)
-        self.subscribe(self._colour)
+        self._pending: list[str] = []  # node_finished lines held back until the next flush or event
+        self._now: float | None = None  # the clock time of the last node line, and its text
+        self._t = 0.0
+        self._t_text = ""
+        self.subscribe(self._titration, only=TitrationFile.EVENTS)
+        self.subscribe(self._colour, only=ColourFile.EVENTS)
 
     @property
     def titrant(self) -> str | None:
@@ -88,22 +92,48 @@ class JournalRecorder(Recorder):
 
     # -- Recorder -----------------------------------------------------------------------------------------
     def node_finished(self, **fields: Any) -> None:
-        """Held in the file's buffer until the next ``flush()`` (the runner's, once per tick) or the next
-        other event, whichever comes first; nothing else is held back. Written straight as text in the usual
-        case (every field a str), so a tree of hundreds of nodes costs little a tick; the typed event is
-        built only when someone subscribes to the stream."""
-        t = round(float(self.clock.now()), 3)
+        """Held back until the next ``flush()`` (the runner's, once per tick) or the next other event,
+        whichever comes first; nothing else is held back. Written straight as text in the usual case
+        (every field a str), so a tree of hundreds of nodes costs little a tick; the typed event is built
+        only when a subscriber takes ``node_finished`` events. Not kept in ``events`` (the journal file
+        has them: a tree of 500 nodes would keep 500 dicts a tick in memory for nobody)."""
         if all(type(v) is str for v in fields.values()):  # the usual case: written as json.dumps would
-            line = {"time": t, "event": "node_finished", **fields}
-            self._journal.write('{"time": ' + repr(t) + ', "event": "node_finished"' + "".join(
-                ", " + _text(k) + ": " + _text(v) for k, v in fields.items()) + "}\n")
-            self.events.append(line)
-            if self._subscribers:
-                self.publish(ev.parse(line))
+            t = round(float(self.clock.now()), 3)
+            self._held(t, '{"time": ' + repr(t) + ', "event": "node_finished"' + "".join(
+                ", " + _text(k) + ": " + _text(v) for k, v in fields.items()) + "}\n",
+                {"time": t, "event": "node_finished", **fields})
         else:
             self.emit(ev.build("node_finished", **fields))
 
+    def node_finished_line(self, line: NodeLine, node_id: str, status: str, reason: str = "") -> None:
+        """The journal visitor's line (``tree.replay.NodeJournal``): the node's fields are ``line``'s text,
+        made once; only the time, the id, the status and the reason are written each time."""
+        now = self.clock.now()
+        if now != self._now:  # the clock stands during a tick: its text is made once
+            self._now, self._t = now, round(float(now), 3)
+            self._t_text = '{"time": ' + repr(self._t) + ', "event": "node_finished", "node_id": '
+        if reason:
+            reason = str(reason)
+            self._pending.append(self._t_text + _text(node_id) + line.text + ', "status": "' + status
+                                 + '", "reason": ' + _text(reason) + "}\n")
+        else:
+            self._pending.append(self._t_text + _text(node_id) + line.text + ', "status": "' + status + '"}\n')
+        if self._wants_nodes:
+            self.publish(ev.NodeFinished(time=self._t, node_id=node_id, path=line.path, node=line.node,
+                                         name=line.name, status=status, **({"reason": reason} if reason else {})))
+
+    def _held(self, t: float, text: str, line: dict) -> None:
+        self._pending.append(text)
+        if self._wants_nodes:
+            self.publish(ev.parse(line))
+
+    def _write_held(self) -> None:
+        if self._pending:
+            self._journal.write("".join(self._pending))
+            self._pending.clear()
+
     def flush(self) -> None:
+        self._write_held()  # one write a tick for the node lines
         self._journal.flush()
 
     def emit(self, event: ev.Event) -> ev.Event:
@@ -111,6 +141,7 @@ class JournalRecorder(Recorder):
         resolution) as the journal's next line, then publish it; returns it as written."""
         event = ev.at_resolution(event, time=float(self.clock.now()) if event.time is None else None)
         line = event.to_json()
+        self._write_held()  # the node lines before it stay before it
         self._journal.write(json.dumps(line, default=str) + "\n")
         self._journal.flush()
         if event.DURABLE:
@@ -154,6 +185,10 @@ class JournalRecorder(Recorder):
         return str(rel)
 
     def close(self) -> None:
+        try:
+            self._write_held()
+        except Exception:
+            pass
         for f in (self._journal, self._titration, self._colour):
             try:
                 f.close()

@@ -1,6 +1,7 @@
 """Ticking a protocol tree on the run's clock.
 
-The runner ticks the root, then waits until the earliest ``next_deadline()`` of the running behaviours:
+The runner ticks the root (handing every node the tick yields to its py_trees visitors, the journal's
+among them), then waits until the earliest ``next_deadline()`` of the running behaviours:
 a simulated clock jumps straight there (nothing else can happen before it, because every simulated device
 reads that same clock), a scaled or wall clock sleeps, in short naps so that the display stays live and
 Ctrl-C is noticed. A behaviour without a deadline that is RUNNING (say, waiting on a thread) gets a tick
@@ -85,7 +86,7 @@ class Runner:
     """Ticks ``root`` until it succeeds or fails. ``progress`` (a callable) is told after every tick."""
 
     def __init__(self, root, clock, *, idle_step: float = 0.05, wall_nap: float = 0.2, progress=None,
-                 stop_requested=lambda: False, extra_deadline=None, before_tick=None, flush=None):
+                 stop_requested=lambda: False, extra_deadline=None, before_tick=None, flush=None, visitors=()):
         self.root = root
         self.clock = clock
         self.idle_step = idle_step
@@ -96,6 +97,9 @@ class Runner:
         self.before_tick = before_tick  # called with the clock time before every tick
         self.pause_control = None  # called before every tick; may hold the run at a safe point
         self.flush = flush  # called after every tick (the journal writes out what it held back)
+        #: py_trees visitors (``VisitorBase``): each is handed every node the tick yields, as it yields it
+        #: (the journal's ``tree.replay.NodeJournal``), as py_trees' ``BehaviourTree`` does
+        self.visitors = list(visitors)
         self.ticks = 0
         self._scan: _Scan | None = None
 
@@ -118,7 +122,22 @@ class Runner:
         if self.before_tick is not None:
             self.before_tick(self.clock.now())
         self._scan = None
-        self.root.tick_once()
+        visitors = self.visitors
+        if not visitors:
+            self.root.tick_once()
+        else:
+            for visitor in visitors:
+                visitor.initialise()
+            if len(visitors) == 1:
+                visit = visitors[0].run
+                for node in self.root.tick():  # the one pass over the ticked nodes
+                    visit(node)
+            else:
+                for node in self.root.tick():
+                    for visitor in visitors:
+                        visitor.run(node)
+            for visitor in visitors:
+                visitor.finalise()
         self.ticks += 1
         if self.flush is not None:
             self.flush()  # the journal's held-back node_finished lines: written once per tick

@@ -407,7 +407,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if replay is not None:
                 _restore(replay, ctx, bench, recorder)
             root = build_tree(protocol.root, ctx)
-            instrument(root, ctx)
+            node_journal = instrument(root, ctx)  # the visitor writing each node's node_finished
             if options.preflight and replay is None:
                 refused = _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx)
                 if refused:
@@ -435,6 +435,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
 
             runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
                             extra_deadline=schedule.next_deadline, before_tick=schedule.due, flush=recorder.flush,
+                            visitors=[node_journal],
                             wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, console.say)
             gate = None

@@ -7,7 +7,9 @@ planned, a device error) fails at run time inside the leaf, with its reason.
 
 Every behaviour built for a protocol node is entered in the run's index (``ctx.built``, a
 ``context.Built``): its spec and enclosing loops, so that nothing is stuck onto the behaviour; the journal
-and resume look nodes up there. Wrapper behaviours a factory adds inside a node are not entered.
+and resume look nodes up there. Wrapper behaviours a factory adds inside a node are not entered. On resume
+(``ctx.replay``), each journaled node is returned behind its gate (``replay.resumable``), which takes the
+node's recorded outcome instead of ticking it.
 """
 
 from __future__ import annotations
@@ -35,4 +37,8 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built 
     node = t.build(spec, ctx, tuple(loops), build_child)
     if index is not None:
         index.add(node, spec, loops, journaled)
+        if journaled and ctx.replay is not None and index is ctx.built:
+            from .replay import resumable
+
+            return resumable(node, ctx)  # a resumed run: the node's recorded outcome, or the node
     return node

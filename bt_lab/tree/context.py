@@ -10,12 +10,13 @@ publishes it to the recorder's subscribers (``subscribe``). The run layer's jour
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, runtime_checkable
 
 from bt_lab.run import events as ev
 
-__all__ = ["Recorder", "RunContext", "Built", "Placed", "HasDeadline", "next_deadline_of"]
+__all__ = ["Recorder", "RunContext", "Built", "Placed", "NodeLine", "HasDeadline", "next_deadline_of"]
 
 #: a subscriber of the event stream: called with each event as it is recorded
 Subscriber = Callable[[ev.Event], None]
@@ -26,26 +27,34 @@ class Recorder:
     event's JSON dict, as the journal would have it but without ``time``).
 
     ``subscribe(callback)`` adds a subscriber to the event stream (Bluesky's documents, in spirit): every
-    event emitted is handed to every subscriber, in the order they subscribed, after it was recorded. It
-    returns the function that unsubscribes it. A subscriber that raises fails the call that emitted."""
+    event emitted is handed to every subscriber (that takes its type), in the order they subscribed, after
+    it was recorded. It returns the function that unsubscribes it. A subscriber that raises fails the call that emitted."""
 
     def __init__(self):
         self.events: list[dict] = []
-        self._subscribers: list[Subscriber] = []
+        self._subscribers: list[tuple[Subscriber, tuple[type, ...] | None]] = []
+        self._wants_nodes = False  # whether a subscriber takes node_finished events
 
     # -- the stream ---------------------------------------------------------------------------------------
-    def subscribe(self, callback: Subscriber) -> Callable[[], None]:
-        self._subscribers.append(callback)
+    def subscribe(self, callback: Subscriber, only: tuple[type, ...] | None = None) -> Callable[[], None]:
+        """Hand ``callback`` every event from now on, or only those of the types in ``only`` (a data file
+        wants a few: a ``node_finished`` a tick for every node is none of its business). Returns the
+        function that unsubscribes it."""
+        entry = (callback, only)
+        self._subscribers.append(entry)
+        self._wants_nodes = self._wants_nodes or only is None or ev.NodeFinished in only
 
         def unsubscribe() -> None:
-            if callback in self._subscribers:
-                self._subscribers.remove(callback)
+            if entry in self._subscribers:
+                self._subscribers.remove(entry)
+            self._wants_nodes = any(o is None or ev.NodeFinished in o for _, o in self._subscribers)
 
         return unsubscribe
 
     def publish(self, event: ev.Event) -> None:
-        for callback in list(self._subscribers):
-            callback(event)
+        for callback, only in list(self._subscribers):
+            if only is None or isinstance(event, only):
+                callback(event)
 
     def emit(self, event: ev.Event) -> ev.Event:
         """Record ``event`` and hand it to the subscribers; returns it as recorded."""
@@ -62,6 +71,13 @@ class Recorder:
         """A node ended (SUCCESS/FAILURE). Not a world change: a journal may hold these lines back until
         ``flush()``, which the runner calls after every tick."""
         self.event("node_finished", **fields)
+
+    def node_finished_line(self, line: "NodeLine", node_id: str, status: str, reason: str = "") -> None:
+        """A journaled node ended: ``line`` is what its lines share (made once per node), ``node_id`` its
+        id this round, ``status`` SUCCESS or FAILURE, ``reason`` why it failed ("" for none). A journal
+        writes it from ``line``'s text; this one records it as ``node_finished``."""
+        self.node_finished(node_id=node_id, path=line.path, node=line.node, name=line.name, status=status,
+                           **({"reason": reason} if reason else {}))
 
     def flush(self) -> None:
         """Write out whatever is held back (see ``node_finished``)."""
@@ -99,6 +115,25 @@ class HasDeadline(Protocol):
 def next_deadline_of(node) -> float | None:
     """``node``'s deadline when it has one (``HasDeadline``), else None."""
     return node.next_deadline() if isinstance(node, HasDeadline) else None
+
+
+_text = json.encoder.encode_basestring_ascii  # a str as json.dumps writes it
+
+
+@dataclass(frozen=True)
+class NodeLine:
+    """What every ``node_finished`` line of one node shares: its path, type and name, and ``text``, those
+    fields as the journal writes them (``, "path": ..., "node": ..., "name": ...``), made once."""
+
+    path: str
+    node: str
+    name: str
+    text: str
+
+    @classmethod
+    def of(cls, spec, name: str) -> "NodeLine":
+        path, node = str(spec.path), str(spec.type)
+        return cls(path, node, name, f', "path": {_text(path)}, "node": {_text(node)}, "name": {_text(name)}')
 
 
 @dataclass(frozen=True)

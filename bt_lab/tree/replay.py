@@ -1,21 +1,31 @@
 """Resuming a tree where a killed run left it: node outcomes journaled as they happen, and replayed.
 
 Every node of the tree writes a ``node_finished`` event (its id, SUCCESS or FAILURE) when it ends; the id
-is its tree path plus the rounds of the loops around it, so each round of a titration has its own.
-A resumed run builds the same tree and ticks it from the top; a node whose id finished before is not run
-again: it takes its recorded status at once (a finished sequence skips its whole subtree). Loops then
-count their rounds up to where the run stood, ``repeat until`` takes its recorded checks, and the first
-node without a record runs live. Actions are guarded a second time by their own ``action_finished``
-event, so an action whose node outcome was lost to the kill is still not repeated.
+is its tree path plus the rounds of the loops around it, so each round of a titration has its own. The
+lines come from a py_trees visitor (``NodeJournal``, made by ``instrument``): the runner hands it every
+node ``root.tick()`` yields, and it journals the protocol's nodes that ended in that tick. Nothing is
+stuck onto a behaviour, and no method is replaced.
+
+A resumed run builds the same tree and ticks it from the top; the builder puts each journaled node
+behind a gate (``resumable``: ``Selector[recorded SUCCESS, Sequence[not recorded FAILURE, node]]``,
+memoryless), so a node whose id finished before is not run again: the gate takes its recorded status at
+once (a finished sequence skips its whole subtree). Loops then count their rounds up to where the run
+stood, ``repeat until`` takes its recorded checks, and the first node without a record runs live.
+Actions are guarded a second time by their own ``action_finished`` event, so an action whose node
+outcome was lost to the kill is still not repeated.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import py_trees
 from py_trees.common import Status
 
-__all__ = ["Replay", "instrument", "node_id"]
+from .context import NodeLine, Placed
+from .control import Internal
+
+__all__ = ["Replay", "instrument", "node_id", "NodeJournal", "resumable"]
 
 
 @dataclass
@@ -91,37 +101,103 @@ def node_id(node, ctx) -> str:
     return ctx.action_id(placed.spec.path, placed.loops)
 
 
-def instrument(root, ctx) -> None:
-    """Make every node of the tree journal its outcome, and skip nodes a resumed run already finished."""
-    for node in root.iterate():  # the tree's own nodes: a condition a decorator holds is not journaled
+def instrument(root, ctx) -> "NodeJournal":
+    """The visitor that journals the outcome of every node of the tree (``ctx.instrumented``: their ids);
+    a condition a decorator holds is not journaled. Hand it to the runner (``Runner(visitors=[...])``)."""
+    journal = NodeJournal(ctx)
+    for node in root.iterate():
         placed = ctx.built.of(node)
-        if placed is not None and placed.journaled and id(node) not in ctx.instrumented:
+        if placed is not None and placed.journaled:
             ctx.instrumented.add(id(node))
-            _wrap(node, placed.spec, ctx)
+            journal.add(node, placed)
+    return journal
 
 
-def _wrap(node, spec, ctx) -> None:
-    original_tick = node.tick
-    original_stop = node.stop
+class NodeJournal(py_trees.visitors.VisitorBase):
+    """A py_trees visitor writing ``node_finished`` for each journaled node that ends (SUCCESS/FAILURE) in
+    a tick: ``run(node)`` is called for every node ``root.tick()`` yields, right after it ticked, which is
+    right after py_trees stopped it, so the lines keep their order among the other events.
 
-    def tick():
-        replay = getattr(ctx, "replay", None)
-        if replay is not None and node.status != Status.RUNNING:
-            recorded = replay.nodes.get(node_id(node, ctx))
-            if recorded is not None:
-                node.status = Status[recorded]
-                node.feedback_message = "done before the run was resumed"
-                yield node
-                return
-        yield from original_tick()
+    What a line needs of a node is made once (its ``NodeLine``: path, type, name and their JSON text);
+    only the id's rounds and the status are added as it ends."""
 
-    def stop(new_status=Status.INVALID):
-        original_stop(new_status)
-        if new_status in (Status.SUCCESS, Status.FAILURE):
-            reason = getattr(node, "reason", None) or (node.feedback_message if new_status == Status.FAILURE else "")
-            ctx.recorder.node_finished(node_id=node_id(node, ctx), path=spec.path, node=spec.type, name=node.name,
-                                       status=new_status.name, **({"reason": reason} if reason else {}))
+    def __init__(self, ctx):
+        super().__init__(full=False)
+        self.ctx = ctx
+        self._nodes: dict[int, tuple[NodeLine, tuple[str, ...], Placed]] = {}
+        self._suffix: dict[tuple[str, ...], str] = {}  # loops -> "#r..": a loop's round is one per tick
 
-    if getattr(ctx, "replay", None) is not None:  # only a resumed run has recorded outcomes to take
-        node.tick = tick
-    node.stop = stop
+    def add(self, node, placed: Placed) -> None:
+        self._nodes[id(node)] = (NodeLine.of(placed.spec, node.name), tuple(placed.loops), placed)
+
+    def initialise(self) -> None:
+        """Before each tick: a loop counts its next round between ticks (in its ``update``, after its
+        child ended, or its ``initialise``, before), so the rounds a node's id carries hold for one tick."""
+        self._suffix.clear()
+
+    def run(self, behaviour) -> None:
+        entry = self._nodes.get(id(behaviour))
+        if entry is None:
+            return
+        status = _ENDED.get(behaviour.status)
+        if status is None:
+            return
+        line, loops, placed = entry
+        if line.name != behaviour.name:  # a leaf may rename itself when it starts (an image's name)
+            line = NodeLine.of(placed.spec, behaviour.name)
+            self._nodes[id(behaviour)] = (line, loops, placed)
+        reason = getattr(behaviour, "reason", None) or (behaviour.feedback_message if status == "FAILURE" else "")
+        if loops:
+            suffix = self._suffix.get(loops)
+            if suffix is None:
+                rounds = self.ctx.rounds
+                suffix = self._suffix[loops] = "#" + ".".join(["r%d" % rounds.get(p, 0) for p in loops])
+            self.ctx.recorder.node_finished_line(line, line.path + suffix, status, reason)
+        else:
+            self.ctx.recorder.node_finished_line(line, line.path, status, reason)
+
+
+_ENDED = {Status.SUCCESS: "SUCCESS", Status.FAILURE: "FAILURE"}
+
+
+class _RecordedSuccess(Internal, py_trees.behaviour.Behaviour):
+    """SUCCESS when a resumed run recorded the node as done with SUCCESS (and it is not running now)."""
+
+    def __init__(self, node, placed: Placed, ctx):
+        super().__init__(name="recorded: success")
+        self.node, self.placed, self.ctx = node, placed, ctx
+
+    def update(self) -> Status:
+        return Status.SUCCESS if _recorded(self) == "SUCCESS" else Status.FAILURE
+
+
+class _NotRecordedFailure(Internal, py_trees.behaviour.Behaviour):
+    """FAILURE when a resumed run recorded the node as done with FAILURE, else SUCCESS (run it)."""
+
+    def __init__(self, node, placed: Placed, ctx):
+        super().__init__(name=node.name)
+        self.node, self.placed, self.ctx = node, placed, ctx
+
+    def update(self) -> Status:
+        if _recorded(self) == "FAILURE":
+            self.feedback_message = "done before the run was resumed"
+            return Status.FAILURE
+        self.feedback_message = ""
+        return Status.SUCCESS
+
+
+def _recorded(gate) -> str | None:
+    if gate.node.status == Status.RUNNING:  # running live: its outcome is this run's
+        return None
+    placed = gate.placed
+    return gate.ctx.replay.nodes.get(gate.ctx.action_id(placed.spec.path, placed.loops))
+
+
+def resumable(node, ctx):
+    """``node`` behind the gate that takes a resumed run's recorded outcome instead of ticking it:
+    ``Selector(memory=False)[recorded SUCCESS, Sequence(memory=False)[not recorded FAILURE, node]]``.
+    The builder adds it to every journaled node, on resume only."""
+    placed = ctx.built.of(node)
+    return py_trees.composites.Selector(node.name, memory=False, children=[
+        _RecordedSuccess(node, placed, ctx),
+        py_trees.composites.Sequence(node.name, memory=False, children=[_NotRecordedFailure(node, placed, ctx), node])])
