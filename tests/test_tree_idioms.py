@@ -126,13 +126,13 @@ def _guarded(latency_s=1.0, temperature=lambda t: 20.0, volume_ml=10):
 
 
 def test_a_guard_condition_is_a_real_child():
-    bench, ctx, root = _guarded()
+    _bench, ctx, root = _guarded()
     cond = next(n for n, placed in ctx.built if placed.spec.type == "temperature_below")
     assert cond in list(root.iterate())
 
 
 def test_a_guard_lets_the_child_run_while_its_condition_waits_for_a_reading():
-    bench, ctx, root = _guarded()
+    bench, _ctx, root = _guarded()
     assert tick_until(root, bench.clock) == Status.SUCCESS
     dispenser = bench.dispensers["NaOH"]
     assert dispenser.called("start") == [("start", 10.0)] and not dispenser.called("cancel")
@@ -151,7 +151,7 @@ def test_a_guard_stops_the_child_without_ticking_it_after_the_condition_failed()
 
 
 def test_a_guard_whose_condition_fails_at_once_never_starts_the_child():
-    bench, ctx, root = _guarded(latency_s=0.0, temperature=lambda t: 90.0)
+    bench, _ctx, root = _guarded(latency_s=0.0, temperature=lambda t: 90.0)
     assert tick_until(root, bench.clock, Status.FAILURE) == Status.FAILURE
     assert not bench.dispensers["NaOH"].called("start")
 
@@ -160,7 +160,7 @@ def test_the_step_shown_while_a_guard_reads_its_probe_is_the_guarded_child():
     from bt_lab.run.console import tick_status
     from bt_lab.run.runner import running_leaves
 
-    bench, ctx, root = _guarded()
+    _bench, ctx, root = _guarded()
     root.tick_once()
     cond = next(n for n, placed in ctx.built if placed.spec.type == "temperature_below")
     assert cond.status == Status.RUNNING  # its reading is pending

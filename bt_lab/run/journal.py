@@ -4,7 +4,8 @@
 - ``journal.jsonl``: one JSON object per line, each with ``time`` (the run's clock, s) and ``event``: every
   event is a type of ``run.events`` (the journal's schema), written by ``emit`` at the instruments'
   resolution, appended and flushed (and fsync'd for the ``DURABLE`` ones: actions, valves, a cut dose, the
-  safe state) as it happens, so a killed run loses nothing;
+  safe state) as it happens, so a killed run loses nothing; the ``node_finished`` lines (hundreds a tick on
+  a big tree) are held and written once a tick, before any other event, and not kept in ``events``;
 - then the event is published to the recorder's subscribers (``Recorder.subscribe``). The data files are
   such subscribers (``run.datafiles``): ``data/titration.csv`` and ``data/colour.csv``; the images are in
   ``images/``, the motions' joint paths in ``data/motions/``.
@@ -12,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -119,8 +121,9 @@ class JournalRecorder(Recorder):
         else:
             self._pending.append(self._t_text + _text(node_id) + line.text + ', "status": "' + status + '"}\n')
         if self._wants_nodes:
-            self.publish(ev.NodeFinished(time=self._t, node_id=node_id, path=line.path, node=line.node,
-                                         name=line.name, status=status, **({"reason": reason} if reason else {})))
+            event = ev.NodeFinished(time=self._t, node_id=node_id, path=line.path, node=line.node, name=line.name,
+                                    status=status)
+            self.publish(dataclasses.replace(event, reason=reason) if reason else event)
 
     def _held(self, t: float, text: str, line: dict) -> None:
         self._pending.append(text)
