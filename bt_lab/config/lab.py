@@ -186,6 +186,26 @@ class Robot:
     realtime: str = "enforce"
 
 
+@dataclass(frozen=True)
+class Timing:
+    """The run's policy constants, the lab file's ``timing:`` section (the one place to set them; a run's
+    ``RunContext`` takes them from here): a condition a ``wait``/``guard`` watches is read again every
+    ``probe_poll_s`` seconds of the clock; a probe that gives no reading within ``probe_timeout_s`` fails
+    its leaf; a reading taken since the last world change and at most ``reading_fresh_s`` old is used by
+    a condition as it is (the ``measure`` of a titration round) instead of reading the probe again."""
+
+    probe_poll_s: float = 10.0
+    probe_timeout_s: float = 30.0
+    reading_fresh_s: float = 5.0
+
+
+#: the timing section's keys: (key, Timing field, smallest value, whether 0 is allowed)
+TIMING_KEYS = (("probe_poll", "probe_poll_s", False), ("probe_timeout", "probe_timeout_s", False),
+               ("reading_fresh", "reading_fresh_s", True))
+#: the longest a timing constant may be, s (a day)
+TIMING_MAX_S = 86400.0
+
+
 @dataclass(frozen=True, eq=False)
 class Lab:
     """A validated lab file. Dictionaries are keyed by name (dispensers by reagent)."""
@@ -205,6 +225,8 @@ class Lab:
     labware: Mapping[str, Labware] = dataclasses.field(default_factory=dict)
     #: z of the bench top (m, base frame)
     bench_height_m: float = DEFAULT_BENCH_HEIGHT_M
+    #: the run's policy constants (``timing:``)
+    timing: Timing = dataclasses.field(default_factory=Timing)
 
     def pose(self, name: str) -> np.ndarray:
         """A writable copy of object ``name``'s pose (4x4, base frame, metres)."""
@@ -301,7 +323,7 @@ WATCHDOG_RANGE_S = (0.1, 60.0)
 FLOW_RANGE_ML_PER_S = (0.001, 100.0)
 
 TOP_KEYS = ("lab", "backend", "robot", "bench_height", "objects", "labware", "arduino", "dispensers",
-            "relays", "probes", "camera", "vials")
+            "relays", "probes", "camera", "vials", "timing")
 
 
 def load_lab(path: str) -> Lab:
@@ -375,6 +397,7 @@ class _LabReader:
         probes = self.probes(top.get("probes"), real, objects, vials)
         bench = self.bench_height(top.get("bench_height")) if "bench_height" in top \
             else DEFAULT_BENCH_HEIGHT_M
+        timing = self.timing(top.get("timing")) if "timing" in top else Timing()
         if "labware" in top:
             labware = read_labware(top.get("labware"), objects, self.problems, self.r, self.pose)
         else:
@@ -388,9 +411,22 @@ class _LabReader:
             return None
         return Lab(name=name, backend=backend, path=self.path, robot=robot, objects=objects,
                    arduino=arduino, dispensers=dispensers, relays=relays, probes=probes,
-                   camera=camera, vials=vials, labware=labware, bench_height_m=bench)
+                   camera=camera, vials=vials, labware=labware, bench_height_m=bench, timing=timing)
 
     # -- sections ----------------------------------------------------------------------------
+
+    def timing(self, node) -> Timing:
+        m = self.r.mapping(node, "timing", [key for key, _, _ in TIMING_KEYS])
+        if m is INVALID:
+            return Timing()
+        values = {}
+        for key, field, zero_ok in TIMING_KEYS:
+            if key in m:
+                value = self.r.quantity(m.get(key), f"timing {key}", "duration", minimum=0.0,
+                                        maximum=TIMING_MAX_S, positive=not zero_ok)
+                if value is not INVALID:
+                    values[field] = float(value)
+        return Timing(**values)
 
     def robot(self, node, real):
         default_backend = "panda-python" if real else "sim"

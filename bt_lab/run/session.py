@@ -308,6 +308,13 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     return problems
 
 
+def context_timing(lab) -> dict[str, float]:
+    """The run context's policy constants from the lab file's ``timing:`` (``config.lab.Timing``)."""
+    t = lab.timing
+    return {"probe_poll_s": t.probe_poll_s, "probe_timeout_s": t.probe_timeout_s,
+            "reading_fresh_s": t.reading_fresh_s}
+
+
 def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None = None,
                  folder: Path | None = None, lock: RunFolderLock | None = None) -> tuple[RunOutcome, Path]:
     """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input (and for
@@ -400,7 +407,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             panda = Panda(tcp=lab.robot.tcp)
             ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
                              start_time=float(replay.run_started.get("time", 0.0)) if replay else clock.now(),
-                             replay=replay)
+                             replay=replay, **context_timing(lab))
             thermometers = [name for name, p in lab.probes.items() if p.kind == "temperature"]
             if thermometers:
                 recorder.temperature_probe = lambda: ctx.readings.get(thermometers[0], (None, None))[1]

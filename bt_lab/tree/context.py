@@ -14,6 +14,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, runtime_checkable
 
+from bt_lab.config.lab import Timing
 from bt_lab.run import events as ev
 
 __all__ = ["Recorder", "RunContext", "Built", "Placed", "NodeLine", "HasDeadline", "next_deadline_of"]
@@ -169,6 +170,9 @@ class Built:
         return {placed.spec.path: node for node, placed in self._placed.values()}
 
 
+_TIMING = Timing()  # the defaults: config.lab's, the one place they are written
+
+
 @dataclass
 class RunContext:
     """Shared by the leaves of one run. ``rounds`` holds the current round of every loop node, by path."""
@@ -183,14 +187,15 @@ class RunContext:
     colours: dict[str, list[tuple[float, tuple[float, float, float]]]] = field(default_factory=dict)
     dispensed_ml: dict[str, float] = field(default_factory=dict)
     readings: dict[str, tuple[float, float]] = field(default_factory=dict)  # probe -> (time, value)
-    #: The run's policy constants, set here only (a run's context; a test may pass its own):
+    #: The run's policy constants: the lab file's ``timing:`` (``config.lab.Timing``, whose defaults these
+    #: are; a run's session passes the lab's, a test may pass its own):
     #: a condition a ``wait``/``guard`` watches is read again every ``probe_poll_s`` seconds of the clock;
-    probe_poll_s: float = 10.0
+    probe_poll_s: float = _TIMING.probe_poll_s
     #: a probe that gives no reading within ``probe_timeout_s`` fails its leaf;
-    probe_timeout_s: float = 30.0
+    probe_timeout_s: float = _TIMING.probe_timeout_s
     #: a reading taken since the last world change and at most ``reading_fresh_s`` old is used by a
     #: condition as it is (the ``measure`` of a titration round), instead of reading the probe again
-    reading_fresh_s: float = 5.0
+    reading_fresh_s: float = _TIMING.reading_fresh_s
     last_change: float = float("-inf")  # clock time of the last action that changed the world
     replay: Any = None  # a tree.replay.Replay when the run is resumed
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
