@@ -2,12 +2,11 @@
 file's ``timing:`` section, with located errors; a run's context takes them from there."""
 
 import pytest
+from test_lab_file import MINIMAL
 
 from bt_lab.config.lab import Timing, loads_lab
 from bt_lab.config.located import ConfigError
 from bt_lab.tree.context import RunContext
-
-from test_lab_file import MINIMAL
 
 
 def problems_of(text):

@@ -73,7 +73,7 @@ class Recorder:
         ``flush()``, which the runner calls after every tick."""
         self.event("node_finished", **fields)
 
-    def node_finished_line(self, line: "NodeLine", node_id: str, status: str, reason: str = "") -> None:
+    def node_finished_line(self, line: NodeLine, node_id: str, status: str, reason: str = "") -> None:
         """A journaled node ended: ``line`` is what its lines share (made once per node), ``node_id`` its
         id this round, ``status`` SUCCESS or FAILURE, ``reason`` why it failed ("" for none). A journal
         writes it from ``line``'s text; this one records it as ``node_finished``."""
@@ -132,7 +132,7 @@ class NodeLine:
     text: str
 
     @classmethod
-    def of(cls, spec, name: str) -> "NodeLine":
+    def of(cls, spec, name: str) -> NodeLine:
         path, node = str(spec.path), str(spec.type)
         return cls(path, node, name, f', "path": {_text(path)}, "node": {_text(node)}, "name": {_text(name)}')
 

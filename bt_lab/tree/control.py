@@ -328,7 +328,7 @@ class _Held(Internal, py_trees.behaviour.Behaviour):
     the memoryless sequence it heads stops the child without ticking it). Ticked right after the
     condition, every tick; notes when the condition last gave an answer."""
 
-    def __init__(self, guard: "Guard"):
+    def __init__(self, guard: Guard):
         super().__init__(name="while it holds")
         self.guard = guard
 

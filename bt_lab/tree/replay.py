@@ -101,7 +101,7 @@ def node_id(node, ctx) -> str:
     return ctx.action_id(placed.spec.path, placed.loops)
 
 
-def instrument(root, ctx) -> "NodeJournal":
+def instrument(root, ctx) -> NodeJournal:
     """The visitor that journals the outcome of every node of the tree (``ctx.instrumented``: their ids);
     a condition a decorator holds is not journaled. Hand it to the runner (``Runner(visitors=[...])``)."""
     journal = NodeJournal(ctx)
@@ -151,7 +151,7 @@ class NodeJournal(py_trees.visitors.VisitorBase):
             suffix = self._suffix.get(loops)
             if suffix is None:
                 rounds = self.ctx.rounds
-                suffix = self._suffix[loops] = "#" + ".".join(["r%d" % rounds.get(p, 0) for p in loops])
+                suffix = self._suffix[loops] = "#" + ".".join([f"r{rounds.get(p, 0)}" for p in loops])
             self.ctx.recorder.node_finished_line(line, line.path + suffix, status, reason)
         else:
             self.ctx.recorder.node_finished_line(line, line.path, status, reason)
