@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import cast
+from typing import TypedDict, cast
 
 from py_trees.common import Status
 
@@ -309,6 +309,21 @@ def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list
     return problems
 
 
+class ContextTiming(TypedDict):
+    """``RunContext``'s policy fields, as the lab file's ``timing:`` sets them."""
+
+    probe_poll_s: float
+    probe_timeout_s: float
+    reading_fresh_s: float
+
+
+def context_timing(lab) -> ContextTiming:
+    """The run context's policy constants from the lab file's ``timing:`` (``config.lab.Timing``)."""
+    t = lab.timing
+    return {"probe_poll_s": t.probe_poll_s, "probe_timeout_s": t.probe_timeout_s,
+            "reading_fresh_s": t.reading_fresh_s}
+
+
 def run_protocol(options: RunOptions, out=None, err=None, replay: Replay | None = None,
                  folder: Path | None = None, lock: RunFolderLock | None = None) -> tuple[RunOutcome, Path]:
     """Run a protocol; returns the outcome and the run folder. Raises ConfigError for bad input (and for
@@ -401,14 +416,14 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             panda = Panda(tcp=lab.robot.tcp)
             ctx = RunContext(bench=bench, skills=skills, panda=panda, recorder=recorder,
                              start_time=float(replay.run_started.get("time", 0.0)) if replay else clock.now(),
-                             replay=replay)
+                             replay=replay, **context_timing(lab))
             thermometers = [name for name, p in lab.probes.items() if p.kind == "temperature"]
             if thermometers:
                 recorder.temperature_probe = lambda: ctx.readings.get(thermometers[0], (None, None))[1]
             if replay is not None:
                 _restore(replay, ctx, bench, recorder)
             root = build_tree(protocol.root, ctx)
-            instrument(root, ctx)
+            node_journal = instrument(root, ctx)  # the visitor writing each node's node_finished
             if options.preflight and replay is None:
                 refused = _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx)
                 if refused:
@@ -436,6 +451,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
 
             runner = Runner(root, clock, progress=on_tick, stop_requested=lambda: signals.abort is not None,
                             extra_deadline=schedule.next_deadline, before_tick=schedule.due, flush=recorder.flush,
+                            visitors=[node_journal],
                             wall_nap=0.04 if viz is not None else 0.2)  # a live view wants smooth updates
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, console.say)
             gate = None

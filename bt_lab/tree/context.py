@@ -10,13 +10,15 @@ publishes it to the recorder's subscribers (``subscribe``). The run layer's jour
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
+from bt_lab.config.lab import Timing
 from bt_lab.run import events as ev
 
-__all__ = ["Recorder", "RunContext", "Built", "Placed", "HasDeadline", "next_deadline_of"]
+__all__ = ["Recorder", "RunContext", "Built", "Placed", "NodeLine", "HasDeadline", "next_deadline_of"]
 
 #: a subscriber of the event stream: called with each event as it is recorded
 Subscriber = Callable[[ev.Event], None]
@@ -27,26 +29,35 @@ class Recorder:
     event's JSON dict, as the journal would have it but without ``time``).
 
     ``subscribe(callback)`` adds a subscriber to the event stream (Bluesky's documents, in spirit): every
-    event emitted is handed to every subscriber, in the order they subscribed, after it was recorded. It
-    returns the function that unsubscribes it. A subscriber that raises fails the call that emitted."""
+    event emitted is handed to every subscriber (that takes its type), in the order they subscribed, after
+    it was recorded. It returns the function that unsubscribes it. A subscriber that raises fails the call
+    that emitted."""
 
     def __init__(self):
         self.events: list[dict] = []
-        self._subscribers: list[Subscriber] = []
+        self._subscribers: list[tuple[Subscriber, tuple[type, ...] | None]] = []
+        self._wants_nodes = False  # whether a subscriber takes node_finished events
 
     # -- the stream ---------------------------------------------------------------------------------------
-    def subscribe(self, callback: Subscriber) -> Callable[[], None]:
-        self._subscribers.append(callback)
+    def subscribe(self, callback: Subscriber, only: tuple[type, ...] | None = None) -> Callable[[], None]:
+        """Hand ``callback`` every event from now on, or only those of the types in ``only`` (a data file
+        wants a few: a ``node_finished`` a tick for every node is none of its business). Returns the
+        function that unsubscribes it."""
+        entry = (callback, only)
+        self._subscribers.append(entry)
+        self._wants_nodes = self._wants_nodes or only is None or ev.NodeFinished in only
 
         def unsubscribe() -> None:
-            if callback in self._subscribers:
-                self._subscribers.remove(callback)
+            if entry in self._subscribers:
+                self._subscribers.remove(entry)
+            self._wants_nodes = any(o is None or ev.NodeFinished in o for _, o in self._subscribers)
 
         return unsubscribe
 
     def publish(self, event: ev.Event) -> None:
-        for callback in list(self._subscribers):
-            callback(event)
+        for callback, only in list(self._subscribers):
+            if only is None or isinstance(event, only):
+                callback(event)
 
     def emit(self, event: ev.Event) -> ev.Event:
         """Record ``event`` and hand it to the subscribers; returns it as recorded."""
@@ -63,6 +74,13 @@ class Recorder:
         """A node ended (SUCCESS/FAILURE). Not a world change: a journal may hold these lines back until
         ``flush()``, which the runner calls after every tick."""
         self.event("node_finished", **fields)
+
+    def node_finished_line(self, line: NodeLine, node_id: str, status: str, reason: str = "") -> None:
+        """A journaled node ended: ``line`` is what its lines share (made once per node), ``node_id`` its
+        id this round, ``status`` SUCCESS or FAILURE, ``reason`` why it failed ("" for none). A journal
+        writes it from ``line``'s text; this one records it as ``node_finished``."""
+        self.node_finished(node_id=node_id, path=line.path, node=line.node, name=line.name, status=status,
+                           **({"reason": reason} if reason else {}))
 
     def flush(self) -> None:
         """Write out whatever is held back (see ``node_finished``)."""
@@ -102,6 +120,25 @@ def next_deadline_of(node) -> float | None:
     return node.next_deadline() if isinstance(node, HasDeadline) else None
 
 
+_text = json.encoder.encode_basestring_ascii  # a str as json.dumps writes it
+
+
+@dataclass(frozen=True)
+class NodeLine:
+    """What every ``node_finished`` line of one node shares: its path, type and name, and ``text``, those
+    fields as the journal writes them (``, "path": ..., "node": ..., "name": ...``), made once."""
+
+    path: str
+    node: str
+    name: str
+    text: str
+
+    @classmethod
+    def of(cls, spec, name: str) -> NodeLine:
+        path, node = str(spec.path), str(spec.type)
+        return cls(path, node, name, f', "path": {_text(path)}, "node": {_text(node)}, "name": {_text(name)}')
+
+
 @dataclass(frozen=True)
 class Placed:
     """Where a behaviour stands in the protocol: its node (a ``NodeSpec``) and the paths of the loops
@@ -135,6 +172,9 @@ class Built:
         return {placed.spec.path: node for node, placed in self._placed.values()}
 
 
+_TIMING = Timing()  # the defaults: config.lab's, the one place they are written
+
+
 @dataclass
 class RunContext:
     """Shared by the leaves of one run. ``rounds`` holds the current round of every loop node, by path."""
@@ -149,14 +189,15 @@ class RunContext:
     colours: dict[str, list[tuple[float, tuple[float, float, float]]]] = field(default_factory=dict)
     dispensed_ml: dict[str, float] = field(default_factory=dict)
     readings: dict[str, tuple[float, float]] = field(default_factory=dict)  # probe -> (time, value)
-    #: The run's policy constants, set here only (a run's context; a test may pass its own):
+    #: The run's policy constants: the lab file's ``timing:`` (``config.lab.Timing``, whose defaults these
+    #: are; a run's session passes the lab's, a test may pass its own):
     #: a condition a ``wait``/``guard`` watches is read again every ``probe_poll_s`` seconds of the clock;
-    probe_poll_s: float = 10.0
+    probe_poll_s: float = _TIMING.probe_poll_s
     #: a probe that gives no reading within ``probe_timeout_s`` fails its leaf;
-    probe_timeout_s: float = 30.0
+    probe_timeout_s: float = _TIMING.probe_timeout_s
     #: a reading taken since the last world change and at most ``reading_fresh_s`` old is used by a
     #: condition as it is (the ``measure`` of a titration round), instead of reading the probe again
-    reading_fresh_s: float = 5.0
+    reading_fresh_s: float = _TIMING.reading_fresh_s
     last_change: float = float("-inf")  # clock time of the last action that changed the world
     replay: Any = None  # a tree.replay.Replay when the run is resumed
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
