@@ -73,7 +73,7 @@ class Recorder:
     def node_finished(self, **fields: Any) -> None:
         """A node ended (SUCCESS/FAILURE). Not a world change: a journal may hold these lines back until
         ``flush()``, which the runner calls after every tick."""
-        self.event("node_finished", **fields)
+        self.emit(ev.NodeFinished(**fields))
 
     def node_finished_line(self, line: NodeLine, node_id: str, status: str, reason: str = "") -> None:
         """A journaled node ended: ``line`` is what its lines share (made once per node), ``node_id`` its

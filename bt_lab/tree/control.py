@@ -27,6 +27,8 @@ from __future__ import annotations
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.run import events as ev
+
 from .context import RunContext
 
 __all__ = ["ClockTimeout", "Retry", "Repeat", "RepeatUntil", "Guard", "WaitUntil", "Internal", "Beside", "Step"]
@@ -207,7 +209,7 @@ class _Check(Internal, py_trees.decorators.Decorator):
         if reason:
             loop.outcome = "error"
             return Status.FAILURE
-        loop.ctx.recorder.event("check", check_id=loop.check_id(), status=held.name, detail=cond.feedback_message)
+        loop.ctx.recorder.emit(ev.Check(check_id=loop.check_id(), status=held.name, detail=cond.feedback_message))
         if held == Status.SUCCESS:
             loop.outcome = "held"
             return Status.FAILURE
@@ -420,7 +422,7 @@ class WaitUntil(Step, py_trees.decorators.Decorator):
         reason = getattr(self.condition, "reason", None)
         if reason:  # the condition could not be evaluated: a device error
             self.reason = self.feedback_message = reason
-            self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
+            self.ctx.recorder.emit(ev.LeafFailed(path=self.spec.path, node=self.spec.type, reason=reason))
             return Status.FAILURE
         self.next_check = self.ctx.now() + self.ctx.probe_poll_s
         return Status.RUNNING

@@ -18,6 +18,7 @@ import py_trees
 from py_trees.common import Status
 
 from bt_lab.config.grasp import expected_grasp_width_m
+from bt_lab.run import events as ev
 
 from .context import RunContext
 
@@ -35,6 +36,10 @@ __all__ = [
     "plan_skill",
     "skill_of",
 ]
+
+#: the dispenser's valve events (``Dispenser.on_valve``'s names) as the journal's types
+VALVE_EVENTS: dict[str, type[ev.ValveOpen | ev.ValveOpened | ev.ValveClosed]] = {
+    "valve_open": ev.ValveOpen, "valve_opened": ev.ValveOpened, "valve_closed": ev.ValveClosed}
 
 
 def _describe(exc: BaseException) -> str:
@@ -112,7 +117,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
             try:
                 self.cancel()
             except Exception as exc:
-                self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
+                self.ctx.recorder.emit(ev.CancelFailed(path=self.spec.path, reason=_describe(exc)))
             if self._action_open:
                 self.finish_action(ok=False, reason="interrupted", **self.cut_fields())
 
@@ -172,9 +177,9 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         new = spills[getattr(self, "_spills_seen", len(spills)):]
         self._spills_seen = len(spills)
         for sp in new:
-            self.ctx.recorder.event("spill", action_id=self.action_id, path=self.spec.path, source=sp.source,
+            self.ctx.recorder.emit(ev.Spill(action_id=self.action_id, path=self.spec.path, source=sp.source,
                                     reason=sp.reason, contents_ml={k: round(v, 6) for k, v in sp.contents.items()},
-                                    volume_ml=round(sum(sp.contents.values()), 6), at_s=sp.time_s)
+                                    volume_ml=round(sum(sp.contents.values()), 6), at_s=sp.time_s))
         if not new:
             return None
         total = sum(sum(sp.contents.values()) for sp in new)
@@ -187,9 +192,9 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
             try:  # an action that fails halfway leaves its device safe (a valve closed, the arm stopped)
                 self.cancel()
             except Exception as exc:
-                self.ctx.recorder.event("cancel_failed", path=self.spec.path, reason=_describe(exc))
+                self.ctx.recorder.emit(ev.CancelFailed(path=self.spec.path, reason=_describe(exc)))
             self.finish_action(ok=False, reason=reason, **self.cut_fields())
-        self.ctx.recorder.event("leaf_failed", path=self.spec.path, node=self.spec.type, reason=reason)
+        self.ctx.recorder.emit(ev.LeafFailed(path=self.spec.path, node=self.spec.type, reason=reason))
         return Status.FAILURE
 
     @property
@@ -312,7 +317,7 @@ class DispenseLeaf(BenchLeaf):
         def on_valve(event, **fields):
             if event == "valve_open":
                 self._sent_up_to = fields.get("up_to_ml")
-            recorder.event(event, action_id=aid, reagent=self.reagent, **fields)
+            recorder.emit(VALVE_EVENTS[event](action_id=aid, reagent=self.reagent, **fields))
 
         self.dispenser.on_valve = on_valve
         try:
@@ -357,10 +362,10 @@ class DispenseLeaf(BenchLeaf):
         self.ctx.dispensed_ml[self.reagent] = self.ctx.dispensed_ml.get(self.reagent, 0.0) + delivered
         self._cut = {"reagent": self.reagent, "volume_ml": delivered, "requested_ml": self.volume_ml,
                      "estimated": estimated}
-        self.ctx.recorder.event("dispense_cancelled", action_id=self.action_id, reagent=self.reagent,
+        self.ctx.recorder.emit(ev.DispenseCancelled(action_id=self.action_id, reagent=self.reagent,
                                 volume_ml=delivered, requested_ml=self.volume_ml, estimated=estimated,
                                 fill_left_ml=float(self.dispenser.fill_ml),
-                                **({"reason": reason} if reason else {}))
+                                reason=reason or ev.ABSENT))
 
     def cancel(self) -> None:
         if self._cut is not None:
@@ -445,8 +450,8 @@ class CaptureLeaf(BenchLeaf):
         if "brightness" in self._result:
             fields["brightness"], warning = self._result["brightness"]
             if warning is not None:  # the colours of this image are not comparable with the first one's
-                self.ctx.recorder.event("camera_drift", action_id=self.action_id, image=self.name,
-                                        brightness=fields["brightness"], warning=warning)
+                self.ctx.recorder.emit(ev.CameraDrift(action_id=self.action_id, image=self.name,
+                                        brightness=fields["brightness"], warning=warning))
         if self.vial is not None:
             lab = self._result["lab"]
             series = self.ctx.colours.setdefault(self.vial, [])
@@ -477,7 +482,7 @@ class WaitLeaf(BenchLeaf):
             self.deadline = replay.waits[wait_id]  # a resumed run waits out the original deadline
         else:
             self.deadline = now + float(self.spec.params["duration"])
-            self.ctx.recorder.event("wait_started", wait_id=wait_id, deadline=self.deadline)
+            self.ctx.recorder.emit(ev.WaitStarted(wait_id=wait_id, deadline=self.deadline))
 
     def poll(self) -> Status:
         return Status.SUCCESS if self.ctx.now() >= self.deadline else Status.RUNNING

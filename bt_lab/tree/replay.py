@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.run import events as ev
+
 from .context import NodeLine, Placed
 from .control import Internal
 
@@ -55,30 +57,32 @@ class Replay:
         return r
 
     def _take(self, e: dict) -> None:
+        """One journal line: parsed (``events.parse``: a line of the wrong shape raises and is skipped),
+        matched on its type; the line's dict is what is kept."""
         r = self
-        kind = e.get("event")
+        t = ev.parse(e)
         r.last_time = max(r.last_time, float(e.get("time", 0.0)))
-        if kind == "run_started" and not r.run_started:
+        if isinstance(t, ev.RunStarted) and not r.run_started:
             r.run_started = e
-        elif kind == "action_started":
-            r.started[e["action_id"]] = e
-        elif kind == "action_finished":
-            r.finished[e["action_id"]] = e
-        elif kind == "node_finished":
-            r.nodes[e["node_id"]] = e["status"]
-        elif kind == "check":
-            r.checks[e["check_id"]] = e["status"]
-        elif kind == "measurement" and e.get("action_id"):
-            r.measurements[e["action_id"]] = e
-        elif kind == "wait_started":
-            r.waits[e["wait_id"]] = float(e["deadline"])
-        elif kind == "interrupted_marked_done":
-            r.finished[e["action_id"]] = dict(e, ok=True)
-        elif kind == "interrupted_rest" and e.get("rest_ml") is not None:
-            r.rest[e["action_id"]] = float(e["rest_ml"])
-            r.finished.pop(e["action_id"], None)
-        elif kind == "interrupted_redo" and "action_id" in e:
-            r.rest.pop(e["action_id"], None)
+        elif isinstance(t, ev.ActionStarted):
+            r.started[t.action_id] = e
+        elif isinstance(t, ev.ActionFinished):
+            r.finished[t.action_id] = e
+        elif isinstance(t, ev.NodeFinished):
+            r.nodes[t.node_id] = t.status
+        elif isinstance(t, ev.Check):
+            r.checks[t.check_id] = t.status
+        elif isinstance(t, ev.Measurement) and t.get("action_id"):
+            r.measurements[t.get("action_id")] = e
+        elif isinstance(t, ev.WaitStarted):
+            r.waits[t.wait_id] = float(t.deadline)
+        elif isinstance(t, ev.InterruptedMarkedDone):
+            r.finished[t.action_id] = dict(e, ok=True)
+        elif isinstance(t, ev.InterruptedRest) and t.get("rest_ml") is not None:
+            r.rest[t.action_id] = float(t.get("rest_ml"))
+            r.finished.pop(t.action_id, None)
+        elif isinstance(t, ev.InterruptedRedo) and t.get("action_id"):
+            r.rest.pop(t.get("action_id"), None)
 
     @property
     def interrupted(self) -> list[dict]:

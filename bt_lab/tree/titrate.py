@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 import py_trees
 from py_trees.common import Status
 
+from bt_lab.run import events as ev
+
 from . import control
 from .leaves import DispenseLeaf, MeasureLeaf, WaitLeaf
 
@@ -255,13 +257,13 @@ class Titrate(control._Looping):
         t = self.titration
         if t.outcome == "within":
             self.feedback_message = t.reason
-            self.ctx.recorder.event("titration_finished", path=self.path, status="SUCCESS", reason=t.reason,
-                                    ph=t.readings[-1][1], used_ml=round(t.used_ml, 6), rounds=self.round + 1)
+            self.ctx.recorder.emit(ev.TitrationFinished(path=self.path, status="SUCCESS", reason=t.reason,
+                                    ph=t.readings[-1][1], used_ml=round(t.used_ml, 6), rounds=self.round + 1))
             return Status.SUCCESS
         reason = t.reason if t.outcome else f"round {self.round + 1} failed: {control.deepest_reason(self.decorated)}"
         self.reason = self.feedback_message = reason
-        self.ctx.recorder.event("titration_finished", path=self.path, status="FAILURE", reason=reason,
-                                used_ml=round(t.used_ml, 6), rounds=self.round + 1)
+        self.ctx.recorder.emit(ev.TitrationFinished(path=self.path, status="FAILURE", reason=reason,
+                                used_ml=round(t.used_ml, 6), rounds=self.round + 1))
         return Status.FAILURE
 
 
