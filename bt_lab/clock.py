@@ -16,7 +16,7 @@ from __future__ import annotations
 import threading
 import time
 
-__all__ = ["Clock", "SimulatedClock", "ScaledClock", "WallClock"]
+__all__ = ["Clock", "SimulatedClock", "ScaledClock", "WallClock", "hms"]
 
 
 class Clock:
@@ -117,3 +117,10 @@ class ScaledClock(Clock):
                 with self._lock:
                     self._t = max(self._t, float(t))
                     self._sleep = None
+
+
+def hms(t: float) -> str:
+    """``H:MM:SS.s`` of a clock time or a duration (s), to the tenth; a negative one gets a ``-``."""
+    sign = "-" if t < 0 else ""
+    t = round(abs(float(t)), 1)
+    return f"{sign}{int(t // 3600):d}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"

@@ -32,6 +32,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
+from bt_lab.clock import hms as clock_hms
+
 __all__ = [
     "DEFAULT_FLOW_ML_S",
     "DEFAULT_MOTION_S",
@@ -57,9 +59,8 @@ _REDRAW_S = 0.1
 
 
 def hms(t: float) -> str:
-    """``H:MM:SS.s`` of a clock time or a duration (s)."""
-    t = round(max(0.0, float(t)), 1)
-    return f"{int(t // 3600):d}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"
+    """``H:MM:SS.s`` of a clock time or a duration (s), never below zero (``bt_lab.clock.hms``)."""
+    return clock_hms(max(0.0, float(t)))
 
 
 def _as_dict(event: Any) -> dict[str, Any]:

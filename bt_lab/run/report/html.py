@@ -18,6 +18,8 @@ from importlib import resources
 from pathlib import Path
 from string import Template
 
+from bt_lab.clock import hms
+
 from .. import events as ev
 from .outcomes import Outcome, TreeNode, build_tree, node_outcomes
 from .plots import (
@@ -53,10 +55,7 @@ def _esc(x) -> str:
     return html.escape("" if x is None else str(x), quote=True)
 
 
-def _hms(t: float) -> str:
-    sign = "-" if t < 0 else ""
-    t = abs(t)
-    return f"{sign}{int(t // 3600)}:{int(t % 3600 // 60):02d}:{t % 60:04.1f}"
+_hms = hms  # the one clock-time format (bt_lab.clock.hms)
 
 
 # ---------------------------------------------------------------------------------------------------------
