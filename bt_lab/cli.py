@@ -184,10 +184,18 @@ def main(argv=None, *, out=None, err=None) -> int:
         print("interrupted", file=err)
         return 1
     except BrokenPipeError:  # the output went to a pipe that closed (| head): not an error of ours
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _drop_stdout()
         return 0
+
+
+def _drop_stdout() -> None:
+    """stdout's reader has gone: point it at /dev/null, so the interpreter's last flush cannot fail."""
+    import os
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # not a real file (a test's stream)
+        pass
 
 
 def _dispatch(args, ap, out, err) -> int:
@@ -262,10 +270,14 @@ def _dispatch(args, ap, out, err) -> int:
                   "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
-        print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
-              f"(run clock {outcome.ended:.1f} s) -> {folder}",
-              file=err if args.json else out)  # with --json, stdout holds only the events
-        return 0 if outcome.status == "success" else 1
+        status = 0 if outcome.status == "success" else 1
+        try:
+            print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
+                  f"(run clock {outcome.ended:.1f} s) -> {folder}",
+                  file=err if args.json else out, flush=True)  # with --json, stdout holds only the events
+        except BrokenPipeError:  # the reader left (| head): the run's status stands, the journal has it
+            _drop_stdout()
+        return status
 
     if args.command == "plan":
         from bt_lab.robot import Panda

@@ -275,6 +275,7 @@ class Console:
         self.now_s = 0.0
         self.lines: list[str] = []  # every log line printed (plain text)
         self._live = None
+        self._gone: set[int] = set()  # the streams whose reader went away (a closed pipe): not written again
         self._last_draw = 0.0
         self._last_took: float | None = None
         if mode == "human":
@@ -297,8 +298,8 @@ class Console:
     def __call__(self, event: Any) -> None:
         e = _as_dict(event)
         if self.mode == "json":
-            self.out.write(json.dumps(e, default=str) + "\n")
-            self.out.flush()
+            line = json.dumps(e, default=str) + "\n"
+            self._write(self.out, lambda: (self.out.write(line), self.out.flush()))
             return
         self._follow(e)
         text = self._line(e)
@@ -307,7 +308,7 @@ class Console:
         level, message = text
         if self.mode == "quiet":
             if level == "error":
-                print(message, file=self.err, flush=True)
+                self._write(self.err, lambda: print(message, file=self.err, flush=True))
             return
         stamp = f"[{hms(float(e.get('time', self.now_s)))}] "
         self.print(stamp + message, style={"error": "bold red", "warn": "yellow", "ok": "green"}.get(level))
@@ -322,7 +323,7 @@ class Console:
         if self.mode == "human":
             self.print(text, style="bold")
         else:
-            print(text, file=self.err, flush=True)
+            self._write(self.err, lambda: print(text, file=self.err, flush=True))
 
     def print(self, text: str, style: str | None = None) -> None:
         """A log line (above the status line, which is erased and redrawn around it)."""
@@ -331,8 +332,17 @@ class Console:
             return
         if self.mode == "quiet":
             return
-        self._log.print(text, style=style, soft_wrap=True)
-        self._log.file.flush()
+        self._write(self.out, lambda: (self._log.print(text, style=style, soft_wrap=True), self._log.file.flush()))
+
+    def _write(self, stream, write: Callable[[], object]) -> None:
+        """Write to ``stream``, unless its reader has gone (``| head -3`` exited): a closed pipe is not a
+        failure of the run, which goes on with its journal; the console just stops writing there."""
+        if id(stream) in self._gone:
+            return
+        try:
+            write()
+        except BrokenPipeError:
+            self._gone.add(id(stream))
 
     def _follow(self, e: dict) -> None:
         """Keep what the status line and the lines need: totals, readings, rounds, timings, the step."""
@@ -555,9 +565,17 @@ class Console:
         if time.monotonic() - self._last_draw < _REDRAW_S:
             return
         self._last_draw = time.monotonic()
-        if not self._live.is_started:
-            self._live.start()
-        self._live.update(self.status_line(), refresh=True)
+        live = self._live
+        stream = live.console.file
+
+        def draw() -> None:
+            if not live.is_started:
+                live.start()
+            live.update(self.status_line(), refresh=True)
+
+        self._write(stream, draw)
+        if id(stream) in self._gone:  # the terminal went away: no status line any more
+            self._live = None
 
     def status_line(self) -> str:
         """``step N of M · round r · t=H:MM:SS · ETA ... · path name: detail``."""
@@ -629,9 +647,10 @@ class Console:
         return gap / rate, rate
 
     def close(self) -> None:
-        if self._live is not None:
-            if self._live.is_started:
-                self._live.stop()
+        live = self._live
+        if live is not None:
+            if live.is_started:
+                self._write(live.console.file, live.stop)
             self._live = None
 
 
@@ -640,7 +659,12 @@ def _rich(file, color: bool | None, width: int | None, terminal: bool | None):
     ``color`` None: rich decides (a terminal, and no ``NO_COLOR`` in the environment)."""
     from rich.console import Console as RichConsole
 
-    return RichConsole(file=file, highlight=False, markup=False, emoji=False, soft_wrap=True,
+    class _Console(RichConsole):
+        def on_broken_pipe(self) -> None:  # rich's own exits the process (SystemExit(1)) mid-run
+            self.quiet = True
+            raise BrokenPipeError(32, "Broken pipe")  # Console._write stops writing to this stream
+
+    return _Console(file=file, highlight=False, markup=False, emoji=False, soft_wrap=True,
                        width=width or (100 if terminal else None),
                        force_terminal=terminal if color is None else (terminal or color or None),
                        no_color=None if color is None else not color)

@@ -470,11 +470,15 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if viz is not None:
                 viz.close()
             made_safe = bench.make_safe() if bench is not None else ["no device was opened"]
-            recorder.emit(ev.RunFinished(status=outcome.status, reason=outcome.reason))
-            recorder.emit(ev.SafeState(made_safe=made_safe))
-            if bench is not None:
-                bench.close(make_safe=False)  # made safe just above
-            recorder.close()
+            try:  # a subscriber that raises here (it fails the emit) must not keep safe_state out
+                recorder.emit(ev.RunFinished(status=outcome.status, reason=outcome.reason))
+            finally:
+                try:
+                    recorder.emit(ev.SafeState(made_safe=made_safe))
+                finally:
+                    if bench is not None:
+                        bench.close(make_safe=False)  # made safe just above
+                    recorder.close()
     return outcome, folder
 
 

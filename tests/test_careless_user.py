@@ -1,0 +1,84 @@
+"""issue 13's features used as a careless chemist would: a pipe closed early (| head), Ctrl-C at a --step
+prompt, ... Each test is a defect found that way (docs/cli.md, docs/runs.md#the-console)."""
+
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bt_lab.run.journal import read_journal
+from bt_lab.run.session import RunOptions, run_protocol
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
+
+
+class _ClosesAfter(io.StringIO):
+    """A stdout whose reader goes away after ``lines`` lines (``| head -3``): then every write raises."""
+
+    def __init__(self, lines: int, error=BrokenPipeError):
+        super().__init__()
+        self.left, self.error = lines, error
+
+    def write(self, text):
+        if self.left <= 0:
+            raise self.error(32, "Broken pipe") if self.error is BrokenPipeError else self.error("no")
+        self.left -= text.count("\n")
+        return super().write(text)
+
+    def flush(self):
+        if self.left <= 0:
+            raise self.error(32, "Broken pipe") if self.error is BrokenPipeError else self.error("no")
+
+
+@pytest.mark.parametrize("mode", ["human", "json"])
+def test_a_stdout_closed_early_does_not_stop_the_run(tmp_path, mode):
+    """`bt-lab run ... | head -3`: the reader leaving is not a failure of the run; it runs to its end, the
+    journal ends with safe_state (it ended with a BrokenPipeError 'failed' run, or without safe_state)."""
+    options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "run"),
+                         json=mode == "json")
+    outcome, _ = run_protocol(options, out=_ClosesAfter(3), err=io.StringIO())
+    assert outcome.status == "success", outcome.reason
+    journal = read_journal(tmp_path / "run")
+    assert [e["event"] for e in journal[-2:]] == ["run_finished", "safe_state"]
+    assert journal[-2]["status"] == "success"
+
+
+def test_a_console_that_raises_at_the_end_still_leaves_safe_state_last(tmp_path):
+    """Whatever a subscriber raises while the run's end is written, safe_state is still the journal's last
+    line (the error then goes on up)."""
+    options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "run"))
+    with pytest.raises(RuntimeError):
+        run_protocol(options, out=_ClosesAfter(3, error=RuntimeError), err=io.StringIO())
+    assert read_journal(tmp_path / "run")[-1]["event"] == "safe_state"
+
+
+@pytest.mark.parametrize("extra", [[], ["--json"]])
+def test_bt_lab_run_into_head_exits_with_the_runs_status(tmp_path, extra):
+    folder = tmp_path / "run"
+    proc = subprocess.Popen(CLI + ["run", "trees/gold_nanoparticles.yaml", "--out", str(folder)] + extra, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    assert proc.stdout is not None and proc.stderr is not None
+    head = [proc.stdout.readline() for _ in range(3)]
+    proc.stdout.close()  # head -3 exits
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=240) == 0, err
+    assert all(head) and "Traceback" not in err and "Exception ignored" not in err
+    journal = read_journal(folder)
+    assert journal[-2]["event"] == "run_finished" and journal[-2]["status"] == "success"
+    assert journal[-1]["event"] == "safe_state"
+
+
+def test_a_failed_run_into_head_still_exits_1(tmp_path):
+    """The outcome line meeting the closed pipe must not turn a failed run's status into 0."""
+    from bt_lab.cli import main
+
+    folder = tmp_path / "run"
+    err = io.StringIO()
+    status = main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--fault", "robot-stop@2s"],
+                  out=_ClosesAfter(1), err=err)
+    assert status == 1, err.getvalue()
+    journal = read_journal(folder)
+    assert journal[-2]["status"] == "failed" and journal[-1]["event"] == "safe_state"
