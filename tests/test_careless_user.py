@@ -82,3 +82,30 @@ def test_a_failed_run_into_head_still_exits_1(tmp_path):
     assert status == 1, err.getvalue()
     journal = read_journal(folder)
     assert journal[-2]["status"] == "failed" and journal[-1]["event"] == "safe_state"
+
+
+def test_ctrl_c_at_a_step_prompt_stops_the_run(tmp_path):
+    """Ctrl-C while --step waits for its key press: the run stops there (it was held at a safe point, so
+    there is nothing to finish first). It used to do nothing at all: the prompt's read went on blocking."""
+    import signal
+    import time
+
+    folder = tmp_path / "run"
+    proc = subprocess.Popen(CLI + ["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--step"], cwd=ROOT,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    while "[Enter] start it" not in (line := proc.stdout.readline().decode()):
+        assert line, proc.stderr.read().decode()
+    time.sleep(0.3)  # in the prompt's read now
+    proc.send_signal(signal.SIGINT)
+    try:
+        status = proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("Ctrl-C at the --step prompt did not stop the run") from None
+    err = proc.stderr.read().decode()
+    assert status == 1 and "Traceback" not in err, err
+    journal = read_journal(folder)
+    assert not [e for e in journal if e["event"] == "action_started"]  # the held action never started
+    assert journal[-2]["event"] == "run_finished" and journal[-2]["status"] == "aborted"
+    assert "SIGINT" in journal[-2]["reason"] and journal[-1]["event"] == "safe_state"

@@ -229,6 +229,10 @@ def _run_folder(options: RunOptions, protocol_name: str) -> Path:
     return Path("runs") / f"{stamp}-{safe_folder_name(protocol_name)}"
 
 
+class _PromptInterrupted(Exception):
+    """Ctrl-C during --step's read of a key press (raised by the SIGINT handler, caught by read_step)."""
+
+
 class _Signals:
     """SIGINT: first a pause at the next safe point, then an abort. SIGTERM: abort. SIGUSR1: continue
     a paused run (Enter does it on a terminal). Handlers only set flags; the runner acts on them."""
@@ -237,6 +241,7 @@ class _Signals:
         self.pause = False
         self.abort: str | None = None
         self.resume = False
+        self.prompting = False  # in --step's read of a key press (read_step)
         self._old = {}
 
     def __enter__(self):
@@ -251,10 +256,26 @@ class _Signals:
         return self
 
     def _int(self, signum, frame):
+        if self.prompting:  # held at a safe point already: Ctrl-C at the prompt stops the run, as q does
+            self.abort = "SIGINT at a step"
+            raise _PromptInterrupted  # out of the blocking read (Python retries a read a signal interrupts)
         if self.pause or self.abort:
             self.abort = "SIGINT (twice)"
         else:
             self.pause = True
+
+    def read_step(self, read_line=None) -> str:
+        """``--step``'s key press (a line of stdin); "" (stop) when Ctrl-C comes while it waits."""
+        read_line = read_line or sys.stdin.readline
+        try:
+            self.prompting = True
+            if self.abort:
+                return ""
+            return read_line()
+        except _PromptInterrupted:
+            return ""
+        finally:
+            self.prompting = False
 
     def _term(self, signum, frame):
         self.abort = "SIGTERM"
@@ -440,7 +461,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, console.say)
             gate = None
             if options.step:  # --step: one key press per world-changing action (bt_lab.run.console)
-                gate = StepGate(ctx, root, say=console.say)
+                gate = StepGate(ctx, root, read_line=signals.read_step, say=console.say)
                 recorder.subscribe(gate.on_event)
                 pause = runner.pause_control
 
