@@ -109,3 +109,48 @@ def test_ctrl_c_at_a_step_prompt_stops_the_run(tmp_path):
     assert not [e for e in journal if e["event"] == "action_started"]  # the held action never started
     assert journal[-2]["event"] == "run_finished" and journal[-2]["status"] == "aborted"
     assert "SIGINT" in journal[-2]["reason"] and journal[-1]["event"] == "safe_state"
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def _current_line(raw: str) -> str:
+    """What a terminal shows on its cursor's line after ``raw``: the text after the last newline, carriage
+    return or erase-line, without escape codes."""
+    import re
+
+    return re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", re.split(r"\n|\r|\x1b\[2K", raw)[-1])
+
+
+def test_bt_lab_run_into_tee_does_not_glue_log_lines_onto_the_status_line(monkeypatch):
+    """`bt-lab run ... | tee run.log` on a terminal: the log goes through the pipe to the same terminal
+    the status line is drawn on (stderr). The status line must be off the terminal's line when a log line
+    is written, else the log line is glued onto it ('... pick beaker_pick[0:00:04.3] pour flask')."""
+    from bt_lab.run.console import Console, TickStatus
+
+    err = _Terminal()
+    at_each_log_line: list[str] = []
+
+    class Pipe(io.StringIO):
+        def write(self, text):
+            at_each_log_line.append(_current_line(err.getvalue()))
+            return super().write(text)
+
+    tree = {"event": "tree", "time": 0.0, "nodes": [
+        {"path": "root", "parent": None, "type": "sequence", "kind": "composite", "name": "sequence", "params": {}},
+        {"path": "root/0", "parent": "root", "type": "pick", "kind": "skill", "name": "pick beaker_pick",
+         "params": {"object": "beaker_pick"}},
+        {"path": "root/1", "parent": "root", "type": "pour", "kind": "skill", "name": "pour flask",
+         "params": {"object": "flask"}}]}
+    monkeypatch.setattr("bt_lab.run.console._REDRAW_S", 0.0)  # every status draws
+    console = Console(out=Pipe(), err=err)
+    console(tree)
+    for i, path in enumerate(["root/0", "root/1"]):
+        console.status(TickStatus(float(i), path, path))
+        assert "step " in _current_line(err.getvalue())  # drawn
+        console({"event": "action_started", "time": float(i), "action_id": path, "kind": "motion", "path": path,
+                 "skill": "pick", "object": "beaker_pick"})
+    console.close()
+    assert len(at_each_log_line) >= 2 and all(line == "" for line in at_each_log_line), at_each_log_line

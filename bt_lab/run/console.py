@@ -332,6 +332,13 @@ class Console:
             return
         if self.mode == "quiet":
             return
+        live = self._live
+        if live is not None and live.is_started and live.console is not self._log:
+            # the status line is on stderr's terminal and the log goes to a pipe that may end on that same
+            # terminal (| tee run.log): take the status line off before the line is written, and draw it
+            # again only at a later status (_REDRAW_S on), once the pipe's reader has printed the line
+            self._write(live.console.file, live.stop)
+            self._last_draw = time.monotonic()
         self._write(self.out, lambda: (self._log.print(text, style=style, soft_wrap=True), self._log.file.flush()))
 
     def _write(self, stream, write: Callable[[], object]) -> None:
