@@ -154,3 +154,57 @@ def test_bt_lab_run_into_tee_does_not_glue_log_lines_onto_the_status_line(monkey
                  "skill": "pick", "object": "beaker_pick"})
     console.close()
     assert len(at_each_log_line) >= 2 and all(line == "" for line in at_each_log_line), at_each_log_line
+
+
+def _nodes(*nodes):
+    return {"event": "tree", "time": 0.0, "nodes": [
+        {"path": p, "parent": parent, "type": t, "kind": k, "name": name, "role": "child", "params": params}
+        for p, parent, t, k, name, params in nodes]}
+
+
+def _failed_capture(path, t, reason, round_=None):
+    node_id = path + (f"#r{round_}" if round_ is not None else "")
+    return [{"time": t, "event": "action_started", "action_id": node_id, "kind": "image", "path": path},
+            {"time": t, "event": "action_finished", "action_id": node_id, "kind": "image", "path": path,
+             "ok": False, "reason": reason},
+            {"time": t, "event": "leaf_failed", "path": path, "node": "capture", "reason": reason},
+            {"time": t, "event": "node_finished", "node_id": node_id, "path": path, "node": "capture",
+             "name": "vial_a", "status": "FAILURE", "reason": reason}]
+
+
+def test_a_failed_action_is_one_line_not_two():
+    """`--fault camera-fail@59min+5min` on the gold tree printed 'capture vial_a failed: CameraError ...'
+    twice: once for the action's end, once for the leaf's failure."""
+    from bt_lab.run.console import Console
+
+    reason = "CameraError: simulated camera 'wrist': no frame (the camera stopped streaming)"
+    out = io.StringIO()
+    console = Console(out=out, err=io.StringIO())
+    for e in [_nodes(("root", None, "sequence", "composite", "sequence", {}),
+                     ("root/0", "root", "capture", "action", "capture vial_a", {"vial": "vial_a"}))]:
+        console(e)
+    for e in _failed_capture("root/0", 3619.1, reason):
+        console(e)
+    assert [line for line in out.getvalue().splitlines() if reason in line] == [
+        f"[1:00:19.1] capture vial_a failed: {reason}"]
+
+
+def test_a_failed_action_under_a_retry_prints_retry_n_of_m_and_not_its_name_again():
+    """docs/runs.md: a retry prints 'retry N/M: reason' for each failed attempt, not the leaf's name again."""
+    from bt_lab.run.console import Console
+
+    reason = "CameraError: no frame"
+    out = io.StringIO()
+    console = Console(out=out, err=io.StringIO())
+    console(_nodes(("root", None, "sequence", "composite", "sequence", {}),
+                   ("root/0", "root", "retry", "decorator", "retry", {"times": 3}),
+                   ("root/0/0", "root/0", "capture", "action", "capture vial_a", {"vial": "vial_a"})))
+    for attempt in range(3):
+        for e in _failed_capture("root/0/0", 10.0 * attempt, reason, round_=attempt):
+            console(e)
+    console({"time": 20.0, "event": "node_finished", "node_id": "root/0", "path": "root/0", "node": "retry",
+             "name": "retry", "status": "FAILURE", "reason": f"3 attempts failed: {reason}"})
+    lines = [line for line in out.getvalue().splitlines() if reason in line]
+    assert lines == [f"[0:00:00.0] capture vial_a: retry 2/3: {reason}",
+                     f"[0:00:10.0] capture vial_a: retry 3/3: {reason}",
+                     f"[0:00:20.0] retry: 3 attempts failed: {reason}"]

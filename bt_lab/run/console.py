@@ -278,6 +278,7 @@ class Console:
         self._gone: set[int] = set()  # the streams whose reader went away (a closed pipe): not written again
         self._last_draw = 0.0
         self._last_took: float | None = None
+        self._action_failed: tuple[Any, Any] | None = None  # (path, reason) of the failed action printed last
         if mode == "human":
             # the status line goes on the log's console when that is a terminal (so rich erases and redraws
             # it around every log line), else on err when that is one, else nowhere
@@ -455,6 +456,8 @@ class Console:
         if kind == "leaf_failed":
             if self._under_retry(e.get("path", "")):
                 return None  # its node_finished says "retry n/m: reason"
+            if self._action_failed == (e.get("path"), e.get("reason")):
+                return None  # its action's end said it, with the same reason
             return "error", f"{self._step_name(e.get('path', ''))} failed: {e.get('reason', '')}"
         if kind == "check" and e.get("status") == "SUCCESS":
             loop = _base(e.get("check_id", "")).rpartition("/")[0]
@@ -502,6 +505,9 @@ class Console:
         took = self._last_took  # set by _follow from its action_started
         after = f" ({took:.1f} s)" if took is not None and e.get("kind") in ("motion", "dispense") else ""
         if not e.get("ok", True):
+            if self._under_retry(path):
+                return None  # its node_finished says "retry n/m: reason", not the leaf's name again
+            self._action_failed = (path, e.get("reason"))
             return "error", f"{name} failed: {e.get('reason', '')}"
         kind = e.get("kind")
         if kind == "motion":
