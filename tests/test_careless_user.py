@@ -208,3 +208,28 @@ def test_a_failed_action_under_a_retry_prints_retry_n_of_m_and_not_its_name_agai
     assert lines == [f"[0:00:00.0] capture vial_a: retry 2/3: {reason}",
                      f"[0:00:10.0] capture vial_a: retry 3/3: {reason}",
                      f"[0:00:20.0] retry: 3 attempts failed: {reason}"]
+
+
+def test_tick_until_with_a_status_that_is_not_a_status_says_so_before_ticking():
+    """tick_until(root, clock, status="SUCCESS") ran the whole tree, then raised AttributeError ("'str' object
+    has no attribute 'name'") from its own error message."""
+    import py_trees
+    from py_trees.common import Status
+
+    from bt_lab.clock import SimulatedClock
+    from bt_lab.testing import tick_until
+
+    class Counts(py_trees.behaviour.Behaviour):
+        def __init__(self):
+            super().__init__("counts")
+            self.updates = 0
+
+        def update(self):
+            self.updates += 1
+            return Status.SUCCESS
+
+    leaf = Counts()
+    with pytest.raises(TypeError, match=r"status must be a py_trees Status .*got 'SUCCESS'"):
+        tick_until(leaf, SimulatedClock(), status="SUCCESS")  # type: ignore[arg-type]
+    assert leaf.updates == 0  # said before anything ran
+    assert tick_until(leaf, SimulatedClock()) == Status.SUCCESS and leaf.updates == 1

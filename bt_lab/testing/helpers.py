@@ -82,6 +82,9 @@ def tick_until(behaviour: py_trees.behaviour.Behaviour, clock, status: Status | 
     Ending with the other one raises ``TickFailed`` naming the deepest failed node's path and its reason
     (or, when a failure was wanted, that it succeeded); still running past ``max_ticks`` ticks or
     ``max_time_s`` of clock raises ``TickTimeout`` naming the running leaves."""
+    if status is not None and not isinstance(status, Status):
+        raise TypeError(f"tick_until: status must be a py_trees Status (Status.SUCCESS, Status.FAILURE) or None "
+                        f"(either), got {status!r}")
     wanted = {status} if status is not None else {Status.SUCCESS, Status.FAILURE}
     runner = Runner(behaviour, clock)
     start = clock.now()
