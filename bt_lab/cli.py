@@ -224,7 +224,7 @@ def _dispatch(args, ap, out, err) -> int:
             print(f"bt-lab init: {exc}", file=err)
             return 2
         except OSError as exc:
-            print(f"bt-lab init: {args.dir}: {exc.strerror or exc}", file=err)
+            print(f"bt-lab init: {exc.filename or args.dir}: {exc.strerror or exc}", file=err)
             return 2
         print(f"a starter project in {args.dir}: {len(written)} files and folders "
               "(devices/sim_lab.yaml, skills/, trees/, README.md)", file=out)

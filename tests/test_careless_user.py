@@ -233,3 +233,25 @@ def test_tick_until_with_a_status_that_is_not_a_status_says_so_before_ticking():
         tick_until(leaf, SimulatedClock(), status="SUCCESS")  # type: ignore[arg-type]
     assert leaf.updates == 0  # said before anything ran
     assert tick_until(leaf, SimulatedClock()) == Status.SUCCESS and leaf.updates == 1
+
+
+@pytest.mark.parametrize("in_the_way, kind", [("skills", "file"), ("trees/magnetite.yaml", "folder"),
+                                              ("README.md", "folder")])
+def test_init_force_over_something_in_the_way_names_it_and_writes_nothing(tmp_path, in_the_way, kind):
+    """`bt-lab init DIR --force` where DIR/skills is a file said 'DIR: Not a directory' after writing half the
+    project (devices/ was written)."""
+    from bt_lab.cli import main
+
+    project = tmp_path / "proj"
+    target = project / in_the_way
+    if kind == "file":
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text("mine")
+    else:
+        target.mkdir(parents=True)
+    before = sorted(p.relative_to(project) for p in project.rglob("*"))
+    out, err = io.StringIO(), io.StringIO()
+    assert main(["init", str(project), "--force"], out=out, err=err) == 2
+    assert err.getvalue().startswith(f"bt-lab init: {target}: ") and "Traceback" not in err.getvalue()
+    assert ("a folder" if kind == "folder" else "not a folder") in err.getvalue()
+    assert sorted(p.relative_to(project) for p in project.rglob("*")) == before  # nothing written

@@ -59,15 +59,26 @@ def init_project(folder, force: bool = False) -> list[Path]:
     if folder.is_dir() and any(folder.iterdir()) and not force:
         raise InitError(f"{folder}: not empty (use --force to write the starter files over what is there)")
     devices, skills, trees = shipped_path("devices"), shipped_path("skills"), shipped_path("trees")
+    starter_skills = sorted(p for p in skills.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+    starter_trees = sorted(trees.glob("*.yaml"))
+    # (--force) whatever stands where a starter folder or file goes is named before anything is written
+    folders = [STARTER_LAB.parent, Path("skills"), Path("trees")] + [Path("skills") / p.name for p in starter_skills]
+    files = [STARTER_LAB, Path("README.md")] + [Path("trees") / p.name for p in starter_trees]
+    for rel in folders:
+        if (folder / rel).exists() and not (folder / rel).is_dir():
+            raise InitError(f"{folder / rel}: not a folder, and the starter project puts one there (move it away)")
+    for rel in files:
+        if (folder / rel).is_dir():
+            raise InitError(f"{folder / rel}: a folder, and the starter project writes a file there (move it away)")
     written: list[Path] = []
     (folder / STARTER_LAB.parent).mkdir(parents=True, exist_ok=True)
     shutil.copyfile(devices / STARTER_LAB.name, folder / STARTER_LAB)
     written.append(STARTER_LAB)
-    for skill in sorted(p for p in skills.iterdir() if p.is_dir() and not p.name.startswith((".", "_"))):
+    for skill in starter_skills:
         shutil.copytree(skill, folder / "skills" / skill.name, ignore=_skip, dirs_exist_ok=True)
         written.append(Path("skills") / skill.name)
     (folder / "trees").mkdir(exist_ok=True)
-    for tree in sorted(trees.glob("*.yaml")):
+    for tree in starter_trees:
         shutil.copyfile(tree, folder / "trees" / tree.name)
         written.append(Path("trees") / tree.name)
     (folder / "README.md").write_text(README.format(name=folder.resolve().name), encoding="utf-8")
