@@ -2,6 +2,7 @@
 prompt, ... Each test is a defect found that way (docs/cli.md, docs/runs.md#the-console)."""
 
 import io
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -255,3 +256,18 @@ def test_init_force_over_something_in_the_way_names_it_and_writes_nothing(tmp_pa
     assert err.getvalue().startswith(f"bt-lab init: {target}: ") and "Traceback" not in err.getvalue()
     assert ("a folder" if kind == "folder" else "not a folder") in err.getvalue()
     assert sorted(p.relative_to(project) for p in project.rglob("*")) == before  # nothing written
+
+
+def test_step_with_stdin_closed_stops_at_the_first_action_as_at_the_end_of_the_input(tmp_path):
+    """`bt-lab run --step <&-`: no input at all is the end of the input (docs/runs.md: it stops the run);
+    it failed with "AttributeError: 'NoneType' object has no attribute 'readline'"."""
+    import shlex
+
+    folder = tmp_path / "run"
+    command = " ".join(shlex.quote(a) for a in CLI + ["run", "trees/pick_pour_place.yaml", "--out", str(folder),
+                                                         "--step"])
+    r = subprocess.run(["sh", "-c", command + " <&-"], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 1 and "Error" not in r.stdout + r.stderr, r.stdout + r.stderr
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["status"] == "aborted" and summary["reason"] == "stopped at a step"
+    assert read_journal(folder)[-1]["event"] == "safe_state"

@@ -266,7 +266,10 @@ class _Signals:
 
     def read_step(self, read_line=None) -> str:
         """``--step``'s key press (a line of stdin); "" (stop) when Ctrl-C comes while it waits."""
-        read_line = read_line or sys.stdin.readline
+        if read_line is None:
+            if sys.stdin is None:  # no input at all (<&-): the end of the input, which stops the run
+                return ""
+            read_line = sys.stdin.readline
         try:
             self.prompting = True
             if self.abort:
