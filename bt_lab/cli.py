@@ -162,6 +162,11 @@ def _report(exc, err) -> int:
 
 def main(argv=None, *, out=None, err=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    for name in ("stdout", "stderr"):  # started without one (>&-): write nowhere rather than fail
+        if getattr(sys, name) is None:
+            import os
+
+            setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))  # the process's own, for its life
     out, err = out or sys.stdout, err or sys.stderr
     ap = _parser()
     try:

@@ -271,3 +271,16 @@ def test_step_with_stdin_closed_stops_at_the_first_action_as_at_the_end_of_the_i
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "aborted" and summary["reason"] == "stopped at a step"
     assert read_journal(folder)[-1]["event"] == "safe_state"
+
+
+def test_run_with_stdout_closed_runs_to_its_end(tmp_path):
+    """`bt-lab run ... >&-` (a launcher that gives no stdout): it died at import with a traceback (py_trees
+    reads sys.stdout.encoding), before the run folder was made."""
+    import shlex
+
+    folder = tmp_path / "run"
+    command = " ".join(shlex.quote(a) for a in CLI + ["run", "trees/pick_pour_place.yaml", "--out", str(folder)])
+    r = subprocess.run(["sh", "-c", command + " >&-"], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    journal = read_journal(folder)
+    assert journal[-2]["status"] == "success" and journal[-1]["event"] == "safe_state"
