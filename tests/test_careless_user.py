@@ -284,3 +284,16 @@ def test_run_with_stdout_closed_runs_to_its_end(tmp_path):
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     journal = read_journal(folder)
     assert journal[-2]["status"] == "success" and journal[-1]["event"] == "safe_state"
+
+
+def test_a_fault_the_run_never_reached_is_said(tmp_path):
+    """`--fault camera-fail@1h` on a 17 s run: the run succeeded and said nothing, as if the camera had
+    been failed and the tree had ridden it out."""
+    options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "run"),
+                         faults=[("camera-fail", 3600.0)])
+    out = io.StringIO()
+    outcome, _ = run_protocol(options, out=out, err=io.StringIO())
+    assert outcome.status == "success"
+    [missed] = [e for e in read_journal(tmp_path / "run") if e["event"] == "fault_unavailable"]
+    assert missed["fault"] == "camera-fail" and "1:00:00.0" in missed["reason"] and "ended" in missed["reason"]
+    assert any("fault camera-fail not injected" in line for line in out.getvalue().splitlines())

@@ -474,6 +474,8 @@ class Console:
             return "warn", f"camera drift: {e.get('warning')}"
         if kind == "fault_injected":
             return "warn", f"fault injected: {e.get('fault')}"
+        if kind == "fault_unavailable":
+            return "warn", f"fault {e.get('fault')} not injected: {e.get('reason', '')}"
         if kind == "paused":
             return "warn", f"paused ({e.get('reason', '')})"
         if kind == "unpaused":

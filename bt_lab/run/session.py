@@ -40,7 +40,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from . import events as ev
-from .console import Console, StepGate, tick_status
+from .console import Console, StepGate, hms, tick_status
 from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
 from .geometry import geometry_fields, protocol_guard, resume_guard
@@ -313,6 +313,14 @@ class _FaultSchedule:
     def next_deadline(self) -> float | None:
         return self.pending[0][1] if self.pending else None
 
+    def not_reached(self, now: float) -> None:
+        """The run ended with faults still to come: each is said (``fault_unavailable``), never silently
+        dropped (a success would read as a fault ridden out)."""
+        for name, at, *_ in self.pending:
+            self.recorder.emit(ev.FaultUnavailable(
+                fault=name, reason=f"not reached: the run ended at {hms(now)}, before {hms(at)}"))
+        self.pending = []
+
 
 def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list[Problem]:
     q_start = panda.q_ready if lab.robot.backend != "sim" else bench.robot.q()  # a real arm goes there next
@@ -477,6 +485,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if hasattr(clock, "release"):
                 clock.release()
             outcome = runner.run()
+            schedule.not_reached(clock.now())
             if gate is not None and gate.stop and not signals.abort:
                 outcome = RunOutcome("aborted", "stopped at a step", runner.ticks, outcome.started, clock.now())
             if signals.abort:
