@@ -162,6 +162,11 @@ def _report(exc, err) -> int:
 
 def main(argv=None, *, out=None, err=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    for name in ("stdout", "stderr"):  # started without one (>&-): write nowhere rather than fail
+        if getattr(sys, name) is None:
+            import os
+
+            setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))  # the process's own, for its life
     out, err = out or sys.stdout, err or sys.stderr
     ap = _parser()
     try:
@@ -184,10 +189,18 @@ def main(argv=None, *, out=None, err=None) -> int:
         print("interrupted", file=err)
         return 1
     except BrokenPipeError:  # the output went to a pipe that closed (| head): not an error of ours
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _drop_stdout()
         return 0
+
+
+def _drop_stdout() -> None:
+    """stdout's reader has gone: point it at /dev/null, so the interpreter's last flush cannot fail."""
+    import os
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):  # not a real file (a test's stream)
+        pass
 
 
 def _dispatch(args, ap, out, err) -> int:
@@ -216,7 +229,7 @@ def _dispatch(args, ap, out, err) -> int:
             print(f"bt-lab init: {exc}", file=err)
             return 2
         except OSError as exc:
-            print(f"bt-lab init: {args.dir}: {exc.strerror or exc}", file=err)
+            print(f"bt-lab init: {exc.filename or args.dir}: {exc.strerror or exc}", file=err)
             return 2
         print(f"a starter project in {args.dir}: {len(written)} files and folders "
               "(devices/sim_lab.yaml, skills/, trees/, README.md)", file=out)
@@ -262,10 +275,14 @@ def _dispatch(args, ap, out, err) -> int:
                   "missing)\n"
                   "                   or: bt-lab resume DIR --interrupted redo   (do it again)", file=err)
             return 3
-        print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
-              f"(run clock {outcome.ended:.1f} s) -> {folder}",
-              file=err if args.json else out)  # with --json, stdout holds only the events
-        return 0 if outcome.status == "success" else 1
+        status = 0 if outcome.status == "success" else 1
+        try:
+            print(f"{outcome.status}{': ' + outcome.reason if outcome.reason else ''} "
+                  f"(run clock {outcome.ended:.1f} s) -> {folder}",
+                  file=err if args.json else out, flush=True)  # with --json, stdout holds only the events
+        except BrokenPipeError:  # the reader left (| head): the run's status stands, the journal has it
+            _drop_stdout()
+        return status
 
     if args.command == "plan":
         from bt_lab.robot import Panda

@@ -285,8 +285,10 @@ class Console:
         self.now_s = 0.0
         self.lines: list[str] = []  # every log line printed (plain text)
         self._live = None
+        self._gone: set[int] = set()  # the streams whose reader went away (a closed pipe): not written again
         self._last_draw = 0.0
         self._last_took: float | None = None
+        self._action_failed: tuple[Any, Any] | None = None  # (path, reason) of the failed action printed last
         if mode == "human":
             # the status line goes on the log's console when that is a terminal (so rich erases and redraws
             # it around every log line), else on err when that is one, else nowhere
@@ -307,8 +309,8 @@ class Console:
     def __call__(self, event: Any) -> None:
         e = _as_dict(event)
         if self.mode == "json":
-            self.out.write(json.dumps(e, default=str) + "\n")
-            self.out.flush()
+            line = json.dumps(e, default=str) + "\n"
+            self._write(self.out, lambda: (self.out.write(line), self.out.flush()))
             return
         self._follow(e)
         text = self._line(e)
@@ -317,7 +319,7 @@ class Console:
         level, message = text
         if self.mode == "quiet":
             if level == "error":
-                print(message, file=self.err, flush=True)
+                self._write(self.err, lambda: print(message, file=self.err, flush=True))
             return
         stamp = f"[{hms(float(e.get('time', self.now_s)))}] "
         self.print(stamp + message, style={"error": "bold red", "warn": "yellow", "ok": "green"}.get(level))
@@ -332,7 +334,7 @@ class Console:
         if self.mode == "human":
             self.print(text, style="bold")
         else:
-            print(text, file=self.err, flush=True)
+            self._write(self.err, lambda: print(text, file=self.err, flush=True))
 
     def print(self, text: str, style: str | None = None) -> None:
         """A log line (above the status line, which is erased and redrawn around it)."""
@@ -341,8 +343,24 @@ class Console:
             return
         if self.mode == "quiet":
             return
-        self._log.print(text, style=style, soft_wrap=True)
-        self._log.file.flush()
+        live = self._live
+        if live is not None and live.is_started and live.console is not self._log:
+            # the status line is on stderr's terminal and the log goes to a pipe that may end on that same
+            # terminal (| tee run.log): take the status line off before the line is written, and draw it
+            # again only at a later status (_REDRAW_S on), once the pipe's reader has printed the line
+            self._write(live.console.file, live.stop)
+            self._last_draw = time.monotonic()
+        self._write(self.out, lambda: (self._log.print(text, style=style, soft_wrap=True), self._log.file.flush()))
+
+    def _write(self, stream, write: Callable[[], object]) -> None:
+        """Write to ``stream``, unless its reader has gone (``| head -3`` exited): a closed pipe is not a
+        failure of the run, which goes on with its journal; the console just stops writing there."""
+        if id(stream) in self._gone:
+            return
+        try:
+            write()
+        except BrokenPipeError:
+            self._gone.add(id(stream))
 
     def _follow(self, e: dict) -> None:
         """Keep what the status line and the lines need: totals, readings, rounds, timings, the step."""
@@ -448,6 +466,8 @@ class Console:
         if kind == "leaf_failed":
             if self._under_retry(e.get("path", "")):
                 return None  # its node_finished says "retry n/m: reason"
+            if self._action_failed == (e.get("path"), e.get("reason")):
+                return None  # its action's end said it, with the same reason
             return "error", f"{self._step_name(e.get('path', ''))} failed: {e.get('reason', '')}"
         if kind == "check" and e.get("status") == "SUCCESS":
             loop = _base(e.get("check_id", "")).rpartition("/")[0]
@@ -464,6 +484,8 @@ class Console:
             return "warn", f"camera drift: {e.get('warning')}"
         if kind == "fault_injected":
             return "warn", f"fault injected: {e.get('fault')}"
+        if kind == "fault_unavailable":
+            return "warn", f"fault {e.get('fault')} not injected: {e.get('reason', '')}"
         if kind == "paused":
             return "warn", f"paused ({e.get('reason', '')})"
         if kind == "unpaused":
@@ -495,6 +517,9 @@ class Console:
         took = self._last_took  # set by _follow from its action_started
         after = f" ({took:.1f} s)" if took is not None and e.get("kind") in ("motion", "dispense") else ""
         if not e.get("ok", True):
+            if self._under_retry(path):
+                return None  # its node_finished says "retry n/m: reason", not the leaf's name again
+            self._action_failed = (path, e.get("reason"))
             return "error", f"{name} failed: {e.get('reason', '')}"
         kind = e.get("kind")
         if kind == "motion":
@@ -565,9 +590,17 @@ class Console:
         if time.monotonic() - self._last_draw < _REDRAW_S:
             return
         self._last_draw = time.monotonic()
-        if not self._live.is_started:
-            self._live.start()
-        self._live.update(self.status_line(), refresh=True)
+        live = self._live
+        stream = live.console.file
+
+        def draw() -> None:
+            if not live.is_started:
+                live.start()
+            live.update(self.status_line(), refresh=True)
+
+        self._write(stream, draw)
+        if id(stream) in self._gone:  # the terminal went away: no status line any more
+            self._live = None
 
     def status_line(self) -> str:
         """``step N of M · round r · t=H:MM:SS · ETA ... · path name: detail``."""
@@ -639,9 +672,10 @@ class Console:
         return gap / rate, rate
 
     def close(self) -> None:
-        if self._live is not None:
-            if self._live.is_started:
-                self._live.stop()
+        live = self._live
+        if live is not None:
+            if live.is_started:
+                self._write(live.console.file, live.stop)
             self._live = None
 
 
@@ -650,7 +684,12 @@ def _rich(file, color: bool | None, width: int | None, terminal: bool | None):
     ``color`` None: rich decides (a terminal, and no ``NO_COLOR`` in the environment)."""
     from rich.console import Console as RichConsole
 
-    return RichConsole(file=file, highlight=False, markup=False, emoji=False, soft_wrap=True,
+    class _Console(RichConsole):
+        def on_broken_pipe(self) -> None:  # rich's own exits the process (SystemExit(1)) mid-run
+            self.quiet = True
+            raise BrokenPipeError(32, "Broken pipe")  # Console._write stops writing to this stream
+
+    return _Console(file=file, highlight=False, markup=False, emoji=False, soft_wrap=True,
                        width=width or (100 if terminal else None),
                        force_terminal=terminal if color is None else (terminal or color or None),
                        no_color=None if color is None else not color)

@@ -40,7 +40,7 @@ from bt_lab.tree.loader import load_protocol
 from bt_lab.tree.replay import Replay, instrument
 
 from . import events as ev
-from .console import Console, StepGate, tick_status
+from .console import Console, StepGate, hms, tick_status
 from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
 from .geometry import geometry_fields, protocol_guard, resume_guard
@@ -229,6 +229,10 @@ def _run_folder(options: RunOptions, protocol_name: str) -> Path:
     return Path("runs") / f"{stamp}-{safe_folder_name(protocol_name)}"
 
 
+class _PromptInterrupted(Exception):
+    """Ctrl-C during --step's read of a key press (raised by the SIGINT handler, caught by read_step)."""
+
+
 class _Signals:
     """SIGINT: first a pause at the next safe point, then an abort. SIGTERM: abort. SIGUSR1: continue
     a paused run (Enter does it on a terminal). Handlers only set flags; the runner acts on them."""
@@ -237,6 +241,7 @@ class _Signals:
         self.pause = False
         self.abort: str | None = None
         self.resume = False
+        self.prompting = False  # in --step's read of a key press (read_step)
         self._old = {}
 
     def __enter__(self):
@@ -251,10 +256,29 @@ class _Signals:
         return self
 
     def _int(self, signum, frame):
+        if self.prompting:  # held at a safe point already: Ctrl-C at the prompt stops the run, as q does
+            self.abort = "SIGINT at a step"
+            raise _PromptInterrupted  # out of the blocking read (Python retries a read a signal interrupts)
         if self.pause or self.abort:
             self.abort = "SIGINT (twice)"
         else:
             self.pause = True
+
+    def read_step(self, read_line=None) -> str:
+        """``--step``'s key press (a line of stdin); "" (stop) when Ctrl-C comes while it waits."""
+        if read_line is None:
+            if sys.stdin is None:  # no input at all (<&-): the end of the input, which stops the run
+                return ""
+            read_line = sys.stdin.readline
+        try:
+            self.prompting = True
+            if self.abort:
+                return ""
+            return read_line()
+        except _PromptInterrupted:
+            return ""
+        finally:
+            self.prompting = False
 
     def _term(self, signum, frame):
         self.abort = "SIGTERM"
@@ -288,6 +312,14 @@ class _FaultSchedule:
 
     def next_deadline(self) -> float | None:
         return self.pending[0][1] if self.pending else None
+
+    def not_reached(self, now: float) -> None:
+        """The run ended with faults still to come: each is said (``fault_unavailable``), never silently
+        dropped (a success would read as a fault ridden out)."""
+        for name, at, *_ in self.pending:
+            self.recorder.emit(ev.FaultUnavailable(
+                fault=name, reason=f"not reached: the run ended at {hms(now)}, before {hms(at)}"))
+        self.pending = []
 
 
 def _check_preflight(protocol, lab, skills, panda, bench, recorder, ctx) -> list[Problem]:
@@ -456,7 +488,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             runner.pause_control = _PauseControl(signals, ctx, root, recorder, console.say)
             gate = None
             if options.step:  # --step: one key press per world-changing action (bt_lab.run.console)
-                gate = StepGate(ctx, root, say=console.say)
+                gate = StepGate(ctx, root, read_line=signals.read_step, say=console.say)
                 recorder.subscribe(gate.on_event)
                 pause = runner.pause_control
 
@@ -469,6 +501,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if hasattr(clock, "release"):
                 clock.release()
             outcome = runner.run()
+            schedule.not_reached(clock.now())
             if gate is not None and gate.stop and not signals.abort:
                 outcome = RunOutcome("aborted", "stopped at a step", runner.ticks, outcome.started, clock.now())
             if signals.abort:
@@ -486,11 +519,15 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             if viz is not None:
                 viz.close()
             made_safe = bench.make_safe() if bench is not None else ["no device was opened"]
-            recorder.emit(ev.RunFinished(status=outcome.status, reason=outcome.reason))
-            recorder.emit(ev.SafeState(made_safe=made_safe))
-            if bench is not None:
-                bench.close(make_safe=False)  # made safe just above
-            recorder.close()
+            try:  # a subscriber that raises here (it fails the emit) must not keep safe_state out
+                recorder.emit(ev.RunFinished(status=outcome.status, reason=outcome.reason))
+            finally:
+                try:
+                    recorder.emit(ev.SafeState(made_safe=made_safe))
+                finally:
+                    if bench is not None:
+                        bench.close(make_safe=False)  # made safe just above
+                    recorder.close()
     return outcome, folder
 
 
