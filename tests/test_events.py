@@ -269,3 +269,12 @@ def test_the_ledger_reads_typed_events_and_journal_dicts_alike(magnetite):
     assert ledger.dispensed(lines) == ledger.dispensed(read_events(magnetite))
     totals, doses = ledger.dispensed(lines)
     assert totals["FeSO4"] == pytest.approx(100.0, abs=1.0) and doses["NaOH"] >= 40
+
+
+def test_a_preflight_lines_lengths_are_written_to_the_micrometre():
+    """A careless read of the journal found pre-flight's deviation at full float precision
+    (0.00046766482712507136 m) although docs/runs.md promises no float noise."""
+    e = ev.at_resolution(ev.Preflight(path="root/0", ok=True, deviation_m=0.00046766482712507136,
+                                      clearance_m=0.012345678901), time=1.0)
+    line = ev.to_json(e)
+    assert line["deviation_m"] == 0.000468 and line["clearance_m"] == 0.012346

@@ -71,6 +71,7 @@ RESOLUTION = {
     "temperature": 2,  # degC
     "derivative": 3,  # pH/mL
     "colour": 2,     # CIELAB L*, a*, b* and delta E (CIEDE2000)
+    "length": 6,     # m: a micrometre, far below the arm's repeatability (0.1 mm)
 }
 
 
@@ -216,10 +217,10 @@ class Preflight(Event):
     object: str = _opt()
     ok: bool = _opt()
     rmrc_steps: int = _opt()
-    deviation_m: float = _opt()
+    deviation_m: float = _opt("length")
     failure: str | None = _opt()
     message: str = _opt()
-    clearance_m: float = _opt()
+    clearance_m: float = _opt("length")
     clearance_bodies: list = _opt()
     collision: dict = _opt()
     grasp_problem: str = _opt()
