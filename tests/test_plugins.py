@@ -81,3 +81,19 @@ def test_an_entry_point_registers_a_type_for_run_and_schema(tmp_path):
     assert any(e["event"] == "action_finished" and e["path"] == "root/0" for e in journal(tmp_path / "run"))
     without = bt_lab("validate", str(tmp_path / "p.yaml"))  # not installed: the type is unknown
     assert without.returncode == 2 and "pulse" in without.stderr
+
+
+def _doc_module() -> str:
+    """The example module as docs/protocols.md ("Node types of your own") shows it."""
+    text = (ROOT / "docs" / "protocols.md").read_text(encoding="utf-8")
+    return text.split("### Node types of your own", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_docs_example_copied_as_shown_into_a_fresh_folder_runs(tmp_path):
+    """A lab engineer copies the page's module and protocol, exactly, into a folder outside the repository
+    (the module shown lacked its imports: NameError: name 'BenchLeaf' is not defined)."""
+    (tmp_path / "pulse_nodes.py").write_text(_doc_module())
+    (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+    done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert any(e["event"] == "action_finished" and e["path"] == "root/0" for e in journal(tmp_path / "run"))
