@@ -97,3 +97,39 @@ def test_the_docs_example_copied_as_shown_into_a_fresh_folder_runs(tmp_path):
     done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert any(e["event"] == "action_finished" and e["path"] == "root/0" for e in journal(tmp_path / "run"))
+
+
+def _plugin_problem(tmp_path, module: str) -> str:
+    """``bt-lab validate`` of a protocol naming the plugin ``module`` (its source): its stderr, exit 2."""
+    (tmp_path / "mine.py").write_text(module)
+    (tmp_path / "p.yaml").write_text("protocol: p\nplugins: [mine]\ntree:\n  zap: {name: heater}\n")
+    done = bt_lab("validate", str(tmp_path / "p.yaml"))
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    assert "Traceback" not in done.stderr
+    return done.stderr
+
+
+_HEAD = ("from bt_lab.tree.factories import leaf_class\nfrom bt_lab.tree.leaves import BenchLeaf\n"
+         "from bt_lab.tree.registry import NodeType, Param, register\n")
+
+
+def test_a_leaf_class_that_is_not_a_behaviour_is_refused_where_the_plugin_is_named(tmp_path):
+    """leaf_class(a plain class): validate said 'valid', and `bt-lab run` opened the bench, then failed with
+    exit 1 'children must be behaviours'. Now the plugin's registration is refused, located, exit 2."""
+    err = _plugin_problem(tmp_path, _HEAD + "class Zap:\n    def __init__(self, spec, ctx, loops): pass\n"
+                          "register(NodeType('zap', 'action', 'x', (Param('name', 'relay', required=True),),"
+                          " build=leaf_class(Zap)))\n")
+    assert f"{tmp_path / 'p.yaml'}:2:11: plugin module 'mine' failed to import: TypeError: leaf_class(Zap): " \
+           "Zap is not a py_trees Behaviour (subclass bt_lab.tree.leaves.BenchLeaf)" in err, err
+
+
+def test_a_describe_template_naming_a_missing_parameter_is_refused_at_registration(tmp_path):
+    """describe='zap {nmae}' showed every node as 'zap ?'; a positional field ('{0}') was an 'internal error'
+    at 1:1 of the protocol. Both are refused where the plugin is named."""
+    for template, says in (("zap {nmae}", "describe 'zap {nmae}' names 'nmae', which is not a parameter of "
+                                          "zap (its parameters: name)"),
+                           ("zap {0}", "describe 'zap {0}' has a field without a parameter's name"),
+                           ("zap {name", "describe 'zap {name' is not a format template")):
+        err = _plugin_problem(tmp_path, _HEAD + "register(NodeType('zap', 'action', 'x', (Param('name', 'relay',"
+                              f" required=True),), build=leaf_class(BenchLeaf), describe={template!r}))\n")
+        assert f"{tmp_path / 'p.yaml'}:2:11: plugin module 'mine': {says}" in err, err

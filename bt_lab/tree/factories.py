@@ -31,11 +31,21 @@ def leaf(class_name: str):
     return build
 
 
-def leaf_class(cls):
-    """The factory of a leaf class of your own that takes ``(spec, ctx, loops)`` (a ``leaves.BenchLeaf``)."""
+def leaf_class(cls: Any):
+    """The factory of a leaf class of your own that takes ``(spec, ctx, loops)`` (a ``leaves.BenchLeaf``).
+    Raises TypeError for a class that is not a py_trees behaviour (so that a plugin's registration fails
+    where the protocol names it, before anything runs)."""
+    import py_trees
+
+    if not (isinstance(cls, type) and issubclass(cls, py_trees.behaviour.Behaviour)):
+        name = getattr(cls, "__name__", repr(cls))
+        raise TypeError(f"leaf_class({name}): {name} is not a py_trees Behaviour (subclass "
+                        "bt_lab.tree.leaves.BenchLeaf)")
+
+    leaf: Any = cls  # a BenchLeaf takes (spec, ctx, loops)
 
     def build(spec, ctx, loops: tuple, build_child: BuildChild):
-        return cls(spec, ctx, loops)
+        return leaf(spec, ctx, loops)
 
     build.__qualname__ = f"leaf_class({cls.__name__})"
     return build

@@ -186,6 +186,11 @@ def register(node_type: NodeType) -> NodeType:
     for p in node_type.params:
         if p.type not in PARAM_TYPES:
             raise ValueError(f"{node_type.name}.{p.name}: unknown parameter type {p.type!r}")
+    if isinstance(node_type.describe, str):
+        _check_template(node_type)
+    elif node_type.describe is not None and not callable(node_type.describe):
+        raise ValueError(f"node type {node_type.name!r}: describe is a template (a str) or a function of the "
+                         f"parameters, not {type(node_type.describe).__name__}")
     for name in (node_type.name,) + node_type.aliases:
         if name in REGISTRY or name in ALIASES:
             raise ValueError(f"node type {name!r} is already registered")
@@ -193,6 +198,25 @@ def register(node_type: NodeType) -> NodeType:
     for alias in node_type.aliases:
         ALIASES[alias] = node_type.name
     return node_type
+
+
+def _check_template(t: NodeType) -> None:
+    """A describe template names only the type's parameters (a typo would show every node as ``?``)."""
+    import string
+
+    template = str(t.describe)
+    names = [p.name for p in t.params]
+    try:
+        fields = [f for _, f, _, _ in string.Formatter().parse(template) if f is not None]
+    except ValueError as exc:
+        raise ValueError(f"describe {template!r} is not a format template ({exc})") from None
+    for f in fields:
+        root = f.split(".", 1)[0].split("[", 1)[0]
+        if not root or root.isdigit():
+            raise ValueError(f"describe {template!r} has a field without a parameter's name ('{{{f}}}')")
+        if root not in names:
+            raise ValueError(f"describe {template!r} names {root!r}, which is not a parameter of {t.name} "
+                             f"(its parameters: {', '.join(names) or 'none'})")
 
 
 def node_type(name: str) -> NodeType | None:
