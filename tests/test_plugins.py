@@ -133,3 +133,36 @@ def test_a_describe_template_naming_a_missing_parameter_is_refused_at_registrati
         err = _plugin_problem(tmp_path, _HEAD + "register(NodeType('zap', 'action', 'x', (Param('name', 'relay',"
                               f" required=True),), build=leaf_class(BenchLeaf), describe={template!r}))\n")
         assert f"{tmp_path / 'p.yaml'}:2:11: plugin module 'mine': {says}" in err, err
+
+
+def test_a_build_that_raises_or_returns_no_behaviour_is_located_at_the_node_and_opens_nothing(tmp_path):
+    """A plugin's build() that raised (or returned None): validate said 'valid', and `bt-lab run` opened the
+    bench, made a run folder and failed with exit 1. Now both are refused at the node, exit 2, before any
+    device is opened (no run folder)."""
+    for body, says in (("raise KeyError('nope')", "zap: its node type's build failed: KeyError: 'nope'"),
+                       ("return None", "zap: its node type's build returned None, not a py_trees behaviour")):
+        (tmp_path / "mine.py").write_text(_HEAD + f"def build(spec, ctx, loops, build_child):\n    {body}\n"
+                                          "register(NodeType('zap', 'action', 'x', (Param('name', 'relay', "
+                                          "required=True),), build=build))\n")
+        (tmp_path / "p.yaml").write_text("protocol: p\nplugins: [mine]\ntree:\n  sequence:\n"
+                                         "    - wait: 1 s\n    - zap: {name: heater}\n")
+        for command in (["validate", "p.yaml"], ["run", "p.yaml", "--out", "run", "--quiet"]):
+            done = bt_lab(*command, cwd=tmp_path)
+            assert done.returncode == 2, (command, done.stdout, done.stderr)
+            assert f"p.yaml:6:7: {says}" in done.stderr, done.stderr
+            assert "Traceback" not in done.stderr
+        assert not (tmp_path / "run").exists()
+
+
+def test_a_leaf_that_looks_its_device_up_when_built_still_runs(tmp_path):
+    """The check that builds a plugin's nodes before the run does so without a bench: a leaf that reads the
+    bench in its constructor is not refused for that."""
+    (tmp_path / "pulse_nodes.py").write_text(EXAMPLE.read_text().replace(
+        "    def start(self) -> None:\n        self.relay = self.bench.relays[self.spec.params[\"name\"]]\n",
+        "    def __init__(self, spec, ctx, loops=()):\n        super().__init__(spec, ctx, loops)\n"
+        "        self.relay = ctx.bench.relays[spec.params[\"name\"]]\n\n    def start(self) -> None:\n"))
+    assert "ctx.bench.relays" in (tmp_path / "pulse_nodes.py").read_text()
+    (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+    assert bt_lab("validate", "pulse.yaml", cwd=tmp_path).returncode == 0
+    done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr

@@ -16,10 +16,20 @@ from __future__ import annotations
 
 import py_trees
 
-from . import registry
-from .context import Built, RunContext
+from bt_lab.config.located import ConfigError, Problem
 
-__all__ = ["build_tree", "Built"]
+from . import registry
+from .context import Built, Recorder, RunContext
+
+__all__ = ["build_tree", "Built", "BuildFailed", "check_builds"]
+
+
+class BuildFailed(ConfigError):
+    """A node type's ``build`` raised, or returned something that is not a py_trees behaviour: a problem
+    of the node (located where its type is written), not of the run."""
+
+    def __init__(self, spec, message: str):
+        super().__init__([Problem.at(spec.source, f"{spec.type}: {message}")])
 
 
 def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built | None = None,
@@ -34,7 +44,15 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built 
     t = registry.node_type(spec.type)
     if t is None or t.build is None:  # the loader only hands on registered types: a bug, not bad input
         raise NotImplementedError(f"no behaviour for node type {spec.type!r}")
-    node = t.build(spec, ctx, tuple(loops), build_child)
+    try:
+        node = t.build(spec, ctx, tuple(loops), build_child)
+    except (ConfigError, _BenchNotOpen):
+        raise  # a child's BuildFailed, located at the child; or the check of check_builds, below
+    except Exception as exc:  # a user's factory: whatever it raised, located at its node
+        raise BuildFailed(spec, f"its node type's build failed: {type(exc).__name__}: {exc}") from exc
+    if not isinstance(node, py_trees.behaviour.Behaviour):
+        raise BuildFailed(spec, f"its node type's build returned {type(node).__name__ if node is not None else None}"
+                                ", not a py_trees behaviour")
     if index is not None:
         index.add(node, spec, loops, journaled)
         if journaled and ctx.replay is not None and index is ctx.built:
@@ -42,3 +60,29 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built 
 
             return resumable(node, ctx)  # a resumed run: the node's recorded outcome, or the node
     return node
+
+
+class _BenchNotOpen(Exception):
+    """What a leaf meets if it reads the bench while ``check_builds`` builds its tree (no device is open)."""
+
+
+class _NoBench:
+    def __getattr__(self, name: str):
+        raise _BenchNotOpen(name)
+
+
+def check_builds(root, skills=None) -> list[Problem]:
+    """Build the tree of ``root`` once, without a bench, when it uses a node type of the user's own (a
+    plugin's, ``registry.BUILT_IN`` aside): a ``build`` that raises or returns no behaviour is a located
+    problem before any device is opened. A leaf that reads the bench while it is built cannot be checked
+    so: then nothing is said. Built-in types build from any valid spec, so a tree of them is not built."""
+    if all(spec.type in registry.BUILT_IN for spec in root.walk()):
+        return []
+    ctx = RunContext(bench=_NoBench(), skills=skills, panda=None, recorder=Recorder())
+    try:
+        build_tree(root, ctx)
+    except BuildFailed as exc:
+        return list(exc.problems)
+    except _BenchNotOpen:
+        return []
+    return []

@@ -210,8 +210,14 @@ def read_protocol(path: str, problems: Problems, lab: Lab | str | None = None,
         return None
     loader = _Loader(problems, lab, skills)
     protocol = loader.load(path, root)
-    if len(problems) > before:
+    if len(problems) > before or protocol is None:
         return None
+    if any(spec.type not in registry.BUILT_IN for spec in protocol.root.walk()):
+        from bt_lab.tree.builder import check_builds  # a plugin's build, tried once (imports py_trees)
+
+        problems.extend(check_builds(protocol.root, skills))
+        if len(problems) > before:
+            return None
     return protocol
 
 

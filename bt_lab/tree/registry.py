@@ -505,3 +505,6 @@ for _name, (_doc, _obj, _library) in _SKILLS.items():
                  else "stirrer: {object: stir_plate, skill: stirrer_magnetite}\n")))
 
 del _name, _kind, _type, _cmp, _ex, _what, _doc, _obj, _library
+
+#: the node types bt-lab ships (registered above); any other is a user's (``bt_lab.tree.plugins``)
+BUILT_IN: frozenset[str] = frozenset(REGISTRY)
