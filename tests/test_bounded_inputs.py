@@ -46,7 +46,7 @@ def write(path: Path, text: str) -> Path:
 @pytest.mark.parametrize("node, where, words", [
     ("repeat: {times: 99999999999999999999, do: {wait: 1 s}}", "3:19", "at most 100000"),
     ("repeat: {until: {ph_at_least: 12}, at_most: 1000000, do: {wait: 1 s}}", "3:47", "at most 100000"),
-    ("wait: 100000 h", "3:9", "at most 2.592e+06"),
+    ("wait: 100000 h", "3:9", "at most 720 h"),
     ("wait: {until: {temperature_at_least: -300 degC}}", "3:40", "not be less than -273.15"),
     ("dispense: {reagent: NaOH, volume: 1e9 mL}", "3:37", "at most 10000"),
 ])
@@ -63,10 +63,10 @@ def test_ten_thousand_plain_waits_are_a_valid_protocol(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("old, new, where, words", [
-    ("watchdog: 2 s", "watchdog: 1 h", "watchdog", "at most 60"),
-    ("watchdog: 2 s", "watchdog: 0.01 s", "watchdog", "not be less than 0.1"),
-    ("flow: 0.50 mL/s", "flow: 1e9 mL/s", "flow", "at most 100"),
-    ("flow: 0.50 mL/s", "flow: 1e-9 mL/s", "flow", "not be less than 0.001"),
+    ("watchdog: 2 s", "watchdog: 1 h", "watchdog", "at most 1 min"),
+    ("watchdog: 2 s", "watchdog: 0.01 s", "watchdog", "not be less than 0.1 s"),
+    ("flow: 0.50 mL/s", "flow: 1e9 mL/s", "flow", "at most 100 mL/s"),
+    ("flow: 0.50 mL/s", "flow: 1e-9 mL/s", "flow", "not be less than 0.001 mL/s"),
     ("port: sim ", "port: /dev/ttyNOPE ", "port", "backend: sim uses the in-process emulator"),
 ])
 def test_lab_values_that_failed_only_at_run_time_are_caught_by_load_lab(old, new, where, words):

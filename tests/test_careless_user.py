@@ -297,3 +297,26 @@ def test_a_fault_the_run_never_reached_is_said(tmp_path):
     [missed] = [e for e in read_journal(tmp_path / "run") if e["event"] == "fault_unavailable"]
     assert missed["fault"] == "camera-fail" and "1:00:00.0" in missed["reason"] and "ended" in missed["reason"]
     assert any("fault camera-fail not injected" in line for line in out.getvalue().splitlines())
+
+
+def test_a_quantity_past_its_bound_is_told_the_bound_with_its_unit(tmp_path):
+    """`wait: 31 days` said 'must be at most 2.592e+06, got 31 days', and the lab's `timing: {probe_poll: 2
+    days}` 'must be at most 86400': a bound without its unit. Bounds are written as quantities."""
+    from bt_lab.config.lab import loads_lab
+    from bt_lab.config.located import ConfigError
+    from bt_lab.tree.loader import loads_protocol
+
+    def message(load, text):
+        with pytest.raises(ConfigError) as e:
+            load(text)
+        return e.value.problems[0].message
+
+    assert message(loads_protocol, "tree:\n  wait: 31 days\n") == \
+        "wait duration must be at most 720 h, got 31 days"
+    assert message(loads_protocol, "tree:\n  temperature_below: -300 degC\n") == \
+        "temperature_below value must not be less than -273.15 degC, got -300 degC"
+    assert message(loads_protocol, "tree:\n  dispense: {reagent: NaOH, volume: 11 L}\n") == \
+        "dispense volume must be at most 10000 mL, got 11 L"
+    lab = (ROOT / "devices" / "sim_lab.yaml").read_text()
+    assert message(lambda t: loads_lab(t, "lab.yaml"), lab + "timing: {probe_poll: 2 days}\n") == \
+        "timing probe_poll must be at most 24 h, got 2 days"

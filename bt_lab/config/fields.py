@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from typing import Final, Literal
 
 from bt_lab.config.located import Mark, Problems, YMap, YNode, YRefused, YScalar, YSeq, describe_value, key_text
-from bt_lab.config.units import QuantityError, example_for, parse_ph, parse_quantity
+from bt_lab.config.units import QuantityError, example_for, format_quantity, parse_ph, parse_quantity
 
 
 class _Invalid(enum.Enum):
@@ -201,7 +201,7 @@ class Reader:
         except QuantityError as e:
             self.problems.add(s, f"{what}: {e}")
             return INVALID
-        if not self._in_range(s, what, v, minimum, maximum, positive, str(s.value)):
+        if not self._in_range(s, what, v, minimum, maximum, positive, str(s.value), dimension):
             return INVALID
         return v
 
@@ -216,17 +216,23 @@ class Reader:
             return INVALID
 
     def _in_range(self, s: YScalar, what: str, v: float, minimum, maximum, positive,
-                  shown: str) -> bool:
+                  shown: str, dimension: str | None = None) -> bool:
+        """``v`` within its bounds, else a problem; ``dimension``: a quantity's, whose bounds are written
+        with its unit (``720 h``, not ``2.592e+06``)."""
+
+        def bound(x: float) -> str:
+            return format_quantity(x, dimension) if dimension is not None else f"{x:g}"
+
         if positive and v <= 0:
             sign = "negative" if v < 0 else "zero"
             self.problems.add(s, f"{what} must be more than zero, got {shown} ({sign})")
             return False
         if minimum is not None and v < minimum:
             sign = " (negative)" if v < 0 and minimum == 0 else ""
-            self.problems.add(s, f"{what} must not be less than {minimum:g}, got {shown}{sign}")
+            self.problems.add(s, f"{what} must not be less than {bound(minimum)}, got {shown}{sign}")
             return False
         if maximum is not None and v > maximum:
-            self.problems.add(s, f"{what} must be at most {maximum:g}, got {shown}")
+            self.problems.add(s, f"{what} must be at most {bound(maximum)}, got {shown}")
             return False
         return True
 
