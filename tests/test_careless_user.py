@@ -320,3 +320,22 @@ def test_a_quantity_past_its_bound_is_told_the_bound_with_its_unit(tmp_path):
     lab = (ROOT / "devices" / "sim_lab.yaml").read_text()
     assert message(lambda t: loads_lab(t, "lab.yaml"), lab + "timing: {probe_poll: 2 days}\n") == \
         "timing probe_poll must be at most 24 h, got 2 days"
+
+
+def test_a_wait_reads_its_probe_every_poll_whatever_the_freshness(tmp_path):
+    """The lab's `timing: {reading_fresh: 1 h}` (longer than probe_poll, 10 s): a `wait: {until:
+    {temperature_at_least: 45 degC}}` with the heater on reused its first reading (22 degC) for an hour, two
+    readings in all, and let the flask heat to 79 degC before it saw 45. A condition never judges again the
+    reading it failed on: the wait reads the probe every probe_poll, as with the default freshness."""
+    lab = tmp_path / "lab.yaml"
+    lab.write_text((ROOT / "devices" / "sim_lab.yaml").read_text() + "timing: {reading_fresh: 1 h}\n")
+    protocol = tmp_path / "heat.yaml"
+    protocol.write_text("protocol: heat\ntree:\n  sequence:\n    - relay: {name: heater, state: on}\n"
+                        "    - wait: {until: {temperature_at_least: 45 degC}}\n"
+                        "    - relay: {name: heater, state: off}\n")
+    outcome, folder = run_protocol(RunOptions(protocol=str(protocol), lab=str(lab), out=str(tmp_path / "run"),
+                                              quiet=True), out=io.StringIO(), err=io.StringIO())
+    assert outcome.status == "success", outcome.reason
+    readings = [e for e in read_journal(folder) if e["event"] == "measurement" and e.get("source") == "condition"]
+    assert len(readings) > 10
+    assert readings[-1]["value"] < 50.0, readings[-1]  # it saw 45 degC when the flask got there

@@ -557,18 +557,23 @@ class ThresholdCondition(_ProbeRead):
 
     The value is fresh: a reading taken since the last action that changed the world and at most
     ``ctx.reading_fresh_s`` ago (say, by the ``measure`` of a titration round, retried if the probe dropped out) is
-    used as it is; otherwise the probe is read now."""
+    used as it is; otherwise the probe is read now. The reading the condition last failed on is never used
+    again: a ``wait`` that checks again after ``ctx.probe_poll_s`` reads the probe, however long
+    ``reading_fresh_s`` is."""
 
     def __init__(self, spec, ctx, loops=()):
         super().__init__(spec, ctx, loops)
         self.at_least = spec.type.endswith("_at_least")
+        self.failed_on: float | None = None  # the time of the reading it last failed on
+        self.fresh: float | None = None
+        self.fresh_time: float | None = None
 
     def start(self) -> None:
         last = self.ctx.readings.get(self.probe_name())
-        self.fresh = None
-        if last is not None and last[0] >= self.ctx.last_change \
+        self.fresh = self.fresh_time = None
+        if last is not None and last[0] >= self.ctx.last_change and last[0] != self.failed_on \
                 and self.ctx.now() - last[0] <= self.ctx.reading_fresh_s:
-            self.fresh = last[1]
+            self.fresh, self.fresh_time = last[1], last[0]
         if self.fresh is None:
             super().start()
 
@@ -581,12 +586,12 @@ class ThresholdCondition(_ProbeRead):
 
     def poll(self) -> Status:
         if self.fresh is not None:
-            value = float(self.fresh)
+            value, taken = float(self.fresh), self.fresh_time
         else:
             reading = self.reading()
             if reading is None:
                 return Status.RUNNING
-            value = float(reading.value)
+            value, taken = float(reading.value), reading.time_s
             probe = self.bench.lab.probes[self.probe_name()]
             self.ctx.recorder.measurement(probe.kind, value, probe=self.probe_name(), unit=reading.unit,
                                           time_s=reading.time_s, dispensed_ml=dict(self.ctx.dispensed_ml),
@@ -594,6 +599,7 @@ class ThresholdCondition(_ProbeRead):
         threshold = float(self.spec.params["value"])
         ok = value >= threshold if self.at_least else value < threshold
         self.feedback_message = f"{value:.2f} {'>=' if self.at_least else '<'} {threshold:g}: {ok}"
+        self.failed_on = None if ok else taken
         return Status.SUCCESS if ok else Status.FAILURE
 
 
