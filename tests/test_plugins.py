@@ -166,3 +166,21 @@ def test_a_leaf_that_looks_its_device_up_when_built_still_runs(tmp_path):
     assert bt_lab("validate", "pulse.yaml", cwd=tmp_path).returncode == 0
     done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+
+
+def test_a_plugin_named_like_a_module_already_imported_is_told_so(tmp_path):
+    """`plugins: [csv]` with a csv.py beside the protocol: Python handed back the standard library's csv
+    (already imported), nothing registered, and the only word was "unknown node type 'zap'" (and where csv
+    was not yet imported, the user's file would have stood in for the standard library's for the whole run).
+    Now the plugins entry says so, and to rename the file; likewise for a module already imported from
+    elsewhere (bt_lab.py)."""
+    for module, says in (("csv", "plugin module 'csv' has the name of a module of Python's standard library"),
+                         ("bt_lab", "plugin module 'bt_lab' is another module already imported (from ")):
+        (tmp_path / f"{module}.py").write_text(_HEAD + "register(NodeType('zap', 'action', 'x', (Param('name', "
+                                               "'relay', required=True),), build=leaf_class(BenchLeaf)))\n")
+        (tmp_path / "p.yaml").write_text(f"protocol: p\nplugins: [{module}]\ntree:\n  zap: {{name: heater}}\n")
+        done = bt_lab("validate", str(tmp_path / "p.yaml"))
+        assert done.returncode == 2
+        assert f"p.yaml:2:11: {says}" in done.stderr, done.stderr
+        assert f"{tmp_path / (module + '.py')} is not read: give it a name of its own" in done.stderr, done.stderr
+        (tmp_path / f"{module}.py").unlink()

@@ -53,6 +53,13 @@ def import_plugin(name: str, folder: str) -> str | None:
     """Import the plugin module ``name`` (``folder`` first on the path); returns why it failed, or None."""
     if not all(part.isidentifier() for part in name.split(".")):
         return f"plugin '{name}' is not a Python module name (such as my_nodes or lab.nodes)"
+    top = name.split(".", 1)[0]
+    beside = _beside(top, folder)
+    if top in sys.stdlib_module_names and beside is not None:
+        return (f"plugin module '{name}' has the name of a module of Python's standard library, which bt-lab "
+                f"and its libraries import: {beside} is not read: give it a name of its own")
+    if beside is not None and top in sys.modules and not _within(sys.modules[top], folder):
+        return _shadowed(name, sys.modules[top], beside)
     added = folder not in sys.path
     if added:
         sys.path.insert(0, folder)
@@ -70,3 +77,25 @@ def import_plugin(name: str, folder: str) -> str | None:
         if added and os.path.abspath(folder) in (os.path.abspath(p) for p in sys.path[:1]):
             sys.path.pop(0)
     return None
+
+
+def _beside(top: str, folder: str) -> str | None:
+    """The module ``top`` as a file or package in ``folder``, if there is one."""
+    for candidate in (os.path.join(folder, top + ".py"), os.path.join(folder, top)):
+        if os.path.isfile(candidate) or os.path.isdir(candidate):
+            return candidate
+    return None
+
+
+def _within(module, folder: str) -> bool:
+    where = getattr(module, "__file__", None) or next(iter(getattr(module, "__path__", []) or []), None)
+    if where is None:
+        return False
+    real = os.path.realpath(folder).rstrip(os.sep) + os.sep
+    return os.path.realpath(where).startswith(real)
+
+
+def _shadowed(name: str, module, beside: str) -> str:
+    where = getattr(module, "__file__", None) or "a built-in module"
+    return (f"plugin module '{name}' is another module already imported (from {where}); {beside} is not "
+            "read: give it a name of its own")
