@@ -184,3 +184,25 @@ def test_a_plugin_named_like_a_module_already_imported_is_told_so(tmp_path):
         assert f"p.yaml:2:11: {says}" in done.stderr, done.stderr
         assert f"{tmp_path / (module + '.py')} is not read: give it a name of its own" in done.stderr, done.stderr
         (tmp_path / f"{module}.py").unlink()
+
+
+def test_a_plugin_leaf_journals_fields_of_its_own_on_its_action(tmp_path):
+    """A first plugin leaf that records what it did (`start_action(relay=..., on=True, duration_s=300.0)`):
+    the run failed with "EventError: action_started has no field 'duration_s'"; given to finish_action, the
+    work was done, then the leaf failed. A user type's own fields now go on its action's journal lines."""
+    text = EXAMPLE.read_text()
+    text = text.replace("self.start_action(relay=self.relay.name, on=True)",
+                        "self.start_action(relay=self.relay.name, on=True, duration_s=float(self.spec.params['duration']))")
+    text = text.replace("self.finish_action(relay=self.relay.name, on=False)",
+                        "self.finish_action(relay=self.relay.name, on=False, on_for_s=300.0)")
+    assert "duration_s=" in text and "on_for_s=" in text
+    (tmp_path / "pulse_nodes.py").write_text(text)
+    (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+    done = bt_lab("run", str(tmp_path / "pulse.yaml"), "--out", str(tmp_path / "run"), "--quiet")
+    assert done.returncode == 0, done.stderr
+    events = journal(tmp_path / "run")
+    started = next(e for e in events if e["event"] == "action_started" and e["path"] == "root/0")
+    finished = next(e for e in events if e["event"] == "action_finished" and e["path"] == "root/0")
+    assert started["duration_s"] == 300.0 and finished["on_for_s"] == 300.0 and finished["ok"] is True
+    report = bt_lab("report", str(tmp_path / "run"))
+    assert report.returncode == 0, report.stderr

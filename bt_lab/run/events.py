@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 __all__ = ["ABSENT", "Event", "EventError", "UnknownEvent", "EVENTS", "build", "parse", "to_json",
-           "at_resolution", "RESOLUTION"]
+           "at_resolution", "RESOLUTION", "fields_of", "with_own"]
 
 
 class _Absent:
@@ -719,6 +719,23 @@ def build(name: str, /, **fields: Any) -> Event:
         return cls(extra=extra, **fields)
     except TypeError as exc:
         raise EventError(f"{name}: {_missing(cls, fields) or exc}") from None
+
+
+def fields_of(name: str) -> tuple[str, ...]:
+    """The schema's fields of the event ``name`` (``time`` included); () for a name it does not know."""
+    cls = EVENTS.get(name)
+    return _field_names(cls) if cls is not None else ()
+
+
+def with_own(event: Event, own: Mapping[str, Any] | None) -> Event:
+    """``event`` carrying ``own``, fields the schema does not list (a user node type's record of its
+    action), on its line after the schema's. ``time`` and ``event`` are the line's own: refused."""
+    if not own:
+        return event
+    taken = [k for k in own if k in ("time", "event") or k in _field_names(type(event))]
+    if taken:
+        raise EventError(f"{event.event}: {', '.join(map(repr, taken))} cannot be a field of your own")
+    return dataclasses.replace(event, extra={**event.extra, **own})
 
 
 def _res_fields(cls: type[Event]) -> tuple[tuple[str, int], ...]:

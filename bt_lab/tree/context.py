@@ -11,7 +11,7 @@ publishes it to the recorder's subscribers (``subscribe``). The run layer's jour
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -86,11 +86,14 @@ class Recorder:
         """Write out whatever is held back (see ``node_finished``)."""
 
     # -- what leaves report -------------------------------------------------------------------------------
-    def action_started(self, action_id: str, kind: str, **fields: Any) -> None:
-        self.emit(ev.build("action_started", action_id=action_id, kind=kind, **fields))
+    def action_started(self, action_id: str, kind: str, own: Mapping[str, Any] | None = None,
+                       **fields: Any) -> None:
+        """``own``: fields the schema lacks, of a user node type's action (``events.with_own``)."""
+        self.emit(ev.with_own(ev.build("action_started", action_id=action_id, kind=kind, **fields), own))
 
-    def action_finished(self, action_id: str, kind: str, ok: bool = True, **fields: Any) -> None:
-        self.emit(ev.build("action_finished", action_id=action_id, kind=kind, ok=ok, **fields))
+    def action_finished(self, action_id: str, kind: str, ok: bool = True, own: Mapping[str, Any] | None = None,
+                        **fields: Any) -> None:
+        self.emit(ev.with_own(ev.build("action_finished", action_id=action_id, kind=kind, ok=ok, **fields), own))
 
     def measurement(self, kind: str, value: float, **fields: Any) -> None:
         self.emit(ev.build("measurement", kind=kind, value=value, **fields))

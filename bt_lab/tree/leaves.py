@@ -20,6 +20,7 @@ from py_trees.common import Status
 from bt_lab.config.grasp import expected_grasp_width_m
 from bt_lab.run import events as ev
 
+from . import registry
 from .context import RunContext
 
 __all__ = [
@@ -159,7 +160,8 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         assert self.kind is not None, "a leaf that acts names its kind"
         world = getattr(self.bench, "world", None)
         self._spills_seen = len(getattr(world, "spills", ()) or ())
-        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, **fields)
+        fields, own = self._own_fields("action_started", fields)
+        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, own=own, **fields)
         self._action_open = True
         self.ctx.last_change = self.ctx.now()
 
@@ -167,7 +169,17 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         assert self.kind is not None, "a leaf that acts names its kind"
         self._action_open = False
         self.ctx.last_change = self.ctx.now()
-        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, **fields)
+        fields, own = self._own_fields("action_finished", fields)
+        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, own=own, **fields)
+
+    def _own_fields(self, event: str, fields: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
+        """A user node type's fields the journal's schema lacks (a plugin's record of its action) go on the
+        line as they are; a built-in leaf's must all be the schema's (a typo raises ``events.EventError``)."""
+        if self.spec.type in registry.BUILT_IN:
+            return fields, None
+        names = ev.fields_of(event)
+        return ({k: v for k, v in fields.items() if k in names},
+                {k: v for k, v in fields.items() if k not in names} or None)
 
     def spilled(self) -> str | None:
         """Journal the spills (an overflow, liquid with nothing under it) a simulated world saw during
