@@ -206,3 +206,16 @@ def test_a_plugin_leaf_journals_fields_of_its_own_on_its_action(tmp_path):
     assert started["duration_s"] == 300.0 and finished["on_for_s"] == 300.0 and finished["ok"] is True
     report = bt_lab("report", str(tmp_path / "run"))
     assert report.returncode == 0, report.stderr
+
+
+def test_a_plugin_written_as_a_file_name_is_told_the_module_name(tmp_path):
+    """`plugins: [pulse_nodes.py]`: the module was imported (its types registered), then the entry was
+    reported 'not found' though the file lay beside the protocol; `./pulse_nodes.py` was 'not a Python module
+    name' with no hint. Now both say what to write, and nothing is imported."""
+    shutil.copy(EXAMPLE, tmp_path / "pulse_nodes.py")
+    for entry in ("pulse_nodes.py", "./pulse_nodes.py", str(tmp_path / "pulse_nodes.py")):
+        (tmp_path / "p.yaml").write_text(PROTOCOL.replace("[pulse_nodes]", f"['{entry}']"))
+        done = bt_lab("validate", str(tmp_path / "p.yaml"))
+        assert done.returncode == 2
+        assert f"p.yaml:2:11: plugin '{entry}' is a file name; plugins names a Python module: write " \
+               "'pulse_nodes'" in done.stderr, done.stderr

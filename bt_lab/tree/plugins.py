@@ -51,6 +51,8 @@ def load_entry_points() -> dict[str, str | None]:
 
 def import_plugin(name: str, folder: str) -> str | None:
     """Import the plugin module ``name`` (``folder`` first on the path); returns why it failed, or None."""
+    if name.endswith(".py") or "/" in name or os.sep in name:
+        return _file_named(name, folder)
     if not all(part.isidentifier() for part in name.split(".")):
         return f"plugin '{name}' is not a Python module name (such as my_nodes or lab.nodes)"
     top = name.split(".", 1)[0]
@@ -99,3 +101,17 @@ def _shadowed(name: str, module, beside: str) -> str:
     where = getattr(module, "__file__", None) or "a built-in module"
     return (f"plugin module '{name}' is another module already imported (from {where}); {beside} is not "
             "read: give it a name of its own")
+
+
+def _file_named(name: str, folder: str) -> str:
+    """A plugins entry written as a file (``pulse_nodes.py``, ``./nodes/pulse.py``): what to write instead."""
+    path = os.path.normpath(os.path.join(folder, name))
+    stem = path[:-3] if path.endswith(".py") else path
+    rel = os.path.relpath(stem, folder)
+    module = rel.replace(os.sep, ".") if not rel.startswith(os.pardir) else os.path.basename(stem)
+    if not all(part.isidentifier() for part in module.split(".")):
+        module = "a name such as my_nodes"
+    else:
+        module = f"'{module}'"
+    return (f"plugin '{name}' is a file name; plugins names a Python module: write {module} (a module beside "
+            "the protocol is found; one elsewhere must be on the Python path)")
