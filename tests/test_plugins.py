@@ -219,3 +219,17 @@ def test_a_plugin_written_as_a_file_name_is_told_the_module_name(tmp_path):
         assert done.returncode == 2
         assert f"p.yaml:2:11: plugin '{entry}' is a file name; plugins names a Python module: write " \
                "'pulse_nodes'" in done.stderr, done.stderr
+
+
+def test_a_describe_function_that_raises_is_a_located_problem_not_a_traceback(tmp_path):
+    """describe=lambda p: p['nmae']: `bt-lab run` ended in a traceback (exit 1), validate said 'internal
+    error' at 1:1. A describe that raises, or gives no text, is a problem of the node, exit 2."""
+    for describe, says in (("lambda p: p['nmae']", "zap: its node type's describe failed: KeyError: 'nmae'"),
+                           ("lambda p: None", "zap: its node type's describe gave None, not a text")):
+        (tmp_path / "mine.py").write_text(_HEAD + "register(NodeType('zap', 'action', 'x', (Param('name', 'relay',"
+                                          f" required=True),), build=leaf_class(BenchLeaf), describe={describe}))\n")
+        (tmp_path / "p.yaml").write_text("protocol: p\nplugins: [mine]\ntree:\n  sequence:\n    - zap: {name: heater}\n")
+        for command in (["validate", "p.yaml"], ["run", "p.yaml", "--out", "run", "--quiet"]):
+            done = bt_lab(*command, cwd=tmp_path)
+            assert done.returncode == 2, (command, done.stderr)
+            assert f"p.yaml:5:7: {says}" in done.stderr and "Traceback" not in done.stderr, done.stderr

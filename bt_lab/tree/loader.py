@@ -698,8 +698,21 @@ class _Loader:
                 c is PLACEHOLDER for c in children):
             children = [c for c in children if c is not PLACEHOLDER]
         return NodeSpec(type=t.name, kind=t.kind, params=params, children=tuple(children),
-                        name=label or t.display_name(params), path=path, source=key.mark,
+                        name=label or self.display_name(t, key, params), path=path, source=key.mark,
                         label=label)
+
+    def display_name(self, t: NodeType, key: YScalar, params: Mapping[str, Any]) -> str:
+        """The node's name from its type's ``describe`` (a user's may raise, or give no text: a problem of
+        the node, and the type's name stands in)."""
+        try:
+            name = t.display_name(params)
+        except Exception as exc:  # noqa: BLE001 - a plugin's describe: whatever it raised, located
+            self.problems.add(key, f"{t.name}: its node type's describe failed: {type(exc).__name__}: {exc}")
+            return t.name
+        if not isinstance(name, str):
+            self.problems.add(key, f"{t.name}: its node type's describe gave {name!r}, not a text")
+            return t.name
+        return name
 
     def children(self, t, v, path, depth, calls):
         if isinstance(v, YPlaceholder):
