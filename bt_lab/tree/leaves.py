@@ -20,6 +20,7 @@ from py_trees.common import Status
 from bt_lab.config.grasp import expected_grasp_width_m
 from bt_lab.run import events as ev
 
+from . import registry
 from .context import RunContext
 
 __all__ = [
@@ -159,7 +160,8 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         assert self.kind is not None, "a leaf that acts names its kind"
         world = getattr(self.bench, "world", None)
         self._spills_seen = len(getattr(world, "spills", ()) or ())
-        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, **fields)
+        fields, own = self._own_fields("action_started", fields)
+        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, own=own, **fields)
         self._action_open = True
         self.ctx.last_change = self.ctx.now()
 
@@ -167,7 +169,17 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         assert self.kind is not None, "a leaf that acts names its kind"
         self._action_open = False
         self.ctx.last_change = self.ctx.now()
-        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, **fields)
+        fields, own = self._own_fields("action_finished", fields)
+        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, own=own, **fields)
+
+    def _own_fields(self, event: str, fields: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
+        """A user node type's fields the journal's schema lacks (a plugin's record of its action) go on the
+        line as they are; a built-in leaf's must all be the schema's (a typo raises ``events.EventError``)."""
+        if self.spec.type in registry.BUILT_IN:
+            return fields, None
+        names = ev.fields_of(event)
+        return ({k: v for k, v in fields.items() if k in names},
+                {k: v for k, v in fields.items() if k not in names} or None)
 
     def spilled(self) -> str | None:
         """Journal the spills (an overflow, liquid with nothing under it) a simulated world saw during
@@ -557,18 +569,23 @@ class ThresholdCondition(_ProbeRead):
 
     The value is fresh: a reading taken since the last action that changed the world and at most
     ``ctx.reading_fresh_s`` ago (say, by the ``measure`` of a titration round, retried if the probe dropped out) is
-    used as it is; otherwise the probe is read now."""
+    used as it is; otherwise the probe is read now. The reading the condition last failed on is never used
+    again: a ``wait`` that checks again after ``ctx.probe_poll_s`` reads the probe, however long
+    ``reading_fresh_s`` is."""
 
     def __init__(self, spec, ctx, loops=()):
         super().__init__(spec, ctx, loops)
         self.at_least = spec.type.endswith("_at_least")
+        self.failed_on: float | None = None  # the time of the reading it last failed on
+        self.fresh: float | None = None
+        self.fresh_time: float | None = None
 
     def start(self) -> None:
         last = self.ctx.readings.get(self.probe_name())
-        self.fresh = None
-        if last is not None and last[0] >= self.ctx.last_change \
+        self.fresh = self.fresh_time = None
+        if last is not None and last[0] >= self.ctx.last_change and last[0] != self.failed_on \
                 and self.ctx.now() - last[0] <= self.ctx.reading_fresh_s:
-            self.fresh = last[1]
+            self.fresh, self.fresh_time = last[1], last[0]
         if self.fresh is None:
             super().start()
 
@@ -581,12 +598,12 @@ class ThresholdCondition(_ProbeRead):
 
     def poll(self) -> Status:
         if self.fresh is not None:
-            value = float(self.fresh)
+            value, taken = float(self.fresh), self.fresh_time
         else:
             reading = self.reading()
             if reading is None:
                 return Status.RUNNING
-            value = float(reading.value)
+            value, taken = float(reading.value), reading.time_s
             probe = self.bench.lab.probes[self.probe_name()]
             self.ctx.recorder.measurement(probe.kind, value, probe=self.probe_name(), unit=reading.unit,
                                           time_s=reading.time_s, dispensed_ml=dict(self.ctx.dispensed_ml),
@@ -594,6 +611,7 @@ class ThresholdCondition(_ProbeRead):
         threshold = float(self.spec.params["value"])
         ok = value >= threshold if self.at_least else value < threshold
         self.feedback_message = f"{value:.2f} {'>=' if self.at_least else '<'} {threshold:g}: {ok}"
+        self.failed_on = None if ok else taken
         return Status.SUCCESS if ok else Status.FAILURE
 
 
