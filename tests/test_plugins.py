@@ -233,3 +233,23 @@ def test_a_describe_function_that_raises_is_a_located_problem_not_a_traceback(tm
             done = bt_lab(*command, cwd=tmp_path)
             assert done.returncode == 2, (command, done.stderr)
             assert f"p.yaml:5:7: {says}" in done.stderr and "Traceback" not in done.stderr, done.stderr
+
+
+def test_a_broken_entry_point_is_named_with_its_distribution_by_validate_and_schema(tmp_path):
+    """One broken ``bt_lab.nodes`` entry point: validate names the distribution that installed it (not only the
+    entry point), and ``bt-lab schema`` says so and exits 2 rather than printing a schema without its types."""
+    site = tmp_path / "site"
+    info = site / "broken_dist-0.3.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-dist\nVersion: 0.3\n")
+    (info / "entry_points.txt").write_text("[bt_lab.nodes]\nzap = broken_nodes:ZAP\n")
+    (site / "broken_nodes.py").write_text("raise ImportError('needs a driver this machine lacks')\n")
+    env = {"PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    done = bt_lab("validate", str(ROOT / "trees" / "magnetite.yaml"), env=env)
+    assert done.returncode == 2, done.stderr
+    assert "entry point 'zap = broken_nodes:ZAP'" in done.stderr and "broken-dist 0.3" in done.stderr, done.stderr
+    assert "needs a driver this machine lacks" in done.stderr and "Traceback" not in done.stderr
+    schema = bt_lab("schema", env=env)
+    assert schema.returncode == 2 and schema.stdout == "", schema.stdout[:200]
+    assert "broken-dist 0.3" in schema.stderr and "needs a driver this machine lacks" in schema.stderr
+    assert "Traceback" not in schema.stderr

@@ -350,10 +350,8 @@ class _Loader:
         lists under ``plugins:`` (``bt_lab.tree.plugins``), before anything names a type."""
         from bt_lab.tree import plugins
 
-        for entry_point, failure in plugins.load_entry_points().items():
-            if failure is not None:
-                self.problems.add(Mark(path), f"the node types of entry point '{entry_point}' "
-                                              f"({plugins.ENTRY_POINT_GROUP}) could not be loaded: {failure}")
+        for failure in plugins.entry_point_failures():
+            self.problems.add(Mark(path), failure)
         node = top.get("plugins")
         if node is None:
             return
@@ -363,9 +361,9 @@ class _Loader:
             name = self.r.string(entry, "plugins (a Python module name)")
             if name is INVALID:
                 continue
-            failure = plugins.import_plugin(name, folder)
-            if failure is not None:
-                self.problems.add(entry, failure)
+            why = plugins.import_plugin(name, folder)
+            if why is not None:
+                self.problems.add(entry, why)
 
     def includes(self, top: YMap, path: str, stack: tuple[str, ...]) -> None:
         node = top.get("include")
@@ -1014,9 +1012,13 @@ def schema_command(lab: str | None = None, stdout=None, stderr=None) -> int:
             for p in problems.sorted():
                 print(str(p), file=stderr)
             return 2
-    from bt_lab.tree.plugins import load_entry_points
+    from bt_lab.tree.plugins import entry_point_failures
 
-    load_entry_points()  # the node types of installed distributions are in the schema too
+    failures = entry_point_failures()  # the node types of installed distributions are in the schema too
+    if failures:  # a schema without a broken distribution's types would call its protocols wrong: say so
+        for failure in failures:
+            print(f"bt-lab schema: {failure}", file=stderr)
+        return 2
     print(json.dumps(protocol_schema(lab_model), indent=2), file=stdout)
     return 0
 

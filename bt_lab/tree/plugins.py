@@ -22,7 +22,7 @@ from importlib import metadata
 
 from . import registry
 
-__all__ = ["ENTRY_POINT_GROUP", "load_entry_points", "import_plugin"]
+__all__ = ["ENTRY_POINT_GROUP", "load_entry_points", "entry_point_failures", "import_plugin"]
 
 ENTRY_POINT_GROUP = "bt_lab.nodes"
 _loaded_entry_points: dict[str, str | None] = {}  # entry point name -> None or why it failed
@@ -38,7 +38,7 @@ def _register_exported(obj) -> None:
 def load_entry_points() -> dict[str, str | None]:
     """Load every ``bt_lab.nodes`` entry point once per process; returns each one's failure (None: ok)."""
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        key = f"{ep.name} = {ep.value}"
+        key = f"'{ep.name} = {ep.value}'{_installed_by(ep)}"
         if key in _loaded_entry_points:
             continue
         try:
@@ -47,6 +47,21 @@ def load_entry_points() -> dict[str, str | None]:
         except Exception as exc:  # noqa: BLE001 - reported by the loader, located at the protocol
             _loaded_entry_points[key] = f"{type(exc).__name__}: {exc}"
     return dict(_loaded_entry_points)
+
+
+def _installed_by(ep: metadata.EntryPoint) -> str:
+    """`` of DIST VERSION``: which installed distribution declares the entry point (what to fix or uninstall)."""
+    dist = getattr(ep, "dist", None)
+    if dist is None:
+        return ""
+    name = dist.metadata["Name"] or getattr(dist, "name", None)
+    return f" of {name} {dist.version}" if name else ""
+
+
+def entry_point_failures() -> list[str]:
+    """Each ``bt_lab.nodes`` entry point that could not be loaded, as a sentence (loading them if not yet)."""
+    return [f"the node types of entry point {key} ({ENTRY_POINT_GROUP}) could not be loaded: {failure}"
+            for key, failure in load_entry_points().items() if failure is not None]
 
 
 def import_plugin(name: str, folder: str) -> str | None:
