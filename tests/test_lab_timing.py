@@ -42,3 +42,15 @@ def test_a_session_context_takes_the_labs_timing(tmp_path):
 
     lab = loads_lab(MINIMAL + "timing: {probe_poll: 3 s, probe_timeout: 4 s, reading_fresh: 1 s}\n")
     assert context_timing(lab) == {"probe_poll_s": 3.0, "probe_timeout_s": 4.0, "reading_fresh_s": 1.0}
+
+
+def test_a_poll_or_timeout_too_short_for_a_probe_to_answer_is_refused_located():
+    """`probe_poll: 1 ns` was taken: a wait then asked for a tick every nanosecond of the clock, and never
+    ended. A poll is at least 100 ms and a probe's timeout at least 1 s (a Go Direct probe answers over
+    Bluetooth in tens of milliseconds, and samples once a second by default)."""
+    line = MINIMAL.count("\n") + 1
+    found = problems_of(MINIMAL + "timing:\n  probe_poll: 1 ns\n  probe_timeout: 200 ms\n")
+    assert found == [(line + 1, 15, "timing probe_poll must not be less than 0.1 s, got 1 ns"),
+                     (line + 2, 18, "timing probe_timeout must not be less than 1 s, got 200 ms")]
+    lab = loads_lab(MINIMAL + "timing: {probe_poll: 100 ms, probe_timeout: 1 s}\n")
+    assert (lab.timing.probe_poll_s, lab.timing.probe_timeout_s) == (0.1, 1.0)

@@ -210,9 +210,11 @@ class Timing:
     reading_fresh_s: float = 5.0
 
 
-#: the timing section's keys: (key, Timing field, smallest value, whether 0 is allowed)
-TIMING_KEYS = (("probe_poll", "probe_poll_s", False), ("probe_timeout", "probe_timeout_s", False),
-               ("reading_fresh", "reading_fresh_s", True))
+#: the timing section's keys: (key, Timing field, smallest value in s). A poll under 100 ms would ask for a
+#: tick more often than a probe answers (a wait at ``1 ns`` never ended); a probe's timeout under 1 s is
+#: shorter than a Go Direct probe's default sample period; a reading may be fresh for 0 s (always read).
+TIMING_KEYS = (("probe_poll", "probe_poll_s", 0.1), ("probe_timeout", "probe_timeout_s", 1.0),
+               ("reading_fresh", "reading_fresh_s", 0.0))
 #: the longest a timing constant may be, s (a day)
 TIMING_MAX_S = 86400.0
 
@@ -435,10 +437,10 @@ class _LabReader:
         if m is INVALID:
             return Timing()
         values = {}
-        for key, field, zero_ok in TIMING_KEYS:
+        for key, field, minimum_s in TIMING_KEYS:
             if key in m:
-                value = self.r.quantity(m.get(key), f"timing {key}", "duration", minimum=0.0,
-                                        maximum=TIMING_MAX_S, positive=not zero_ok)
+                value = self.r.quantity(m.get(key), f"timing {key}", "duration", minimum=minimum_s,
+                                        maximum=TIMING_MAX_S)
                 if value is not INVALID:
                     values[field] = float(value)
         return Timing(**values)
