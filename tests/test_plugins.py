@@ -253,3 +253,39 @@ def test_a_broken_entry_point_is_named_with_its_distribution_by_validate_and_sch
     assert schema.returncode == 2 and schema.stdout == "", schema.stdout[:200]
     assert "broken-dist 0.3" in schema.stderr and "needs a driver this machine lacks" in schema.stderr
     assert "Traceback" not in schema.stderr
+
+
+def test_a_node_of_a_plugin_that_failed_to_import_says_so_not_did_you_mean(tmp_path):
+    """After `plugins: [pulse_nodes]` failed to import, each `pulse` node also said "unknown node type 'pulse'
+    (did you mean 'place'?)": a guess that sends a chemist to the wrong fix. It now points at the plugin."""
+    (tmp_path / "p.yaml").write_text(PROTOCOL)
+    (tmp_path / "pulse_nodes.py").write_text(EXAMPLE.read_text() + "\nraise RuntimeError('half written')\n")
+    done = bt_lab("validate", str(tmp_path / "p.yaml"))
+    assert done.returncode == 2
+    lines = done.stderr.splitlines()
+    assert any(":2:11: plugin module 'pulse_nodes' failed to import: RuntimeError: half written" in ln
+               for ln in lines), done.stderr
+    node = [ln for ln in lines if ":5:7:" in ln]
+    assert node == [f"{tmp_path / 'p.yaml'}:5:7: unknown node type 'pulse': the plugin 'pulse_nodes' (line 2) "
+                    "could not be imported, and its types may be among them"], done.stderr
+    assert "did you mean" not in done.stderr
+
+
+def test_a_plugin_that_raises_after_registering_leaves_no_type_behind_when_read_again(tmp_path):
+    """A module that registered its type and then raised kept the type in the process: read again (validate
+    then run in one process, a test suite), the protocol said "node type 'pulse' is already registered"."""
+    import pytest
+
+    from bt_lab.config.located import ConfigError
+    from bt_lab.tree import registry
+    from bt_lab.tree.loader import load_protocol
+
+    (tmp_path / "p.yaml").write_text(PROTOCOL.replace("pulse_nodes", "half_nodes"))
+    (tmp_path / "half_nodes.py").write_text(EXAMPLE.read_text() + "\nraise RuntimeError('half written')\n")
+    for _ in range(2):
+        with pytest.raises(ConfigError) as e:
+            load_protocol(str(tmp_path / "p.yaml"))
+        messages = [p.message for p in e.value.problems]
+        assert messages[0] == "plugin module 'half_nodes' failed to import: RuntimeError: half written", messages
+        assert not any("already registered" in m for m in messages)
+        assert registry.node_type("pulse") is None

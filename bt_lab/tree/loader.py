@@ -313,6 +313,7 @@ class _Loader:
         self.loaded: set[str] = set()
         self.count = 0
         self.roots: list[str] = []  # folders an include may read from (the protocol's, --include-path)
+        self.failed_plugins: list[tuple[str, int]] = []  # plugins entries that failed: (module, line)
 
     # -- files --------------------------------------------------------------------------------
 
@@ -364,6 +365,7 @@ class _Loader:
             why = plugins.import_plugin(name, folder)
             if why is not None:
                 self.problems.add(entry, why)
+                self.failed_plugins.append((name, entry.mark.line))
 
     def includes(self, top: YMap, path: str, stack: tuple[str, ...]) -> None:
         node = top.get("include")
@@ -593,6 +595,11 @@ class _Loader:
         if t is None:
             if tname in self.defs:
                 return self.call(self.defs[tname], key, value, path, depth, calls)
+            if self.failed_plugins:  # its type may be one of theirs: say that, not a guess at a built-in
+                named = ", ".join(f"'{m}' (line {line})" for m, line in self.failed_plugins)
+                self.problems.add(key, f"unknown node type '{tname}': the plugin{'s' * (len(self.failed_plugins) > 1)} "
+                                       f"{named} could not be imported, and its types may be among them")
+                return None
             known = registry.type_names() + list(self.defs)
             self.problems.add(key, f"unknown node type '{tname}'{suggest(tname, known)}")
             return None

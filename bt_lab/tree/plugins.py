@@ -80,20 +80,31 @@ def import_plugin(name: str, folder: str) -> str | None:
     added = folder not in sys.path
     if added:
         sys.path.insert(0, folder)
+    before = (set(registry.REGISTRY), set(registry.ALIASES))
     try:
         importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name and (name == exc.name or name.startswith(exc.name + ".")):
-            return (f"plugin module '{name}' not found (looked in {folder} and on the Python path)")
-        return f"plugin module '{name}' could not be imported: {type(exc).__name__}: {exc}"
-    except ValueError as exc:  # registry.register: a clash, an unknown kind or parameter type, no build
-        return f"plugin module '{name}': {exc}"
     except Exception as exc:  # noqa: BLE001 - the user's module: whatever it raised, located
+        _unregister_since(*before)  # a module that failed leaves no half of its types behind
+        if isinstance(exc, ModuleNotFoundError) and exc.name and (name == exc.name or
+                                                                  name.startswith(exc.name + ".")):
+            return (f"plugin module '{name}' not found (looked in {folder} and on the Python path)")
+        if isinstance(exc, ImportError):
+            return f"plugin module '{name}' could not be imported: {type(exc).__name__}: {exc}"
+        if isinstance(exc, ValueError):  # registry.register: a clash, an unknown kind or parameter type
+            return f"plugin module '{name}': {exc}"
         return f"plugin module '{name}' failed to import: {type(exc).__name__}: {exc}"
     finally:
         if added and os.path.abspath(folder) in (os.path.abspath(p) for p in sys.path[:1]):
             sys.path.pop(0)
     return None
+
+
+def _unregister_since(types: set[str], aliases: set[str]) -> None:
+    """Take back the node types (and aliases) registered since ``types``/``aliases`` were the registry's."""
+    for name in set(registry.REGISTRY) - types:
+        del registry.REGISTRY[name]
+    for alias in set(registry.ALIASES) - aliases:
+        del registry.ALIASES[alias]
 
 
 def _beside(top: str, folder: str) -> str | None:
