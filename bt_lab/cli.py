@@ -320,9 +320,9 @@ def _dispatch(args, ap, out, err) -> int:
         try:
             lab = load_lab(args.lab or default_lab_path())
             protocol = load_protocol(args.file, lab=lab)
-        except ConfigError as exc:
+            root = _display_tree(protocol.root)
+        except ConfigError as exc:  # a build that fails (check_builds has already said so when loading)
             return _report(exc, err)
-        root = _display_tree(protocol.root)
         if args.dot:
             print(py_trees.display.dot_tree(root).to_string(), file=out)
         else:
@@ -390,11 +390,16 @@ def _view_command(args, out, err) -> int:
 
 
 def _display_tree(spec):
-    """The protocol's py_trees tree, built by the one builder with no bench opened (nothing is ticked)."""
-    from bt_lab.tree.builder import build_tree
-    from bt_lab.tree.context import RunContext
+    """The protocol's py_trees tree, built by the one builder with no bench opened (nothing is ticked); a
+    node whose build reads the bench is shown by its name."""
+    import py_trees
 
-    return build_tree(spec, RunContext(bench=None, skills=None, panda=None))
+    from bt_lab.tree.builder import build_tree, unopened_context
+
+    def stand_in(node_spec):
+        return py_trees.behaviours.Dummy(name=node_spec.name)
+
+    return build_tree(spec, unopened_context(), stand_in=stand_in)
 
 
 if __name__ == "__main__":

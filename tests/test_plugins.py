@@ -166,6 +166,11 @@ def test_a_leaf_that_looks_its_device_up_when_built_still_runs(tmp_path):
     assert bt_lab("validate", "pulse.yaml", cwd=tmp_path).returncode == 0
     done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
+    # show opens no device: such a node is shown by its name, the rest of the tree as built
+    shown = bt_lab("show", "pulse.yaml", cwd=tmp_path)
+    assert shown.returncode == 0, shown.stderr
+    assert "Traceback" not in shown.stderr
+    assert "--> pulse heater for 5 min\n" in shown.stdout, shown.stdout
 
 
 def test_a_plugin_named_like_a_module_already_imported_is_told_so(tmp_path):

@@ -16,7 +16,7 @@ nowhere else.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from bt_lab.config.lab import Lab
 
 __all__ = ["Arm", "Bench", "Board", "CameraLike", "DispenserLike", "MotionReport", "ProbeLike", "Relay",
-           "RelaySwitch"]
+           "RelaySwitch", "SpillLike"]
 
 
 class MotionReport(Protocol):
@@ -101,6 +101,20 @@ class CameraLike(Protocol):
     def capture(self) -> np.ndarray: ...
 
 
+class SpillLike(Protocol):
+    """Liquid that went nowhere, as a bench saw it (``bt_lab.sim.world.Spill``): ``contents`` (mL by
+    reagent) at clock time ``time_s``, from ``source`` (a dispenser's reagent or a container), and why."""
+
+    @property
+    def time_s(self) -> float: ...
+    @property
+    def contents(self) -> Mapping[str, float]: ...
+    @property
+    def source(self) -> str: ...
+    @property
+    def reason(self) -> str: ...
+
+
 class RelaySwitch:
     """A named relay channel on the Arduino: ``set(on)`` and ``state`` (as last confirmed by the board)."""
 
@@ -161,6 +175,11 @@ class Bench:
         if self.robot is not None:
             attempt("arm stopped", self.robot.stop)
         return done
+
+    def spills(self) -> Sequence[SpillLike]:
+        """Every spill this bench has seen so far, oldest first. A real bench has no sensor for liquid that
+        went nowhere: none. A simulated bench (``SimBench``) answers from its world."""
+        return ()
 
     def on_close(self, fn: Callable[[], None]) -> None:
         self._closers.append(fn)

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -58,7 +58,7 @@ from bt_lab.sim.arduino import ArduinoEmulator
 from bt_lab.sim.camera import SimulatedCamera, VialView
 from bt_lab.sim.probes import SimulatedPhProbe, SimulatedProbe, SimulatedTemperatureProbe
 from bt_lab.sim.reservoir import GravityReservoir
-from bt_lab.sim.world import SimWorld
+from bt_lab.sim.world import SimWorld, Spill
 
 if TYPE_CHECKING:
     from bt_lab.sim.franky_arm import FrankyWorldArm
@@ -80,6 +80,10 @@ class SimBench(Bench):
 
     world: SimWorld = field(kw_only=True)
     faults: dict[str, Callable[[], None]] = field(default_factory=dict, kw_only=True)
+
+    def spills(self) -> Sequence[Spill]:
+        """The world's spills: an overflow, liquid with nothing under a spout or a lip."""
+        return self.world.spills
 
 
 class WorldArm(SimulatedRobot):

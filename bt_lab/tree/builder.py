@@ -14,6 +14,9 @@ node's recorded outcome instead of ticking it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING, cast
+
 import py_trees
 
 from bt_lab.config.located import ConfigError, Problem
@@ -21,7 +24,13 @@ from bt_lab.config.located import ConfigError, Problem
 from . import registry
 from .context import Built, Recorder, RunContext
 
-__all__ = ["build_tree", "Built", "BuildFailed", "check_builds"]
+if TYPE_CHECKING:
+    from bt_lab.drivers.bench import Bench
+    from bt_lab.learning.library import SkillLibrary
+
+    from .loader import NodeSpec
+
+__all__ = ["build_tree", "Built", "BuildFailed", "check_builds", "unopened_context"]
 
 
 class BuildFailed(ConfigError):
@@ -33,20 +42,26 @@ class BuildFailed(ConfigError):
 
 
 def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built | None = None,
-               journaled: bool = True) -> py_trees.behaviour.Behaviour:
+               journaled: bool = True, stand_in: Callable[[NodeSpec], py_trees.behaviour.Behaviour] | None = None,
+               ) -> py_trees.behaviour.Behaviour:
     """The behaviour for ``spec`` and everything below it. ``loops`` are the enclosing loop paths;
-    ``index`` (when given) gets every behaviour built, with its spec and loops."""
+    ``index`` (when given) gets every behaviour built, with its spec and loops. ``stand_in`` (with
+    ``unopened_context``) makes the behaviour of a node whose build reads the bench, which is not open."""
     index = index if index is not None else ctx.built
 
     def build_child(child, child_loops, journaled: bool = True):
-        return build_tree(child, ctx, tuple(child_loops), index, journaled)
+        return build_tree(child, ctx, tuple(child_loops), index, journaled, stand_in)
 
     t = registry.node_type(spec.type)
     if t is None or t.build is None:  # the loader only hands on registered types: a bug, not bad input
         raise NotImplementedError(f"no behaviour for node type {spec.type!r}")
     try:
         node = t.build(spec, ctx, tuple(loops), build_child)
-    except (ConfigError, _BenchNotOpen):
+    except _BenchNotOpen:
+        if stand_in is None:
+            raise  # the check of check_builds, below
+        node = stand_in(spec)
+    except ConfigError:
         raise  # a child's BuildFailed, located at the child; or the check of check_builds, below
     except Exception as exc:  # a user's factory: whatever it raised, located at its node
         raise BuildFailed(spec, f"its node type's build failed: {type(exc).__name__}: {exc}") from exc
@@ -71,6 +86,12 @@ class _NoBench:
         raise _BenchNotOpen(name)
 
 
+def unopened_context(skills: SkillLibrary | None = None) -> RunContext:
+    """A context for building a tree without opening any device (``check_builds``, ``bt-lab show``): a
+    leaf that reads its bench while it is built raises ``_BenchNotOpen``; nothing is ticked."""
+    return RunContext(bench=cast("Bench", _NoBench()), skills=skills, panda=None, recorder=Recorder())
+
+
 def check_builds(root, skills=None) -> list[Problem]:
     """Build the tree of ``root`` once, without a bench, when it uses a node type of the user's own (a
     plugin's, ``registry.BUILT_IN`` aside): a ``build`` that raises or returns no behaviour is a located
@@ -78,7 +99,7 @@ def check_builds(root, skills=None) -> list[Problem]:
     so: then nothing is said. Built-in types build from any valid spec, so a tree of them is not built."""
     if all(spec.type in registry.BUILT_IN for spec in root.walk()):
         return []
-    ctx = RunContext(bench=_NoBench(), skills=skills, panda=None, recorder=Recorder())
+    ctx = unopened_context(skills)
     try:
         build_tree(root, ctx)
     except BuildFailed as exc:

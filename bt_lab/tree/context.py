@@ -13,10 +13,15 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from bt_lab.config.lab import Timing
 from bt_lab.run import events as ev
+
+if TYPE_CHECKING:
+    from bt_lab.drivers.bench import Bench
+    from bt_lab.learning.library import SkillLibrary
+    from bt_lab.robot.panda import Panda
 
 __all__ = ["Recorder", "RunContext", "Built", "Placed", "NodeLine", "HasDeadline", "next_deadline_of"]
 
@@ -182,9 +187,9 @@ _TIMING = Timing()  # the defaults: config.lab's, the one place they are written
 class RunContext:
     """Shared by the leaves of one run. ``rounds`` holds the current round of every loop node, by path."""
 
-    bench: Any
-    skills: Any
-    panda: Any
+    bench: Bench
+    skills: SkillLibrary | None  # None: a tree built to be shown or checked, which plans nothing
+    panda: Panda | None
     recorder: Recorder = field(default_factory=Recorder)
     start_time: float = 0.0
     rounds: dict[str, int] = field(default_factory=dict)

@@ -68,6 +68,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         self._action_open = False
         self._replayed = False
         self._deferred = False
+        self._spills_seen: int | None = None  # the bench's spill count when the action started
 
     # -- py_trees hooks -----------------------------------------------------------------------------------
     def initialise(self) -> None:
@@ -158,8 +159,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
 
     def start_action(self, **fields: Any) -> None:
         assert self.kind is not None, "a leaf that acts names its kind"
-        world = getattr(self.bench, "world", None)
-        self._spills_seen = len(getattr(world, "spills", ()) or ())
+        self._spills_seen = len(self.bench.spills())
         fields, own = self._own_fields("action_started", fields)
         self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, own=own, **fields)
         self._action_open = True
@@ -184,9 +184,9 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     def spilled(self) -> str | None:
         """Journal the spills (an overflow, liquid with nothing under it) a simulated world saw during
         this action, one ``spill`` event each; returns the failure reason, None when nothing spilled.
-        (A real bench has no such sensor: its ``world`` is absent.)"""
-        spills = list(getattr(getattr(self.bench, "world", None), "spills", ()) or ())
-        new = spills[getattr(self, "_spills_seen", len(spills)):]
+        (``Bench.spills``: a real bench has no such sensor and sees none.)"""
+        spills = list(self.bench.spills())
+        new = spills[len(spills) if self._spills_seen is None else self._spills_seen:]
         self._spills_seen = len(spills)
         for sp in new:
             self.ctx.recorder.emit(ev.Spill(action_id=self.action_id, path=self.spec.path, source=sp.source,
