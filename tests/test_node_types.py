@@ -1,5 +1,6 @@
 """A node type is one record: every registered type builds a behaviour, names itself and is in the schema."""
 
+import dataclasses
 import glob
 import io
 import json
@@ -155,3 +156,34 @@ def runner_reason(root):
     from bt_lab.run.runner import failure_reason
 
     return failure_reason(root)
+
+
+def test_preflight_counts_a_user_type_by_its_record_not_its_name(lab):
+    """Pre-flight's volume walk reads the record: a plugin action that ``doses`` a volume parameter is
+    counted like a dispense, and a plugin ``loop`` decorator multiplies its body like a repeat."""
+    from bt_lab.run.volumes import check_volumes
+
+    drip = registry.NodeType(
+        "drip_test", "action", "Delivers `volume` of `reagent` drop by drop.",
+        (registry.Param("reagent", "reagent", required=True), registry.Param("volume", "volume", required=True)),
+        build=lambda spec, ctx, loops, build_child: py_trees.behaviours.Success(name=spec.name),
+        doses="volume")
+    again = registry.NodeType(
+        "again_test", "decorator", "Runs the child `times` times.",
+        (registry.Param("times", "int", required=True, minimum=1), registry.Param("do", "child", required=True)),
+        build=lambda spec, ctx, loops, build_child: build_child(spec.children[0], loops), loop=True)
+    with pytest.raises(ValueError, match="doses='times' names no volume parameter"):
+        registry.register(dataclasses.replace(again, name="bad_dose_test", doses="times"))
+    registry.register(drip)
+    registry.register(again)
+    try:
+        text = ("protocol: t\ntree:\n  again_test:\n    times: 3\n    do:\n"
+                "      drip_test: {reagent: NaOH, volume: 200 mL}\n")
+        check = check_volumes(loads_protocol(text, lab=lab), lab)  # the third round: 50 mL of NaOH left
+        assert any("draws 200 mL of NaOH with 50 mL left" in p.message for p in check.problems), check.problems
+        twice = check_volumes(loads_protocol(text.replace("times: 3", "times: 2"), lab=lab), lab)
+        assert twice.ok, twice.problems
+        assert twice.fills["flask"] == pytest.approx(400.0) and twice.reservoirs["NaOH"] == pytest.approx(50.0)
+    finally:
+        for name in ("drip_test", "again_test"):
+            registry.REGISTRY.pop(name, None)

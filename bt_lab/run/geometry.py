@@ -33,6 +33,7 @@ import numpy as np
 from bt_lab.config.labware import lowest_z
 from bt_lab.robot.collision import BENCH, FINGERS, HAND, Collision, CollisionChecker, MotionGeometry, Scene
 from bt_lab.robot.timelaw import TrajectoryError, trajectory
+from bt_lab.tree import registry
 
 __all__ = ["GeometryResult", "check_geometry", "motion_geometry", "GeometryGuard", "protocol_guard", "resume_guard",
            "geometry_fields", "GRASP_REACH_M", "PLACE_SNAP_M", "motion_trajectory", "phase_samples"]
@@ -419,7 +420,8 @@ def protocol_guard(protocol, lab, panda, checks) -> GeometryGuard:
     selectors = []
 
     def walk(spec):
-        if spec.kind != "skill" and spec.type == "selector":
+        t = registry.node_type(spec.type)
+        if t is not None and t.fallback:
             selectors.append(spec.path)
         for child in spec.children or ():
             walk(child)

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bt_lab.config.located import Problem
+from bt_lab.tree import registry
 
 __all__ = ["VolumeCheck", "check_volumes", "refuse_bad_volumes", "validate_volumes", "vessel_capacity_ml",
            "MAX_STEPS"]
@@ -49,6 +50,12 @@ def _is_fixed_container(lab, name: str) -> bool:
     if item is not None:
         return item.is_vessel and not item.movable
     return name == "flask" or name.endswith("_flask")
+
+
+def _doses(spec) -> bool:
+    """Whether ``spec``'s node type adds a reagent (its record's ``doses``)."""
+    t = registry.node_type(spec.type)
+    return t is not None and t.doses is not None
 
 
 def vessel_capacity_ml(lab, name: str) -> float | None:
@@ -189,20 +196,15 @@ class _Walk:
         self.steps += 1
         if self.steps > MAX_STEPS:
             raise _Budget()
-        t = spec.type
+        t = registry.node_type(spec.type)
         if spec.kind == "skill":
             self.skill(spec)
-        elif t == "dispense":
-            self.dispense(spec)
-        elif t == "titrate":  # doses computed from readings: the most it may add, its total, in one
-            self.dispense(spec, float(spec.params["total"]))
-        elif t == "selector":  # a later child runs when an earlier one failed, which may have dosed:
-            for child in spec.children:  # the worst case is every child, in order
-                self.visit(child)
-        elif t in ("repeat", "retry"):
+        elif t is not None and t.doses is not None:  # a dispense's volume; a titrate's total, the most it adds
+            self.dispense(spec, float(spec.params[t.doses]))
+        elif t is not None and t.loop:
             self.loop(spec)
-        else:
-            for child in spec.children:
+        else:  # a selector's later child runs when an earlier one failed, which may have dosed: the worst
+            for child in spec.children:  # case is every child, in order (and so for every other node)
                 self.visit(child)
 
     def loop(self, spec) -> None:
@@ -211,7 +213,7 @@ class _Walk:
         until = p.get("until") or p.get("while")
         if times is None and until is not None:
             at_most = p.get("at_most")
-            changes = any(n.type in ("dispense", "titrate", "pour") for n in spec.walk())
+            changes = any(n.type == "pour" or _doses(n) for n in spec.walk())
             if at_most is None:
                 rounds = 1
                 if changes:
@@ -262,9 +264,8 @@ class _Walk:
                 return
             self.add(spec, target, contents)
 
-    def dispense(self, spec, volume: float | None = None) -> None:
+    def dispense(self, spec, volume: float) -> None:
         reagent = spec.params["reagent"]
-        volume = float(spec.params["volume"]) if volume is None else volume
         if reagent not in self.level:
             return
         left = self.level[reagent]

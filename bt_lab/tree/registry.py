@@ -106,6 +106,12 @@ class NodeType:
     #: (smaller, larger): pairs of parameters the loader refuses in the wrong order (a smallest dose
     #: above the largest)
     ordered: tuple[tuple[str, str], ...] = ()
+    #: an action that adds its ``reagent``: the volume parameter that bounds what one node adds in all
+    #: (``volume`` of a dispense, ``total`` of a titrate); pre-flight's volume walk counts it
+    doses: str | None = None
+    #: a loop: its children run again, ``times`` rounds, or up to ``at_most`` rounds ``until``/``while``
+    #: a condition holds; pre-flight counts the volumes of every round
+    loop: bool = False
 
     def display_name(self, params: Mapping[str, Any]) -> str:
         """The name a node of this type is shown with when it has no label."""
@@ -186,6 +192,10 @@ def register(node_type: NodeType) -> NodeType:
     for p in node_type.params:
         if p.type not in PARAM_TYPES:
             raise ValueError(f"{node_type.name}.{p.name}: unknown parameter type {p.type!r}")
+    dose = node_type.param(node_type.doses) if node_type.doses is not None else None
+    if node_type.doses is not None and (dose is None or dose.type != "volume" or node_type.param("reagent") is None):
+        raise ValueError(f"node type {node_type.name!r}: doses={node_type.doses!r} names no volume parameter, "
+                         "or the type has no 'reagent' parameter")
     if isinstance(node_type.describe, str):
         _check_template(node_type)
     elif node_type.describe is not None and not callable(node_type.describe):
@@ -282,7 +292,7 @@ register(NodeType(
     (Param("times", "int", required=True, minimum=1, maximum=MAX_ROUNDS, doc="attempts in all (at least 1)"),
      Param("pause", "duration", minimum=0, default=0.0, maximum=MAX_DURATION_S,
            doc="how long to wait after a failed attempt before the next (default: none)"), _DO),
-    build=factories.retry, describe="retry x{times}",
+    build=factories.retry, describe="retry x{times}", loop=True,
     example="retry:\n  times: 5\n  pause: 30 s\n  do:\n    measure: {probe: ph}\n"))
 
 register(NodeType(
@@ -303,7 +313,7 @@ register(NodeType(
      Param("until", "condition", doc="stop (SUCCESS) when this condition holds"),
      Param("at_most", "int", minimum=1, maximum=MAX_ROUNDS, doc="with until: a safety limit on rounds"),
      _DO),
-    one_of=(("times", "until"),), only_with=(("at_most", "until"),), build=factories.repeat,
+    one_of=(("times", "until"),), only_with=(("at_most", "until"),), build=factories.repeat, loop=True,
     describe=lambda p: f"repeat until {shown(p['until'], None)}" if p.get("until") is not None
     else f"repeat x{p.get('times')}",
     example="repeat:\n  until: {ph_at_least: 12}\n  at_most: 60\n  do:\n"
@@ -334,7 +344,7 @@ register(NodeType(
     (Param("reagent", "reagent", required=True, doc="a dispenser of the lab, by reagent"),
      Param("volume", "volume", required=True, positive=True, maximum=MAX_VOLUME_ML,
            doc="volume to deliver (mL)")),
-    build=factories.leaf("DispenseLeaf"), describe="dispense {volume} {reagent}",
+    build=factories.leaf("DispenseLeaf"), describe="dispense {volume} {reagent}", doses="volume",
     example="dispense: {reagent: KAuCl4, volume: 4 mL}\n"))
 
 register(NodeType(
@@ -403,7 +413,7 @@ register(NodeType(
            doc="attempts at each reading, `settle` apart (a probe's dropout; default 1)"),
      Param("damping", "number", default=0.15, positive=True, maximum=1.0,
            doc="the fraction of the secant step taken (default 0.15)")),
-    build=factories.titrate, describe="titrate {reagent} to pH {target}",
+    build=factories.titrate, describe="titrate {reagent} to pH {target}", doses="total",
     ordered=(("smallest_dose", "largest_dose"), ("largest_dose", "total")),
     example="titrate: {reagent: NaOH, probe: ph, target: 10, largest_dose: 10 mL, smallest_dose: 0.1 mL,\n"
             "          total: 300 mL, settle: 30 s}\n"))
