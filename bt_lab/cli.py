@@ -217,9 +217,13 @@ def _dispatch(args, ap, out, err) -> int:
 
         return schema_command(lab=args.lab, stdout=out, stderr=err)
     if args.command == "report":
-        return _report_command(args.folder, out, err)
+        from bt_lab.run.report import report_command
+
+        return report_command(args.folder, out, err)
     if args.command == "view":
-        return _view_command(args, out, err)
+        from bt_lab.run.view import view_command
+
+        return view_command(args.dir, open_browser=args.open, lab=args.lab, force=args.force, out=out, err=err)
     if args.command == "init":
         from bt_lab.run.init import InitError, init_project
 
@@ -346,47 +350,6 @@ def _dispatch(args, ap, out, err) -> int:
         return main_devices(args, out, err)
     ap.print_help(err)
     return 2
-
-
-def _report_command(folder, out, err) -> int:
-    """``bt-lab report DIR``: 0 when written; 2 when DIR is not a run folder (a message, no traceback)."""
-    from bt_lab.run.report import NotARunFolder, write_report
-
-    try:
-        path = write_report(folder)
-    except NotARunFolder as exc:
-        print(f"bt-lab report: {exc}", file=err)
-        return 2
-    except OSError as exc:
-        print(f"bt-lab report: {folder}: {exc.strerror or exc}", file=err)
-        return 2
-    print(f"report -> {path}", file=out)
-    return 0
-
-
-def _view_command(args, out, err) -> int:
-    """``bt-lab view DIR``: write DIR/scene.html when missing or stale, print its path; 2 when DIR is not a
-    run folder or holds no motions."""
-    from pathlib import Path
-
-    from bt_lab.run.view import SCENE_FILE, ViewError, read_motions, scene_is_stale, write_scene
-
-    folder = Path(args.dir)
-    try:
-        if args.force or args.lab or scene_is_stale(folder):
-            path = write_scene(folder, lab=args.lab)
-        else:
-            read_motions(folder)  # still a run folder with motions?
-            path = folder / SCENE_FILE
-    except ViewError as exc:
-        print(f"bt-lab view: error: {exc}", file=err)
-        return 2
-    print(path, file=out)
-    if args.open:
-        import webbrowser
-
-        webbrowser.open(path.resolve().as_uri())
-    return 0
 
 
 def _display_tree(spec):
