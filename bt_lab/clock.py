@@ -15,20 +15,21 @@ from __future__ import annotations
 
 import threading
 import time
+from abc import ABC, abstractmethod
 
 __all__ = ["Clock", "SimulatedClock", "ScaledClock", "WallClock", "hms"]
 
 
-class Clock:
+class Clock(ABC):
     """The interface: ``now()`` in seconds, ``sleep_until(t)``, and ``jumps`` (whether it can skip ahead)."""
 
     jumps = False
 
-    def now(self) -> float:
-        raise NotImplementedError
+    @abstractmethod
+    def now(self) -> float: ...
 
-    def sleep_until(self, t: float) -> None:
-        raise NotImplementedError
+    @abstractmethod
+    def sleep_until(self, t: float) -> None: ...
 
 
 class SimulatedClock(Clock):

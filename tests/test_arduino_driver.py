@@ -11,6 +11,7 @@ import tty
 import pytest
 import serial
 
+from bt_lab.clock import SimulatedClock
 from bt_lab.drivers.arduino import (
     Arduino,
     ArduinoBooting,
@@ -26,17 +27,9 @@ from bt_lab.drivers.arduino import (
 from bt_lab.sim.arduino import ArduinoEmulator
 
 
-class SimClock:
-    def __init__(self, t: float = 0.0):
-        self.t = t
-
-    def now(self) -> float:
-        return self.t
-
-
 @pytest.fixture
 def emulator():
-    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=2.0)
+    emu = ArduinoEmulator(clock=SimulatedClock(), watchdog_s=2.0)
     emu.start()
     yield emu
     emu.stop()
@@ -193,7 +186,7 @@ def test_reconnects_after_the_board_restarts(tmp_path):
 
 
 def test_watchdog_fires_when_host_is_silent():
-    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=0.3)
+    emu = ArduinoEmulator(clock=SimulatedClock(), watchdog_s=0.3)
     emu.start()
     try:
         arduino = Arduino(emu.path, heartbeat=False)
@@ -209,7 +202,7 @@ def test_watchdog_fires_when_host_is_silent():
 
 
 def test_heartbeat_keeps_the_board_alive():
-    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=0.3)
+    emu = ArduinoEmulator(clock=SimulatedClock(), watchdog_s=0.3)
     emu.start()
     try:
         with Arduino(emu.path) as arduino:  # heartbeat every watchdog/4
@@ -263,7 +256,7 @@ def test_driver_is_thread_safe(arduino):
 @pytest.fixture
 def classic_uno():
     """A board that opening the port resets (DTR), whose bootloader then swallows bytes for 1.2 s."""
-    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=2.0, reset_on_open_s=1.2)
+    emu = ArduinoEmulator(clock=SimulatedClock(), watchdog_s=2.0, reset_on_open_s=1.2)
     emu.start()
     yield emu
     emu.stop()
@@ -298,7 +291,7 @@ def test_a_silent_board_is_retried_on_the_open_port_not_reopened(classic_uno):
     with Arduino(classic_uno.path, timeout_s=0.5, retries=3, heartbeat=False) as board:
         assert board.ping()
         assert board.opens == 1 and classic_uno.resets == 1
-    silent = ArduinoEmulator(clock=SimClock(), reset_on_open_s=30.0)
+    silent = ArduinoEmulator(clock=SimulatedClock(), reset_on_open_s=30.0)
     silent.start()
     try:
         with pytest.raises(ArduinoTimeout):
@@ -314,7 +307,7 @@ def test_a_reconnect_to_a_classic_uno_never_blocks_the_caller_for_the_boot_wait(
     the port open (reopening would reset the board again). Once the bootloader is over the next request
     handshakes and succeeds. Only the first connect (at bench open) waits the boot out."""
     link = tmp_path / "ttyBTLAB"
-    emu = ArduinoEmulator(clock=SimClock(), watchdog_s=2.0, link=link, reset_on_open_s=0.6)
+    emu = ArduinoEmulator(clock=SimulatedClock(), watchdog_s=2.0, link=link, reset_on_open_s=0.6)
     emu.start()
     started = time.monotonic()
     arduino = Arduino(str(link), timeout_s=0.3, retries=1, heartbeat=False, boot_wait_s=0.8)

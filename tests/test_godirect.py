@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from bt_lab.clock import SimulatedClock
 from bt_lab.drivers.godirect_link import GoDirectLink
 from bt_lab.drivers.probes.base import ProbeError
 from bt_lab.drivers.probes.godirect import GoDirectPhProbe, GoDirectTemperatureProbe
@@ -315,19 +316,13 @@ def test_a_failed_reconnect_fails_the_request_and_the_next_one_tries_again(godir
 def test_time_s_is_the_clock_time_the_host_received_the_sample(godirect):
     godirect([PH])
 
-    class Clock:
-        t = 100.0
-
-        def now(self):
-            return self.t
-
-    clock = Clock()
+    clock = SimulatedClock(100.0)
     with GoDirectPhProbe(period_s=0.05, clock=clock) as probe:
         probe.open()
-        clock.t = 200.0
+        clock.advance_to(200.0)
         reading = reading_of(probe)
         assert reading.time_s == 200.0  # received after the request, never stamped before it
-        clock.t = 300.0
+        clock.advance_to(300.0)
         assert reading_of(probe).time_s == 300.0  # the 200.0 sample does not answer a later request
 
 
@@ -344,24 +339,18 @@ def test_the_shared_link_stops_when_its_last_probe_closes(godirect):
 def test_a_probe_that_never_answers_times_out_without_blocking_or_spinning_the_runner(godirect):
     godirect([dict(PH, silent=True)])  # connected, streaming, but no sample ever arrives
 
-    class Clock:
-        t = 0.0
-
-        def now(self):
-            return self.t
-
-    clock = Clock()
+    clock = SimulatedClock()
     with GoDirectPhProbe(period_s=1.0, timeout_s=10.0, clock=clock, name="ph") as probe:
         probe.open()
         probe.request()
         assert probe.poll() is None  # pending: poll answers at once
         assert probe.next_deadline() == 1.0  # the sample is due one period after the request
         for now in (1.0, 1.5, 4.0, 9.99):  # late: the runner must not be told to tick at once, forever
-            clock.t = now
+            clock.advance_to(now)
             assert probe.poll() is None
             due = probe.next_deadline()
             assert now < due <= 10.0, (now, due)  # a later look, and never past the timeout
-        clock.t = 10.01
+        clock.advance_to(10.01)
         with pytest.raises(ProbeError, match="'ph' sent no sample within 10 s"):
             probe.poll()
         assert probe.next_deadline() is None
