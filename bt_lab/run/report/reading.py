@@ -18,7 +18,8 @@ from .. import events as ev
 
 __all__ = ["NotARunFolder", "RunFolder", "parse_line", "read_run", "as_float"]
 
-SESSION_EVENTS = ("run_started", "run_resumed")
+#: the events that open a session of a run (its start, each resume)
+SESSION_EVENTS = (ev.RunStarted, ev.RunResumed)
 
 
 class NotARunFolder(ValueError):

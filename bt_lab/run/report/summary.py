@@ -107,24 +107,24 @@ def actions(run: RunFolder) -> list[dict]:
     open_: dict[str, list[dict]] = {}
     out: list[dict] = []
     for e in run.events:
-        name = e.get("event")
         t = run.rel(e.get("time"))
-        if name in SESSION_EVENTS:  # what a killed session left open ended there; a resume starts afresh
+        if isinstance(e, SESSION_EVENTS):  # what a killed session left open ended there; a resume starts afresh
             for items in open_.values():
                 for item in items:
                     item["cut"] = t
             open_.clear()
             continue
-        if name == "interrupted_marked_done":  # the operator said a killed action had finished
-            for item in open_.pop(str(e.get("action_id")), []):
+        if isinstance(e, ev.InterruptedMarkedDone):  # the operator said a killed action had finished
+            for item in open_.pop(str(e.action_id), []):
                 item.update(end=item["start"], ok=True, marked_done=True,
-                            finished=dict(item["started"].to_json() if item["started"] else {}, event=name, ok=True))
+                            finished=dict(item["started"].to_json() if item["started"] else {}, event=e.EVENT,
+                                          ok=True))
             continue
-        if name not in ("action_started", "action_finished"):
+        if not isinstance(e, (ev.ActionStarted, ev.ActionFinished)):
             continue
-        aid = str(e.get("action_id"))
-        if name == "action_started":
-            item = {"id": aid, "kind": e.get("kind"), "start": t, "end": None, "ok": None, "path": e.get("path"),
+        aid = str(e.action_id)
+        if isinstance(e, ev.ActionStarted):
+            item = {"id": aid, "kind": e.kind, "start": t, "end": None, "ok": None, "path": e.get("path"),
                     "started": e, "finished": None}
             open_.setdefault(aid, []).append(item)
             out.append(item)
@@ -133,10 +133,10 @@ def actions(run: RunFolder) -> list[dict]:
             if pending:
                 item = pending.pop(0)
             else:  # a finish without its start (a journal that starts mid-run)
-                item = {"id": aid, "kind": e.get("kind"), "start": t, "end": None, "path": e.get("path"),
+                item = {"id": aid, "kind": e.kind, "start": t, "end": None, "path": e.get("path"),
                         "started": None}
                 out.append(item)
-            item.update(end=t, ok=bool(e.get("ok")), finished=e)
+            item.update(end=t, ok=bool(e.ok), finished=e)
     for items in open_.values():
         for item in items:
             item["cut"] = run.rel(run.t_end)
@@ -250,16 +250,15 @@ def relay_spans(run: RunFolder) -> dict[str, list[dict]]:
             span.update(end=max(t, span["start"]), open=open_)
 
     for e in run.events:
-        name = e.get("event")
         t = run.rel(e.get("time"))
-        if name in SESSION_EVENTS:
+        if isinstance(e, SESSION_EVENTS):
             for relay in list(on):
                 close(relay, t, True)
             continue
-        if name != "action_finished" or e.get("kind") != "relay" or not e.get("ok") or not e.get("relay"):
+        if not isinstance(e, ev.ActionFinished) or e.kind != "relay" or not e.ok or not e.relay:
             continue
-        relay = str(e.get("relay"))
-        if e.get("on"):
+        relay = str(e.relay)
+        if e.on:
             if relay not in on:
                 on[relay] = {"start": t, "end": None, "path": e.get("path"), "open": False}
                 spans.setdefault(relay, []).append(on[relay])
