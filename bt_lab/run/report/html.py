@@ -162,6 +162,10 @@ def _tree_html(root: TreeNode, outcomes: dict[str, Outcome]) -> str:
 
 
 _LOG_SKIP = {"time", "event", "q_end", "nodes"}
+#: the log's action lines (filtered by their kind too)
+_LOG_ACTIONS = (ev.ActionStarted, ev.ActionFinished)
+#: the log's lines marked bad (beside any with ok false)
+_LOG_BAD = (ev.LeafFailed, ev.Error, ev.CancelFailed, ev.CameraDrift)
 
 
 def _fields_text(e: ev.Event) -> str:
@@ -185,7 +189,7 @@ def _fields_text(e: ev.Event) -> str:
 
 def _log_html(run: RunFolder) -> str:
     names = sorted({str(e.get("event")) for e in run.events})
-    kinds = sorted({str(e.get("kind")) for e in run.events if e.get("event", "").startswith("action_")})
+    kinds = sorted({str(e.kind) for e in run.events if isinstance(e, _LOG_ACTIONS)})
     options = ['<option value="">all events</option>'] + \
               [f'<option value="{_esc(n)}">{_esc(n)}</option>' for n in names] + \
               [f'<option value="kind:{_esc(k)}">actions: {_esc(k)}</option>' for k in kinds]
@@ -193,8 +197,8 @@ def _log_html(run: RunFolder) -> str:
     for e in run.events:
         name = str(e.get("event"))
         kind = e.get("kind")
-        tags = [name] + ([f"kind:{kind}"] if kind is not None and name.startswith("action_") else [])
-        bad = name in ("leaf_failed", "error", "cancel_failed", "camera_drift") or e.get("ok") is False
+        tags = [name] + ([f"kind:{kind}"] if kind is not None and isinstance(e, _LOG_ACTIONS) else [])
+        bad = isinstance(e, _LOG_BAD) or e.get("ok") is False
         t = as_float(e.get("time"))
         rows.append(f'<tr data-filter="{_esc(" ".join(tags))}"{" class=bad" if bad else ""}>'
                     f'<td>{_hms(run.rel(t)) if t is not None else ""}</td><td>{_esc(name)}</td>'
@@ -320,9 +324,11 @@ def _computed_doses_html(run: RunFolder) -> str:
     """The doses a ``titrate`` node computed from its readings, in order, by titration (its path)."""
     by_path: dict[str, list[float]] = {}
     for e in run.events:
+        if not isinstance(e, ev.ActionStarted):
+            continue
         volume = as_float(e.get("volume_ml"))
-        if e.get("event") == "action_started" and e.get("computed") and volume is not None:
-            path = str(e.get("path") or "").rsplit("/dose", 1)[0]
+        if e.computed and volume is not None:
+            path = str(e.path or "").rsplit("/dose", 1)[0]
             by_path.setdefault(path, []).append(volume)
     return "".join(f'<p class="note">{_esc(path)}: {len(doses)} doses computed from the readings: '
                    f'{_esc(", ".join(f"{v:.2f}" for v in doses))} mL.</p>' for path, doses in by_path.items())
