@@ -59,6 +59,7 @@ import numpy as np
 from bt_lab.robot.backends.base import HAND_OPEN_WIDTH
 from bt_lab.robot.backends.sim import SimulatedRobot
 
+from . import events as ev
 from .journal import read_journal
 
 __all__ = [
@@ -125,27 +126,26 @@ def read_motions(folder) -> list[RunMotion]:
         raise ViewError(f"{folder}: not a directory")
     if not journal.is_file():
         raise ViewError(f"{folder}: not a run folder (no journal.jsonl)")
-    events = read_journal(folder)
+    events = [ev.parse(e) for e in read_journal(folder)]  # read_journal gives only lines parse takes
     motions: list[RunMotion] = []
-    for i, ev in enumerate(events):
-        if ev.get("event") != "motion_path":
+    for i, mp in enumerate(events):
+        if not isinstance(mp, ev.MotionPath):
             continue
-        rel = ev.get("file")
+        rel = mp.file
         if not rel:
             raise ViewError(f"{journal}:{i + 1}: motion_path without a file")
         path = _read_joint_path(folder / rel)
         end_s, ok = None, None
         for later in events[i + 1:]:
-            kind = later.get("event")
-            if kind == "action_finished" and later.get("action_id") == ev.get("action_id"):
-                end_s, ok = float(later["time"]), bool(later.get("ok", True))
+            if isinstance(later, ev.ActionFinished) and later.action_id == mp.get("action_id"):
+                end_s, ok = float(later.get("time")), bool(later.get("ok", True))
                 break
-            if kind in ("motion_path", "run_resumed"):
+            if isinstance(later, (ev.MotionPath, ev.RunResumed)):
                 break
         motions.append(RunMotion(
-            index=len(motions), action_id=str(ev.get("action_id", "")), file=str(rel), joint_path=path,
-            events=[(int(r), str(a)) for r, a in ev.get("events", [])], skill=str(ev.get("skill", "")),
-            object=str(ev.get("object", "")), start_s=float(ev.get("time", 0.0)), end_s=end_s, ok=ok))
+            index=len(motions), action_id=str(mp.get("action_id", "")), file=str(rel), joint_path=path,
+            events=[(int(r), str(a)) for r, a in mp.get("events", [])], skill=str(mp.get("skill", "")),
+            object=str(mp.get("object", "")), start_s=float(mp.get("time", 0.0)), end_s=end_s, ok=ok))
     return motions
 
 
@@ -172,9 +172,10 @@ def _read_joint_path(path: Path) -> np.ndarray:
 
 
 def _run_started(folder: Path) -> dict:
-    for ev in read_journal(folder):
-        if ev.get("event") == "run_started":
-            return ev
+    """The line of the journal's first ``run_started``, else ``{}``."""
+    for line in read_journal(folder):
+        if isinstance(ev.parse(line), ev.RunStarted):  # read_journal gives only lines parse takes
+            return line
     return {}
 
 
