@@ -841,10 +841,10 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
             if choice == "done":
                 # as if it had finished: its effects (a relay's state) are restored with it; a dose counts
                 # what it delivered (its dispense_cancelled), never what it asked for
-                done = ev.parse(dict(a, event="action_finished", ok=True, marked_done=True)).to_json()
+                done = ev.parse(dict(a, event=ev.ActionFinished.EVENT, ok=True, marked_done=True)).to_json()
                 replay.finished[aid] = done
                 replay.events.append(done)
-                decision = dict(done, event="interrupted_marked_done", time=t)
+                decision = dict(done, event=ev.InterruptedMarkedDone.EVENT, time=t)
                 if a.get("kind") == "dispense":  # counted by its dispense_cancelled, not again here
                     decision.update(delivered_ml=delivered, requested_ml=asked)
                     decision.pop("volume_ml", None)
