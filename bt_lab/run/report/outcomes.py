@@ -20,7 +20,7 @@ from .summary import actions, run_status
 __all__ = ["TreeNode", "Outcome", "tree_snapshot", "build_tree", "node_outcomes", "node_path"]
 
 CONDITION_PARAMS = ("until", "while")  # a condition's path is <holder>/<param>
-NODE_EVENTS = ("node_finished",)  # a node's own outcome (tree.replay): path, node, name, status, reason
+NODE_EVENTS = (ev.NodeFinished,)  # a node's own outcome (tree.replay): path, node, name, status, reason
 
 
 @dataclass
@@ -117,9 +117,9 @@ def _tree_from_paths(run: RunFolder) -> TreeNode:
     for e in run.events:
         p = node_path(e)
         if p:
-            if e.get("event") in NODE_EVENTS and e.get("node"):
-                kinds[p] = str(e.get("node"))
-                names[p] = str(e.get("name") or names.get(p) or p.rsplit("/", 1)[-1])
+            if isinstance(e, NODE_EVENTS) and e.node:
+                kinds[p] = str(e.node)
+                names[p] = str(e.name or names.get(p) or p.rsplit("/", 1)[-1])
                 continue
             kinds.setdefault(p, str(e.get("skill") or e.get("node") or e.get("kind") or "?"))
             what = [str(e.get(k)) for k in ("skill", "object", "reagent", "relay", "name", "probe") if e.get(k)]
@@ -193,15 +193,14 @@ def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
     out = {n.path: Outcome() for n in root.walk()}
     status_of_run = run_status(run)[0]
     for e in run.events:
-        name = e.get("event")
-        if name not in NODE_EVENTS and name != "check":
+        if not isinstance(e, (*NODE_EVENTS, ev.Check)):
             continue
         path = node_path(e)
         if path is None:
             continue
         o = out.setdefault(path, Outcome())
         o.attempts += 1
-        status = str(e.get("status")).lower()
+        status = str(e.status).lower()
         o.status = status if status in ("success", "failure") else "interrupted"
         if o.status == "failure":
             o.failures += 1
