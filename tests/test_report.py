@@ -399,6 +399,46 @@ def test_node_finished_events_decide_outcomes(tmp_path):
     assert out["root/0"].status == "success" and out["root"].status == "failure"
 
 
+def test_a_condition_held_when_the_node_it_ends_succeeded(tmp_path):
+    """A condition writes no record of its own: a wait's or a repeat's ``until`` held when its holder
+    succeeded (the node type's record says so: ``Param.held_on_success``); a guard's ``while``, or the
+    condition of a type the registry does not know, stays unknown."""
+    from bt_lab.run.report import TreeNode
+
+    def holder(path: str, type_: str, role: str) -> TreeNode:
+        return TreeNode(path, type_, "decorator", type_, children=[
+            TreeNode(f"{path}/{role}", "ph_at_least", "condition", "pH >= 12", role),
+            TreeNode(f"{path}/0", "measure", "action", "measure ph")])
+
+    root = TreeNode("root", "sequence", "composite", "sequence", children=[
+        holder("root/0", "wait", "until"), holder("root/1", "repeat", "until"),
+        holder("root/2", "guard", "while"), holder("root/3", "my_loop", "until"),
+        holder("root/4", "repeat", "until")])
+    (tmp_path / "run").mkdir()
+    statuses = {"root/0": "SUCCESS", "root/1": "SUCCESS", "root/2": "SUCCESS", "root/3": "SUCCESS",
+                "root/4": "FAILURE", "root": "FAILURE"}
+    lines = [{"time": 0.0, "event": "run_started", "protocol": "nowhere.yaml"}]
+    lines += [{"time": 1.0, "event": "node_finished", "node_id": p, "path": p, "status": s} for p, s in statuses.items()]
+    lines += [{"time": 1.0, "event": "run_finished", "status": "failed", "reason": "root/4"}]
+    (tmp_path / "run" / "journal.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    out = node_outcomes(root, read_run(tmp_path / "run"))
+    shown = {p: (out[p].status, out[p].inferred) for p in
+             ("root/0/until", "root/1/until", "root/2/while", "root/3/until", "root/4/until")}
+    assert shown == {"root/0/until": ("success", True), "root/1/until": ("success", True),
+                     "root/2/while": ("unknown", False), "root/3/until": ("unknown", False),
+                     "root/4/until": ("unknown", False)}
+
+
+def test_only_the_loops_until_is_held_on_success():
+    """``Param.held_on_success`` is the registry's word for the report's inference: a wait's and a
+    repeat's ``until`` (each the one way its node ends, ``one_of``), no other parameter."""
+    from bt_lab.tree.registry import REGISTRY
+
+    held = sorted(f"{t.name}.{p.name}" for t in REGISTRY.values() for p in t.params if p.held_on_success)
+    assert held == ["repeat.until", "wait.until"]
+    assert all(p.type == "condition" for t in REGISTRY.values() for p in t.params if p.held_on_success)
+
+
 def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):
     folder = _write_failed_run(tmp_path / "resumed", torn=False, summary=False)
     lines = (folder / "journal.jsonl").read_text().splitlines()[:5]  # killed during the dispense

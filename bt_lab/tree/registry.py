@@ -72,6 +72,9 @@ class Param:
     probe_kind: str | None = None
     default_from: str | None = None
     maximum: float | None = None
+    #: a condition the node succeeds only once it holds (a wait's or a repeat's ``until``): the node's
+    #: success says the condition held (the report shows it so, a condition writing no record of its own)
+    held_on_success: bool = False
 
     @property
     def unit(self) -> str | None:
@@ -300,7 +303,7 @@ register(NodeType(
     "before each round, so nothing runs if it already holds). FAILURE when the child fails or "
     "when `at_most` rounds ran without the condition holding.",
     (Param("times", "int", minimum=1, maximum=MAX_ROUNDS, doc="number of rounds"),
-     Param("until", "condition", doc="stop (SUCCESS) when this condition holds"),
+     Param("until", "condition", held_on_success=True, doc="stop (SUCCESS) when this condition holds"),
      Param("at_most", "int", minimum=1, maximum=MAX_ROUNDS, doc="with until: a safety limit on rounds"),
      _DO),
     one_of=(("times", "until"),), only_with=(("at_most", "until"),), build=factories.repeat,
@@ -361,7 +364,7 @@ register(NodeType(
     "Waits for `duration`, or until the condition `until` holds. RUNNING while waiting; a "
     "simulated run jumps the clock.",
     (Param("duration", "duration", minimum=0, maximum=MAX_DURATION_S, doc="how long to wait"),
-     Param("until", "condition", doc="wait until this condition holds")),
+     Param("until", "condition", held_on_success=True, doc="wait until this condition holds")),
     shorthand="duration", one_of=(("duration", "until"),), build=factories.wait,
     describe=lambda p: f"wait until {shown(p['until'], None)}" if p.get("until") is not None
     and hasattr(p["until"], "path") else f"wait {shown(p.get('duration'), Param('duration', 'duration'))}",

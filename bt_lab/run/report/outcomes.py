@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
+from bt_lab.tree.registry import node_type
+
 from .. import events as ev
 from .reading import RunFolder
 from .summary import actions, run_status
@@ -184,6 +186,14 @@ def node_path(e: ev.Event) -> str | None:
 
 
 
+def _held_on_success(holder_type: str, role: str) -> bool:
+    """Whether a node of type ``holder_type`` succeeds only once its condition ``role`` holds (a wait's or a
+    repeat's ``until``): the node type's record says so of the parameter (``Param.held_on_success``)."""
+    t = node_type(holder_type)
+    p = t.param(role) if t is not None else None
+    return p is not None and p.held_on_success
+
+
 def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
     """Each node's outcome, by tree path, from the nodes' own ``node_finished`` events (the last one of a
     path wins; a loop's body has one a round) and the conditions' ``check`` events. A node without any
@@ -214,7 +224,7 @@ def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
             continue
         holder = holders.get(node.path)
         if node.role != "child" and holder is not None:
-            held = out[holder.path].status == "success" and holder.type in ("wait", "repeat")
+            held = out[holder.path].status == "success" and _held_on_success(holder.type, node.role)
             o.status, o.inferred = ("success", True) if held else ("unknown", False)
             continue
         below = [n for n in node.walk() if n is not node]
