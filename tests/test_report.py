@@ -213,6 +213,27 @@ def test_device_log_lists_every_event_with_a_filter(magnetite):
     assert 'id="log-filter"' in page and '<option value="kind:motion">' in page
 
 
+def test_device_log_tags_actions_by_kind_and_marks_failures(tmp_path):
+    """Only action lines carry a ``kind:`` tag (a measurement's kind is not an action's); failures, errors,
+    a cancel that failed, a camera's drift and any line with ok false are marked bad."""
+    folder = _write_failed_run(tmp_path / "log", torn=False)
+    with open(folder / "journal.jsonl", "a") as fh:
+        for line in [{"time": 20.0, "event": "measurement", "kind": "ph", "value": 9.1},
+                     {"time": 20.0, "event": "error", "reason": "probe lost"},
+                     {"time": 20.0, "event": "cancel_failed", "path": "root/1", "reason": "no reply"},
+                     {"time": 20.0, "event": "camera_drift", "brightness": 0.4, "warning": "dim"}]:
+            fh.write(json.dumps(line) + "\n")
+    page = write_report(folder).read_text()
+    rows = re.findall(r'<tr data-filter="([^"]*)"( class=bad)?>', page)
+    assert [(tags, bool(bad)) for tags, bad in rows] == [
+        ("run_started", False), ("action_started kind:motion", False), ("action_finished kind:motion", False),
+        ("node_finished", False), ("action_started kind:dispense", False), ("action_finished kind:dispense", True),
+        ("leaf_failed", True), ("node_finished", False), ("node_finished", False), ("run_finished", False),
+        ("safe_state", False), ("measurement", False), ("error", True), ("cancel_failed", True),
+        ("camera_drift", True)]
+    assert re.findall(r'<option value="kind:(\w+)">', page) == ["dispense", "motion"]
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Colour and images
 
