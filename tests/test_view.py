@@ -218,6 +218,35 @@ def test_a_stopped_motion_is_cut_where_the_journal_ended_it():
     np.testing.assert_allclose(stretched.q[20], full.q[10], atol=1e-9)
 
 
+def test_each_motion_ends_at_its_own_finish_unless_a_motion_or_a_resume_comes_first(tmp_path):
+    """``read_motions`` pairs a ``motion_path`` with its action's ``action_finished`` (ok as written, true
+    when the line has none); the next motion or a resume, before it, leaves its end unknown."""
+    motions = tmp_path / "data" / "motions"
+    motions.mkdir(parents=True)
+    lines = [{"time": 1.0, "event": "run_started", "protocol": "p.yaml"}]
+    for n, aid in enumerate(["root/0", "root/1", "root/2", "root/3", "root/4"], start=1):
+        (motions / f"{n:04d}.csv").write_text("q1,q2,q3,q4,q5,q6,q7\n" + "0,0,0,-1.5,0,1.5,0.7\n" * 2)
+        lines.append({"time": 10.0 * n, "event": "motion_path", "action_id": aid, "file": f"data/motions/{n:04d}.csv",
+                      "rows": 2, "events": [[1, "close"]] if n == 1 else [], "skill": "pick", "object": "vial_a"})
+        finish = {"time": 10.0 * n + 2.5, "event": "action_finished", "action_id": aid, "kind": "motion"}
+        if n == 1:
+            lines += [{"time": 11.0, "event": "action_finished", "action_id": "root/9", "kind": "motion", "ok": False},
+                      dict(finish, ok=True)]
+        elif n == 2:
+            lines.append(dict(finish, ok=False, reason="stopped"))
+        elif n == 3:
+            lines.append({"time": 31.0, "event": "run_resumed", "from_time": 30.0})
+        elif n == 5:
+            lines.append(finish)  # no ok: a hand-written journal
+    (tmp_path / "journal.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    got = [(m.index, m.action_id, m.start_s, m.end_s, m.ok, m.events, m.skill) for m in view.read_motions(tmp_path)]
+    assert got == [(0, "root/0", 10.0, 12.5, True, [(1, "close")], "pick"),
+                   (1, "root/1", 20.0, 22.5, False, [], "pick"),
+                   (2, "root/2", 30.0, None, None, [], "pick"),  # a resume came first
+                   (3, "root/3", 40.0, None, None, [], "pick"),  # the next motion came first
+                   (4, "root/4", 50.0, 52.5, True, [], "pick")]
+
+
 # -- bt-lab view ------------------------------------------------------------------------------------------
 
 def run_view(*argv):
