@@ -439,7 +439,8 @@ def test_a_condition_held_when_the_node_it_ends_succeeded(tmp_path):
     statuses = {"root/0": "SUCCESS", "root/1": "SUCCESS", "root/2": "SUCCESS", "root/3": "SUCCESS",
                 "root/4": "FAILURE", "root": "FAILURE"}
     lines = [{"time": 0.0, "event": "run_started", "protocol": "nowhere.yaml"}]
-    lines += [{"time": 1.0, "event": "node_finished", "node_id": p, "path": p, "status": s} for p, s in statuses.items()]
+    lines += [{"time": 1.0, "event": "node_finished", "node_id": p, "path": p, "status": s}
+              for p, s in statuses.items()]
     lines += [{"time": 1.0, "event": "run_finished", "status": "failed", "reason": "root/4"}]
     (tmp_path / "run" / "journal.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
     out = node_outcomes(root, read_run(tmp_path / "run"))
