@@ -213,6 +213,27 @@ def test_device_log_lists_every_event_with_a_filter(magnetite):
     assert 'id="log-filter"' in page and '<option value="kind:motion">' in page
 
 
+def test_device_log_tags_actions_by_kind_and_marks_failures(tmp_path):
+    """Only action lines carry a ``kind:`` tag (a measurement's kind is not an action's); failures, errors,
+    a cancel that failed, a camera's drift and any line with ok false are marked bad."""
+    folder = _write_failed_run(tmp_path / "log", torn=False)
+    with open(folder / "journal.jsonl", "a") as fh:
+        for line in [{"time": 20.0, "event": "measurement", "kind": "ph", "value": 9.1},
+                     {"time": 20.0, "event": "error", "reason": "probe lost"},
+                     {"time": 20.0, "event": "cancel_failed", "path": "root/1", "reason": "no reply"},
+                     {"time": 20.0, "event": "camera_drift", "brightness": 0.4, "warning": "dim"}]:
+            fh.write(json.dumps(line) + "\n")
+    page = write_report(folder).read_text()
+    rows = re.findall(r'<tr data-filter="([^"]*)"( class=bad)?>', page)
+    assert [(tags, bool(bad)) for tags, bad in rows] == [
+        ("run_started", False), ("action_started kind:motion", False), ("action_finished kind:motion", False),
+        ("node_finished", False), ("action_started kind:dispense", False), ("action_finished kind:dispense", True),
+        ("leaf_failed", True), ("node_finished", False), ("node_finished", False), ("run_finished", False),
+        ("safe_state", False), ("measurement", False), ("error", True), ("cancel_failed", True),
+        ("camera_drift", True)]
+    assert re.findall(r'<option value="kind:(\w+)">', page) == ["dispense", "motion"]
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Colour and images
 
@@ -397,6 +418,47 @@ def test_node_finished_events_decide_outcomes(tmp_path):
     out = node_outcomes(root, run)
     assert out["root/1"].status == "failure" and not out["root/1"].inferred and out["root/1"].reason == "stuck"
     assert out["root/0"].status == "success" and out["root"].status == "failure"
+
+
+def test_a_condition_held_when_the_node_it_ends_succeeded(tmp_path):
+    """A condition writes no record of its own: a wait's or a repeat's ``until`` held when its holder
+    succeeded (the node type's record says so: ``Param.held_on_success``); a guard's ``while``, or the
+    condition of a type the registry does not know, stays unknown."""
+    from bt_lab.run.report import TreeNode
+
+    def holder(path: str, type_: str, role: str) -> TreeNode:
+        return TreeNode(path, type_, "decorator", type_, children=[
+            TreeNode(f"{path}/{role}", "ph_at_least", "condition", "pH >= 12", role),
+            TreeNode(f"{path}/0", "measure", "action", "measure ph")])
+
+    root = TreeNode("root", "sequence", "composite", "sequence", children=[
+        holder("root/0", "wait", "until"), holder("root/1", "repeat", "until"),
+        holder("root/2", "guard", "while"), holder("root/3", "my_loop", "until"),
+        holder("root/4", "repeat", "until")])
+    (tmp_path / "run").mkdir()
+    statuses = {"root/0": "SUCCESS", "root/1": "SUCCESS", "root/2": "SUCCESS", "root/3": "SUCCESS",
+                "root/4": "FAILURE", "root": "FAILURE"}
+    lines = [{"time": 0.0, "event": "run_started", "protocol": "nowhere.yaml"}]
+    lines += [{"time": 1.0, "event": "node_finished", "node_id": p, "path": p, "status": s}
+              for p, s in statuses.items()]
+    lines += [{"time": 1.0, "event": "run_finished", "status": "failed", "reason": "root/4"}]
+    (tmp_path / "run" / "journal.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    out = node_outcomes(root, read_run(tmp_path / "run"))
+    shown = {p: (out[p].status, out[p].inferred) for p in
+             ("root/0/until", "root/1/until", "root/2/while", "root/3/until", "root/4/until")}
+    assert shown == {"root/0/until": ("success", True), "root/1/until": ("success", True),
+                     "root/2/while": ("unknown", False), "root/3/until": ("unknown", False),
+                     "root/4/until": ("unknown", False)}
+
+
+def test_only_the_loops_until_is_held_on_success():
+    """``Param.held_on_success`` is the registry's word for the report's inference: a wait's and a
+    repeat's ``until`` (each the one way its node ends, ``one_of``), no other parameter."""
+    from bt_lab.tree.registry import REGISTRY
+
+    held = sorted(f"{t.name}.{p.name}" for t in REGISTRY.values() for p in t.params if p.held_on_success)
+    assert held == ["repeat.until", "wait.until"]
+    assert all(p.type == "condition" for t in REGISTRY.values() for p in t.params if p.held_on_success)
 
 
 def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):

@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 
+from bt_lab.tree.registry import node_type
+
 from .. import events as ev
 from .reading import RunFolder
 from .summary import actions, run_status
@@ -20,7 +22,7 @@ from .summary import actions, run_status
 __all__ = ["TreeNode", "Outcome", "tree_snapshot", "build_tree", "node_outcomes", "node_path"]
 
 CONDITION_PARAMS = ("until", "while")  # a condition's path is <holder>/<param>
-NODE_EVENTS = ("node_finished",)  # a node's own outcome (tree.replay): path, node, name, status, reason
+NODE_EVENTS = (ev.NodeFinished,)  # a node's own outcome (tree.replay): path, node, name, status, reason
 
 
 @dataclass
@@ -117,9 +119,9 @@ def _tree_from_paths(run: RunFolder) -> TreeNode:
     for e in run.events:
         p = node_path(e)
         if p:
-            if e.get("event") in NODE_EVENTS and e.get("node"):
-                kinds[p] = str(e.get("node"))
-                names[p] = str(e.get("name") or names.get(p) or p.rsplit("/", 1)[-1])
+            if isinstance(e, NODE_EVENTS) and e.node:
+                kinds[p] = str(e.node)
+                names[p] = str(e.name or names.get(p) or p.rsplit("/", 1)[-1])
                 continue
             kinds.setdefault(p, str(e.get("skill") or e.get("node") or e.get("kind") or "?"))
             what = [str(e.get(k)) for k in ("skill", "object", "reagent", "relay", "name", "probe") if e.get(k)]
@@ -184,6 +186,14 @@ def node_path(e: ev.Event) -> str | None:
 
 
 
+def _held_on_success(holder_type: str, role: str) -> bool:
+    """Whether a node of type ``holder_type`` succeeds only once its condition ``role`` holds (a wait's or a
+    repeat's ``until``): the node type's record says so of the parameter (``Param.held_on_success``)."""
+    t = node_type(holder_type)
+    p = t.param(role) if t is not None else None
+    return p is not None and p.held_on_success
+
+
 def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
     """Each node's outcome, by tree path, from the nodes' own ``node_finished`` events (the last one of a
     path wins; a loop's body has one a round) and the conditions' ``check`` events. A node without any
@@ -193,15 +203,14 @@ def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
     out = {n.path: Outcome() for n in root.walk()}
     status_of_run = run_status(run)[0]
     for e in run.events:
-        name = e.get("event")
-        if name not in NODE_EVENTS and name != "check":
+        if not isinstance(e, (*NODE_EVENTS, ev.Check)):
             continue
         path = node_path(e)
         if path is None:
             continue
         o = out.setdefault(path, Outcome())
         o.attempts += 1
-        status = str(e.get("status")).lower()
+        status = str(e.status).lower()
         o.status = status if status in ("success", "failure") else "interrupted"
         if o.status == "failure":
             o.failures += 1
@@ -215,7 +224,7 @@ def node_outcomes(root: TreeNode, run: RunFolder) -> dict[str, Outcome]:
             continue
         holder = holders.get(node.path)
         if node.role != "child" and holder is not None:
-            held = out[holder.path].status == "success" and holder.type in ("wait", "repeat")
+            held = out[holder.path].status == "success" and _held_on_success(holder.type, node.role)
             o.status, o.inferred = ("success", True) if held else ("unknown", False)
             continue
         below = [n for n in node.walk() if n is not node]
