@@ -156,6 +156,18 @@ def test_json_writes_every_event_with_exactly_the_journals_fields(gold):
     assert err == ""
 
 
+def test_typed_events_print_what_their_journal_lines_print(magnetite, gold):
+    """The console matches on the event's type: fed the parsed events (as the journal publishes them), it
+    prints the same lines and status lines as fed the journal's dicts."""
+    from bt_lab.run import events as ev
+
+    for journal in (magnetite, gold):
+        _, out, err, statuses = feed(journal)
+        _, typed_out, typed_err, typed_statuses = feed([ev.parse(e) for e in journal])
+        assert (typed_out, typed_err) == (out, err)
+        assert [s for _, s in typed_statuses] == [s for _, s in statuses]
+
+
 def test_quiet_prints_only_errors(tmp_path):
     options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "r"),
                          faults=[parse_fault("robot-stop@2s")])

@@ -1,8 +1,9 @@
 """The live console of a run: what a chemist watches for, as it happens.
 
-``Console`` is a *subscriber* of the journal's event stream (call it with every journal line, a dict with
-``time`` and ``event`` as ``journal.jsonl`` holds it) plus a per-tick status hook (``console.status``,
-given a ``TickStatus``: the clock time and the running leaf). It prints
+``Console`` is a *subscriber* of the journal's event stream (call it with every journal event: typed
+(``bt_lab.run.events``), or its line, a dict as ``journal.jsonl`` holds it, which it parses; it matches
+on the type) plus a per-tick status hook (``console.status``, given a ``TickStatus``: the clock time and
+the running leaf). It prints
 
 - a line per action with its values: the pH and temperature a ``measure`` read, the volume a dispense
   delivered and the running total of that reagent, the delta E (CIEDE2000) and image file of a capture,
@@ -33,6 +34,8 @@ from dataclasses import dataclass, field
 from typing import Any, TextIO
 
 from bt_lab.clock import hms as clock_hms
+
+from . import events as ev
 
 __all__ = [
     "DEFAULT_FLOW_ML_S",
@@ -72,6 +75,27 @@ def _as_dict(event: Any) -> dict[str, Any]:
         value = to_json()
         return json.loads(value) if isinstance(value, str) else dict(value)
     raise TypeError(f"not a journal event: {event!r}")
+
+
+def _typed(event: Any) -> ev.Event | None:
+    """A journal event as its type: a typed event as it is, a journal line (its dict) parsed
+    (``events.parse``); None for a line of the wrong shape, one ``parse`` refuses (``read_journal`` and
+    the journal's subscribers never hand one)."""
+    if isinstance(event, ev.Event):
+        return event
+    try:
+        return ev.parse(_as_dict(event))
+    except ev.EventError:
+        return None
+
+
+def _given(value: Any, default: Any = None) -> Any:
+    """A field's value, ``default`` when the event was written without it (``ev.ABSENT``), as ``Event.get``."""
+    return default if value is ev.ABSENT else value
+
+
+def _time(e: ev.Event, default: float) -> float:
+    return float(e.time) if e.time is not None else default
 
 
 def _base(action_id: str) -> str:
@@ -307,10 +331,12 @@ class Console:
 
     # -- the event stream ---------------------------------------------------------------------------------
     def __call__(self, event: Any) -> None:
-        e = _as_dict(event)
         if self.mode == "json":
-            line = json.dumps(e, default=str) + "\n"
+            line = json.dumps(_as_dict(event), default=str) + "\n"
             self._write(self.out, lambda: (self.out.write(line), self.out.flush()))
+            return
+        e = _typed(event)
+        if e is None:
             return
         self._follow(e)
         text = self._line(e)
@@ -321,13 +347,15 @@ class Console:
             if level == "error":
                 self._write(self.err, lambda: print(message, file=self.err, flush=True))
             return
-        stamp = f"[{hms(float(e.get('time', self.now_s)))}] "
+        stamp = f"[{hms(_time(e, self.now_s))}] "
         self.print(stamp + message, style={"error": "bold red", "warn": "yellow", "ok": "green"}.get(level))
 
     def prime(self, events) -> None:
         """Follow a resumed run's earlier events without printing them: the tree, the totals, the rounds."""
         for event in events:
-            self._follow(_as_dict(event))
+            e = _typed(event)
+            if e is not None:
+                self._follow(e)
 
     def say(self, text: str) -> None:
         """A message to the operator (a pause, a step's prompt): a log line; on stderr in json or quiet mode."""
@@ -362,60 +390,60 @@ class Console:
         except BrokenPipeError:
             self._gone.add(id(stream))
 
-    def _follow(self, e: dict) -> None:
+    def _follow(self, e: ev.Event) -> None:
         """Keep what the status line and the lines need: totals, readings, rounds, timings, the step."""
-        kind, t = e.get("event"), float(e.get("time", 0.0))
+        t = _time(e, 0.0)
         self.now_s = max(self.now_s, t)
-        if kind == "tree" and isinstance(e.get("nodes"), list):
-            self.order = StepOrder(e["nodes"])
-        elif kind == "run_started":
+        if isinstance(e, ev.Tree) and isinstance(e.nodes, list):
+            self.order = StepOrder(e.nodes)
+        elif isinstance(e, ev.RunStarted):
             self.run_start_s = t
-        elif kind == "action_started":
-            self.started[e.get("action_id", "")] = t
-            self._enter(e.get("path") or _base(e.get("action_id", "")), t)
-            for loop, n in self._rounds_of(e.get("action_id", "")).items():
+        elif isinstance(e, ev.ActionStarted):
+            self.started[e.action_id] = t
+            self._enter(e.path or _base(e.action_id), t)
+            for loop, n in self._rounds_of(e.action_id).items():
                 self.rounds[loop] = n
-        elif kind == "action_finished":
-            began = self.started.pop(e.get("action_id", ""), None)
+        elif isinstance(e, ev.ActionFinished):
+            began = self.started.pop(e.action_id, None)
             took = None if began is None else t - began
             self._last_took = took
-            path = e.get("path") or _base(e.get("action_id", ""))
-            if took is not None and e.get("ok", True):
+            path = e.path or _base(e.action_id)
+            ok = _given(e.ok, True)
+            reagent = _given(e.reagent)
+            if took is not None and ok:
                 self.seen.by_path[path] = took
-                if e.get("kind") == "motion":
-                    self.seen.motions.setdefault(e.get("skill") or "", []).append(took)
-                if e.get("kind") == "dispense" and took > 0:
-                    ml, s = self.seen.flows.get(e.get("reagent"), (0.0, 0.0))
-                    self.seen.flows[e.get("reagent")] = (ml + float(e.get("volume_ml") or 0.0), s + took)
-            if e.get("kind") == "dispense" and e.get("ok", True):
-                reagent = e.get("reagent")
-                if e.get("total_ml") is not None:
-                    self.totals_ml[reagent] = float(e["total_ml"])
+                if e.kind == "motion":
+                    self.seen.motions.setdefault(e.skill or "", []).append(took)
+                if e.kind == "dispense" and took > 0:
+                    ml, s = self.seen.flows.get(reagent, (0.0, 0.0))
+                    self.seen.flows[reagent] = (ml + float(e.volume_ml or 0.0), s + took)
+            if e.kind == "dispense" and ok:
+                if _given(e.total_ml) is not None:
+                    self.totals_ml[reagent] = float(e.total_ml)
                 else:
-                    self.totals_ml[reagent] = self.totals_ml.get(reagent, 0.0) + float(e.get("volume_ml") or 0)
-        elif kind == "dispense_cancelled":
-            reagent = e.get("reagent")
-            self.totals_ml[reagent] = self.totals_ml.get(reagent, 0.0) + float(e.get("volume_ml") or 0.0)
-        elif kind == "wait_started":
-            path = _base(e.get("wait_id", ""))
-            self.wait_deadlines[path] = float(e.get("deadline", t))
+                    self.totals_ml[reagent] = self.totals_ml.get(reagent, 0.0) + float(e.volume_ml or 0)
+        elif isinstance(e, ev.DispenseCancelled):
+            reagent = _given(e.reagent)
+            self.totals_ml[reagent] = self.totals_ml.get(reagent, 0.0) + float(e.volume_ml or 0.0)
+        elif isinstance(e, ev.WaitStarted):
+            path = _base(e.wait_id)
+            self.wait_deadlines[path] = float(e.deadline)
             self._enter(path, t)
-        elif kind == "measurement" and e.get("probe"):
-            reading = (float(e.get("time_s", t)), float(e.get("value", 0.0)), e.get("unit", ""))
-            self.readings[e["probe"]] = reading
-            history = self.history.setdefault(e["probe"], [])
+        elif isinstance(e, ev.Measurement) and e.probe:
+            reading = (float(_given(e.time_s, t)), float(e.value), _given(e.unit, ""))
+            self.readings[e.probe] = reading
+            history = self.history.setdefault(e.probe, [])
             history.append(reading[:2])
             del history[:-_RATE_READINGS]
-            if e.get("action_id"):
-                self._enter(_base(e["action_id"]), t)
-            elif e.get("source") == "condition" and self.order is not None:
-                self._enter_wait_for(e["probe"], t)
-        elif kind == "node_finished" and self.order is not None:
-            step = self.order.by_path.get(e.get("path", ""))
+            if e.action_id:
+                self._enter(_base(e.action_id), t)
+            elif e.source == "condition" and self.order is not None:
+                self._enter_wait_for(e.probe, t)
+        elif isinstance(e, ev.NodeFinished) and self.order is not None:
+            step = self.order.by_path.get(_given(e.path, ""))
             if step is not None and step.path in self.step_since and step.path not in self.seen.by_path \
-                    and e.get("status") == "SUCCESS":
+                    and e.status == "SUCCESS":
                 self.seen.by_path[step.path] = t - self.step_since[step.path]
-
     def _rounds_of(self, action_id: str) -> dict[str, int]:
         """The loops' rounds an action id carries (``root/10/repeat/0#r12`` -> {``root/10``: 12})."""
         step = self.order.step_of(action_id) if self.order is not None else None
@@ -448,94 +476,101 @@ class Console:
         step = self.order.step_of(path) if self.order is not None else None
         return step.name if step is not None else path
 
-    def _line(self, e: dict) -> tuple[str, str] | None:
+    def _line(self, e: ev.Event) -> tuple[str, str] | None:
         """(level, text) of an event worth a line, None for the others."""
-        kind = e.get("event")
-        if kind == "action_started" and e.get("kind") == "motion":  # a motion is seen as it starts
-            return "info", self._step_name(e.get("path") or _base(e.get("action_id", "")))
-        if kind == "action_finished":
+        if isinstance(e, ev.ActionStarted):
+            if e.kind == "motion":  # a motion is seen as it starts
+                return "info", self._step_name(e.path or _base(e.action_id))
+            return None
+        if isinstance(e, ev.ActionFinished):
             return self._action_line(e)
-        if kind == "measurement" and e.get("source") != "condition":
-            return "info", f"{self._step_name(_base(e.get('action_id', '')))}: {self._reading(e)}"
-        if kind == "wait_started":
-            path = _base(e.get("wait_id", ""))
-            length = float(e.get("deadline", 0.0)) - float(e.get("time", 0.0))
-            return "info", f"{self._step_name(path)}: waiting {hms(length)} (until {hms(e.get('deadline', 0))})"
-        if kind == "node_finished":
+        if isinstance(e, ev.Measurement):
+            if e.source != "condition":
+                return "info", f"{self._step_name(_base(_given(e.action_id, '')))}: {self._reading(e)}"
+            return None
+        if isinstance(e, ev.WaitStarted):
+            path = _base(e.wait_id)
+            length = float(e.deadline) - _time(e, 0.0)
+            return "info", f"{self._step_name(path)}: waiting {hms(length)} (until {hms(e.deadline)})"
+        if isinstance(e, ev.NodeFinished):
             return self._node_line(e)
-        if kind == "leaf_failed":
-            if self._under_retry(e.get("path", "")):
+        if isinstance(e, ev.LeafFailed):
+            if self._under_retry(_given(e.path, "")):
                 return None  # its node_finished says "retry n/m: reason"
-            if self._action_failed == (e.get("path"), e.get("reason")):
+            if self._action_failed == (_given(e.path), _given(e.reason)):
                 return None  # its action's end said it, with the same reason
-            return "error", f"{self._step_name(e.get('path', ''))} failed: {e.get('reason', '')}"
-        if kind == "check" and e.get("status") == "SUCCESS":
-            loop = _base(e.get("check_id", "")).rpartition("/")[0]
-            rounds = _last_round(e.get("check_id", ""))
+            return "error", f"{self._step_name(_given(e.path, ''))} failed: {_given(e.reason, '')}"
+        if isinstance(e, ev.Check):
+            if e.status != "SUCCESS":
+                return None
+            loop = _base(e.check_id).rpartition("/")[0]
+            rounds = _last_round(e.check_id)
             name = (self.order.nodes.get(loop, {}).get("name") if self.order else None) or loop
-            return "ok", f"{name}: {e.get('detail', '')} after {rounds or 0} rounds"
-        if kind == "dispense_cancelled":
-            return "warn", (f"{e.get('reagent')} dose cut: {float(e.get('volume_ml') or 0):.2f} of "
-                            f"{e.get('requested_ml')} mL delivered{' (estimated)' if e.get('estimated') else ''}; "
-                            f"total {self.totals_ml.get(e.get('reagent'), 0.0):.2f} mL")
-        if kind == "spill":
-            return "error", f"spill: {float(e.get('volume_ml') or 0):.1f} mL, {e.get('reason')} at {e.get('source')}"
-        if kind == "camera_drift":
-            return "warn", f"camera drift: {e.get('warning')}"
-        if kind == "fault_injected":
-            return "warn", f"fault injected: {e.get('fault')}"
-        if kind == "fault_unavailable":
-            return "warn", f"fault {e.get('fault')} not injected: {e.get('reason', '')}"
-        if kind == "paused":
-            return "warn", f"paused ({e.get('reason', '')})"
-        if kind == "unpaused":
+            return "ok", f"{name}: {_given(e.detail, '')} after {rounds or 0} rounds"
+        if isinstance(e, ev.DispenseCancelled):
+            reagent = _given(e.reagent)
+            return "warn", (f"{reagent} dose cut: {float(e.volume_ml or 0):.2f} of "
+                            f"{_given(e.requested_ml)} mL delivered{' (estimated)' if e.estimated else ''}; "
+                            f"total {self.totals_ml.get(reagent, 0.0):.2f} mL")
+        if isinstance(e, ev.Spill):
+            return "error", (f"spill: {float(e.volume_ml or 0):.1f} mL, {_given(e.reason)} at "
+                             f"{_given(e.source)}")
+        if isinstance(e, ev.CameraDrift):
+            return "warn", f"camera drift: {_given(e.warning)}"
+        if isinstance(e, ev.FaultInjected):
+            return "warn", f"fault injected: {_given(e.fault)}"
+        if isinstance(e, ev.FaultUnavailable):
+            return "warn", f"fault {_given(e.fault)} not injected: {_given(e.reason, '')}"
+        if isinstance(e, ev.Paused):
+            return "warn", f"paused ({_given(e.reason, '')})"
+        if isinstance(e, ev.Unpaused):
             return "info", "going on"
-        if kind == "run_resumed":
-            return "info", f"resumed from t={hms(e.get('from_time', 0))}"
-        if kind == "error":
-            return "error", f"error: {e.get('reason', '')}"
-        if kind == "run_finished":
-            status = e.get("status")
-            reason = f": {e['reason']}" if e.get("reason") else ""
+        if isinstance(e, ev.RunResumed):
+            return "info", f"resumed from t={hms(_given(e.from_time, 0))}"
+        if isinstance(e, ev.Error):
+            return "error", f"error: {_given(e.reason, '')}"
+        if isinstance(e, ev.RunFinished):
+            status = _given(e.status)
+            reason = f": {e.reason}" if e.reason else ""
             return ("ok" if status == "success" else "error"), f"run {status}{reason}"
         return None
 
-    def _reading(self, e: dict) -> str:
-        value, unit = float(e.get("value", 0.0)), e.get("unit", "")
-        if e.get("kind") == "ph":
+    def _reading(self, e: ev.Measurement) -> str:
+        value, unit = float(e.value), _given(e.unit, "")
+        if e.kind == "ph":
             text = f"pH {value:.2f}"
-            if e.get("temperature_C") not in (None, ""):
-                text += f" at {float(e['temperature_C']):.1f} degC"
-            if e.get("titrant"):
-                text += f" ({e['titrant']} {float(e.get('total_dispensed_ml') or 0):.1f} mL)"
+            if _given(e.temperature_C) not in (None, ""):
+                text += f" at {float(e.temperature_C):.1f} degC"
+            if e.titrant:
+                text += f" ({e.titrant} {float(e.total_dispensed_ml or 0):.1f} mL)"
             return text
         return f"{value:.1f} {unit}".strip()
 
-    def _action_line(self, e: dict) -> tuple[str, str] | None:
-        path = e.get("path") or _base(e.get("action_id", ""))
+    def _action_line(self, e: ev.ActionFinished) -> tuple[str, str] | None:
+        path = e.path or _base(e.action_id)
         name = self._step_name(path)
         took = self._last_took  # set by _follow from its action_started
-        after = f" ({took:.1f} s)" if took is not None and e.get("kind") in ("motion", "dispense") else ""
-        if not e.get("ok", True):
+        after = f" ({took:.1f} s)" if took is not None and e.kind in ("motion", "dispense") else ""
+        if not _given(e.ok, True):
             if self._under_retry(path):
                 return None  # its node_finished says "retry n/m: reason", not the leaf's name again
-            self._action_failed = (path, e.get("reason"))
-            return "error", f"{name} failed: {e.get('reason', '')}"
-        kind = e.get("kind")
+            self._action_failed = (path, _given(e.reason))
+            return "error", f"{name} failed: {_given(e.reason, '')}"
+        kind = e.kind
         if kind == "motion":
             return None  # its line was printed as it started
         if kind == "dispense":
-            reagent = e.get("reagent")
-            return "info", (f"{name}: {float(e.get('volume_ml') or 0):.2f} mL delivered, {reagent} total "
+            reagent = _given(e.reagent)
+            return "info", (f"{name}: {float(e.volume_ml or 0):.2f} mL delivered, {reagent} total "
                             f"{self.totals_ml.get(reagent, 0.0):.2f} mL{after}")
         if kind == "image":
-            text = f"{name}: {e.get('file', '')}"
-            if e.get("delta_e") is not None:
-                text += (f", delta E (CIEDE2000) {float(e['delta_e']):.1f} from the first image, L*a*b* "
-                         f"({float(e['L']):.1f}, {float(e['a']):.1f}, {float(e['b']):.1f})")
+            text = f"{name}: {_given(e.file, '')}"
+            if _given(e.delta_e) is not None:
+                text += (f", delta E (CIEDE2000) {float(e.delta_e):.1f} from the first image, L*a*b* "
+                         f"({float(e.L):.1f}, {float(e.a):.1f}, {float(e.b):.1f})")
             return "info", text
         if kind == "relay":
-            return "info", f"relay {e.get('relay')} {'on' if e.get('on') else 'off'}"
+            return "info", f"relay {_given(e.relay)} {'on' if e.on else 'off'}"
         return "info", f"{name}{after}"
 
     def _under_retry(self, path: str) -> bool:
@@ -544,27 +579,28 @@ class Console:
         parent = self.order.nodes.get(self.order.nodes.get(path, {}).get("parent"))
         return parent is not None and parent.get("type") == "retry"
 
-    def _node_line(self, e: dict) -> tuple[str, str] | None:
+    def _node_line(self, e: ev.NodeFinished) -> tuple[str, str] | None:
         if self.order is None:
             return None
-        node = self.order.nodes.get(e.get("path", ""), {})
-        if e.get("status") == "FAILURE" and self._under_retry(e.get("path", "")):
+        path = _given(e.path, "")
+        node = self.order.nodes.get(path, {})
+        if e.status == "FAILURE" and self._under_retry(path):
             retry = self.order.nodes[node["parent"]]
             times = int(retry["params"].get("times") or 0)
-            attempt = (_last_round(e.get("node_id", "")) or 0) + 1
+            attempt = (_last_round(e.node_id) or 0) + 1
             if attempt >= times:
                 return None  # the retry's own node_finished says it failed every attempt
-            return "warn", f"{node.get('name')}: retry {attempt + 1}/{times}: {e.get('reason', '')}"
-        if e.get("status") == "FAILURE" and node.get("type") == "retry":
-            return "error", f"{node.get('name')}: {e.get('reason', '')}"
-        step = self.order.by_path.get(e.get("path", ""))
-        if step is not None and step.type == "wait" and step.until is not None and e.get("status") == "SUCCESS":
+            return "warn", f"{node.get('name')}: retry {attempt + 1}/{times}: {_given(e.reason, '')}"
+        if e.status == "FAILURE" and node.get("type") == "retry":
+            return "error", f"{node.get('name')}: {_given(e.reason, '')}"
+        step = self.order.by_path.get(path)
+        if step is not None and step.type == "wait" and step.until is not None and e.status == "SUCCESS":
             since = self.step_since.get(step.path)
             value = self._condition_value(step)
-            took = f" after {hms(float(e['time']) - since)}" if since is not None else ""
+            took = f" after {hms(_time(e, 0.0) - since)}" if since is not None else ""
             return "ok", f"{self._wait_label(step)}: reached{(' ' + value) if value else ''}{took}"
-        if e.get("status") == "FAILURE" and node.get("type") == "timeout":
-            return "error", f"{node.get('name')}: {e.get('reason', 'timed out')}"
+        if e.status == "FAILURE" and node.get("type") == "timeout":
+            return "error", f"{node.get('name')}: {_given(e.reason, 'timed out')}"
         return None
 
     def _wait_label(self, step: Step) -> str:
@@ -729,7 +765,7 @@ class StepGate:
     def on_event(self, event: Any) -> None:
         """A subscriber of the journal's events: an action that starts closes the gate at once, so a
         second one in the same tick (after a relay that switched at once) waits for its own key press."""
-        if _as_dict(event).get("event") == "action_started":
+        if isinstance(_typed(event), ev.ActionStarted):
             self.ctx.pausing = True
 
     def __call__(self, runner=None) -> None:
