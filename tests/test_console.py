@@ -324,6 +324,91 @@ def test_the_console_follows_a_live_run_through_the_event_stream_and_the_tick_ho
     assert any(line.endswith("relay stir_plate off") for line in human.lines)
 
 
+def _status_by_a_walk_of_its_own(root, now_s):
+    """The status line's node found as tick_status found it before it took the runner's walk: a second
+    walk of the whole tree, every tick (the reference the runner's one walk must agree with)."""
+    from py_trees.common import Status
+
+    from bt_lab.tree.control import Beside
+
+    stack = [root]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Beside):
+            continue
+        if node.children:
+            stack.extend(reversed(node.children))
+        elif node.status == Status.RUNNING and getattr(node, "spec", None) is not None:
+            return TickStatus(now_s, node.spec.path, node.name)
+    return TickStatus(now_s)
+
+
+def test_the_status_hook_takes_the_current_node_from_the_runners_scan_without_walking_the_tree():
+    from bt_lab.run.console import tick_status
+    from bt_lab.run.runner import Scan
+
+    class Leaf:
+        name = "dispense 4 mL NaOH"
+        spec = type("Spec", (), {"path": "root/10/repeat/2"})()
+
+        @property
+        def children(self):
+            raise AssertionError("tick_status walked the tree")
+
+    assert tick_status(Scan([], None, False, Leaf()), 12.0) == TickStatus(12.0, "root/10/repeat/2",
+                                                                           "dispense 4 mL NaOH")
+    assert tick_status(Scan([], None, False), 12.0) == TickStatus(12.0)
+
+
+def test_the_runners_walk_finds_the_current_node_a_full_walk_finds_every_tick():
+    """magnetite (waits reading a probe, a retry, titrate's loop): the status of the runner's one walk of
+    the running part of the tree is that of a walk of the whole tree, at every tick."""
+    from bt_lab.run.console import tick_status
+
+    _, _, runner, bench = _tree("magnetite.yaml")
+    seen = []
+
+    def progress(r):
+        now = r.clock.now()
+        assert tick_status(r.scan(), now) == _status_by_a_walk_of_its_own(r.root, now)
+        seen.append(tick_status(r.scan(), now).path)
+
+    runner.progress = progress
+    try:
+        assert runner.run().status == "success"
+    finally:
+        bench.close()
+    assert len(seen) == runner.ticks and any(p and p.endswith("/until") for p in seen)  # a wait's condition
+    assert seen.count(None) < len(seen)
+
+
+def test_a_run_walks_its_tree_once_a_tick_and_the_status_hook_reuses_that_walk(tmp_path, monkeypatch):
+    """The runner walks the running part of the tree once a tick (its deadlines, its steps); the console's
+    status hook takes the current node from that walk: no second walk of the tree a tick."""
+    import bt_lab.run.runner as runner_module
+    import bt_lab.run.session as session_module
+    from bt_lab.run.runner import Scan
+
+    walks, given = [], []
+    scan_tree, tick_status = runner_module.scan_tree, session_module.tick_status
+
+    def counted(root):
+        walks.append(root)
+        return scan_tree(root)
+
+    def status(scan, now_s):
+        given.append(scan)
+        return tick_status(scan, now_s)
+
+    monkeypatch.setattr(runner_module, "scan_tree", counted)
+    monkeypatch.setattr(session_module, "tick_status", status)
+    options = RunOptions(protocol=str(ROOT / "trees" / "pick_pour_place.yaml"), out=str(tmp_path / "r"))
+    outcome, _ = run_protocol(options, out=io.StringIO(), err=io.StringIO())
+    assert outcome.status == "success" and outcome.ticks > 5
+    assert all(isinstance(s, Scan) for s in given)  # the runner's walk, not the tree to walk again
+    assert len(given) == outcome.ticks == len(walks)  # one walk a tick, for the runner and the console
+
+
 # -- through bt-lab run (a subprocess) ------------------------------------------------------------------
 
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]

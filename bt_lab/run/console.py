@@ -3,7 +3,8 @@
 ``Console`` is a *subscriber* of the journal's event stream (call it with every journal event: typed
 (``bt_lab.run.events``), or its line, a dict as ``journal.jsonl`` holds it, which it parses; it matches
 on the type) plus a per-tick status hook (``console.status``, given a ``TickStatus``: the clock time and
-the running leaf). It prints
+the running leaf, which ``tick_status`` takes from the runner's one walk of the tree a tick,
+``Runner.scan()``). It prints
 
 - a line per action with its values: the pH and temperature a ``measure`` read, the volume a dispense
   delivered and the running total of that reagent, the delta E (CIEDE2000) and image file of a capture,
@@ -121,25 +122,19 @@ class TickStatus:
     name: str | None = None
 
 
-def tick_status(root, now_s: float) -> TickStatus:
-    """The status of a ticked py_trees tree: its first running leaf that is a protocol node (a guard's
-    condition, watched beside its child, is not it)."""
-    from py_trees.common import Status
+def tick_status(scan, now_s: float) -> TickStatus:
+    """The status after a tick, from the runner's one walk of the tree (``Runner.scan()``, a
+    ``runner.Scan``): its current node, the first running leaf that is a protocol node (a guard's
+    condition, watched beside its child, is not it). Given a tree's root instead, it walks that once
+    (``runner.scan_tree``)."""
+    from bt_lab.run.runner import Scan, scan_tree
 
-    from bt_lab.tree.control import Beside
-
-    stack = [root]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, Beside):
-            continue
-        if node.children:
-            stack.extend(reversed(node.children))
-        elif node.status == Status.RUNNING:
-            spec = getattr(node, "spec", None)
-            if spec is not None:
-                return TickStatus(now_s, spec.path, node.name)
-    return TickStatus(now_s)
+    if not isinstance(scan, Scan):
+        scan = scan_tree(scan)
+    node = scan.current
+    if node is None:
+        return TickStatus(now_s)
+    return TickStatus(now_s, node.spec.path, node.name)
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from py_trees.common import Status
 
 from bt_lab.tree.context import next_deadline_of
-from bt_lab.tree.control import Internal, Step, deepest_reason
+from bt_lab.tree.control import Beside, Internal, Step, deepest_reason
 
-__all__ = ["Runner", "RunOutcome", "running_leaves", "failure_reason"]
+__all__ = ["Runner", "RunOutcome", "Scan", "scan_tree", "running_leaves", "failure_reason"]
 
 
 @dataclass
@@ -34,44 +35,52 @@ class RunOutcome:
 def running_leaves(root) -> list:
     """The running steps: the running leaves, a ``Step`` (a wait reading its condition) standing for what
     runs below it, and no factory's internal gate."""
-    return _scan(root).leaves
+    return scan_tree(root).leaves
 
 
 @dataclass
-class _Scan:
+class Scan:
     """What one walk over the tree after a tick found: the running leaves, the earliest deadline of the
-    running behaviours (a decorator's held condition is in its own deadline), and whether one waits on
-    real time (a worker thread)."""
+    running behaviours (a decorator's held condition is in its own deadline), whether one waits on real
+    time (a worker thread), and ``current``: the first running leaf, depth first, that is a protocol node
+    (it has a ``spec``; a guard's watched condition, ``control.Beside``, and what is below it are not),
+    the node the console's status line shows (``console.tick_status``)."""
 
     leaves: list
     deadline: float | None
     on_wall: bool
+    current: Any = None  # a py_trees behaviour, or None
 
 
-def _scan(root) -> _Scan:
+def scan_tree(root) -> Scan:
     """One walk down the running part of the tree (a node that is not running has no running child)."""
-    leaves, best, on_wall = [], None, False
-    stack = [(root, False)]
+    leaves, best, on_wall, current = [], None, False, None
+    stack = [(root, False, False)]
     while stack:
-        node, in_step = stack.pop()
+        node, in_step, beside = stack.pop()
         if node.status != Status.RUNNING:
             continue
+        if isinstance(node, Beside):  # a guard's condition, watched beside the step: never the current node
+            beside = True
         if isinstance(node, Step) and not in_step:
             leaves.append(node)
             in_step = True
         elif isinstance(node, Internal):  # a factory's gate or check: nothing below it is a step
             in_step = True
         if node.children:
-            stack.extend((c, in_step) for c in reversed(node.children))
-        elif not in_step and not isinstance(node, Internal):
-            leaves.append(node)
+            stack.extend((c, in_step, beside) for c in reversed(node.children))
+        else:
+            if not in_step and not isinstance(node, Internal):
+                leaves.append(node)
+            if current is None and not beside and getattr(node, "spec", None) is not None:
+                current = node
         d = next_deadline_of(node)
         if d is not None and (best is None or d < best):
             best = d
         waiting = getattr(node, "waiting_on_wall", None)
         if waiting is not None and waiting():
             on_wall = True
-    return _Scan(leaves, best, on_wall)
+    return Scan(leaves, best, on_wall, current)
 
 
 def failure_reason(root) -> str:
@@ -103,12 +112,13 @@ class Runner:
         #: (the journal's ``tree.replay.NodeJournal``), as py_trees' ``BehaviourTree`` does
         self.visitors = list(visitors)
         self.ticks = 0
-        self._scan: _Scan | None = None
+        self._scan: Scan | None = None
 
-    def scan(self) -> _Scan:
-        """The tree as the last tick left it (walked once per tick)."""
+    def scan(self) -> Scan:
+        """The tree as the last tick left it (walked once per tick): its deadlines, its running steps, the
+        current node (the progress hook's status line takes it from here: ``console.tick_status``)."""
         if self._scan is None:
-            self._scan = _scan(self.root)
+            self._scan = scan_tree(self.root)
         return self._scan
 
     def next_deadline(self) -> float | None:

@@ -477,7 +477,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             schedule = _FaultSchedule(options.faults, bench, recorder)
 
             def on_tick(runner):
-                console.status(tick_status(runner.root, clock.now()))
+                console.status(tick_status(runner.scan(), clock.now()))  # the runner's walk of this tick
                 if viz is not None:
                     viz.show(bench.robot.q(), clock.now(), bench.robot.gripper_width())
 
