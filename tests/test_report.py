@@ -18,7 +18,6 @@ import pytest
 from bt_lab.run.report import (
     _actions,
     _tree,
-    main_report,
     node_outcomes,
     read_run,
     summarise_results,
@@ -483,6 +482,12 @@ def test_a_killed_session_cuts_its_open_action_at_the_resume(tmp_path):
 
 # ---------------------------------------------------------------------------------------------------------
 # The command
+
+
+def main_report(argv):
+    from bt_lab.cli import main
+
+    return main(["report", *argv])
 
 
 def test_main_report_rewrites_a_run_folder(tmp_path, capsys):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bt_lab.cli import main
 from bt_lab.config.lab import default_lab_path, load_lab
 from bt_lab.robot import Panda
 from bt_lab.run import view
@@ -251,7 +252,7 @@ def test_each_motion_ends_at_its_own_finish_unless_a_motion_or_a_resume_comes_fi
 
 def run_view(*argv):
     out, err = io.StringIO(), io.StringIO()
-    code = view.main_view(list(argv), out=out, err=err)
+    code = main(["view", *argv], out=out, err=err)
     return code, out.getvalue(), err.getvalue()
 
 

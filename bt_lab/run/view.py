@@ -47,7 +47,7 @@ import sys
 import tempfile
 import time
 import webbrowser
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -69,7 +69,6 @@ __all__ = [
     "LiveView",
     "RunMotion",
     "ViewError",
-    "main_view",
     "view_command",
     "simulated_arm_defaults",
     "motion_frames",
@@ -769,42 +768,6 @@ def view_command(folder, open_browser: bool = False, lab=None, force: bool = Fal
     return 0
 
 
-_VIEW_USAGE = "usage: bt-lab view DIR [--open] [--lab FILE] [--force]"
-
-
-def main_view(argv: Sequence[str] | None = None, out=None, err=None) -> int:
-    """The old ``bt-lab view`` entry (``argv``: ``DIR [--open] [--lab FILE] [--force]``), kept for
-    ``cli.py`` until it parses the arguments itself and calls ``view_command``. Exit 2 with the usage
-    line for anything else."""
-    out = out or sys.stdout
-    err = err or sys.stderr
-    args = list(sys.argv[1:] if argv is None else argv)
-    options: dict = {"open_browser": False, "lab": None, "force": False}
-    folders = []
-    while args:
-        arg = args.pop(0)
-        if arg in ("-h", "--help"):
-            print(_VIEW_USAGE + "\n\nWrite and open the run's 3D view (scene.html).", file=out)
-            return 0
-        if arg == "--open":
-            options["open_browser"] = True
-        elif arg == "--force":
-            options["force"] = True
-        elif arg == "--lab" and args:
-            options["lab"] = args.pop(0)
-        elif arg.startswith("--lab="):
-            options["lab"] = arg[len("--lab="):]
-        elif arg.startswith("-"):
-            print(f"{_VIEW_USAGE}\nbt-lab view: error: unrecognised argument {arg}", file=err)
-            return 2
-        else:
-            folders.append(arg)
-    if len(folders) != 1:
-        print(f"{_VIEW_USAGE}\nbt-lab view: error: expected one run folder DIR", file=err)
-        return 2
-    return view_command(folders[0], out=out, err=err, **options)
-
-
 # ------------------------------------------------------------------------------------------------
 # The live view: meshcat's server, bound to 127.0.0.1
 
@@ -1082,4 +1045,6 @@ class LiveView:
 if __name__ == "__main__":
     if sys.argv[1:] == ["--serve"]:
         sys.exit(_serve_loopback())
-    sys.exit(main_view(sys.argv[1:]))
+    print("this module's own entry is --serve (the view's loopback server); write a run's view with "
+          "'bt-lab view DIR'", file=sys.stderr)
+    sys.exit(2)

@@ -17,8 +17,7 @@ Conventions: times are seconds of the run's clock since the ``run_started`` even
 volume a dispenser reports as delivered); delta E is CIEDE2000 against the vial's first image.
 
 ``report_command(folder, out, err) -> int`` is ``bt-lab report DIR``'s work (0 written, 2 not a run folder,
-a message and no traceback); ``main_report(argv)`` is the old argv entry, kept until ``cli.py`` calls
-``report_command`` itself.
+a message and no traceback); ``cli.py`` parses the arguments and calls it.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ from .reading import NotARunFolder, RunFolder, parse_line, read_run
 from .summary import actions, summarise_results, titration_curve
 
 __all__ = ["RunFolder", "NotARunFolder", "read_run", "parse_line", "summarise_results", "write_report",
-           "render_report", "report_command", "main_report", "tree_snapshot", "build_tree", "node_outcomes",
+           "render_report", "report_command", "tree_snapshot", "build_tree", "node_outcomes",
            "Outcome", "TreeNode", "titration_curve", "thumbnail_data_uri"]
 
 # the names the tests (and older callers) used before the report became a package
@@ -55,18 +54,3 @@ def report_command(folder, out=None, err=None) -> int:
         return 2
     print(f"report -> {path}", file=out)
     return 0
-
-
-def main_report(argv=None, stdout=None, stderr=None) -> int:
-    """The old ``bt-lab report`` entry (``argv``: ``[DIR]``), kept for ``cli.py`` until it parses the
-    arguments itself and calls ``report_command``. Exit 2 with a usage line for anything but one DIR."""
-    stdout = stdout or sys.stdout
-    stderr = stderr or sys.stderr
-    args = list(sys.argv[1:] if argv is None else argv)
-    if args in (["-h"], ["--help"]):
-        print("usage: bt-lab report DIR\n\n(Re)write a run folder's report.html.", file=stdout)
-        return 0
-    if len(args) != 1 or args[0].startswith("-"):
-        print("usage: bt-lab report DIR\nbt-lab report: error: expected one run folder DIR", file=stderr)
-        return 2
-    return report_command(args[0], stdout, stderr)
