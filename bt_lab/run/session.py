@@ -415,7 +415,7 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
             for w in volumes.warnings:
                 print(f"warning: {w}", file=err)
     else:
-        changes = getattr(replay, "accepted_changes", None)
+        changes = replay.accepted_changes
         if changes:  # --accept-changes: the new tree and its fingerprint start a new era of node ids
             from .report import tree_snapshot
 

@@ -23,6 +23,8 @@ if TYPE_CHECKING:
     from bt_lab.learning.library import SkillLibrary
     from bt_lab.robot.panda import Panda
 
+    from .replay import Replay
+
 __all__ = ["Recorder", "RunContext", "Built", "Placed", "NodeLine", "HasDeadline", "next_deadline_of"]
 
 #: a subscriber of the event stream: called with each event as it is recorded
@@ -207,7 +209,7 @@ class RunContext:
     #: condition as it is (the ``measure`` of a titration round), instead of reading the probe again
     reading_fresh_s: float = _TIMING.reading_fresh_s
     last_change: float = float("-inf")  # clock time of the last action that changed the world
-    replay: Any = None  # a tree.replay.Replay when the run is resumed
+    replay: Replay | None = None  # when the run is resumed
     pausing: bool = False  # set on the first Ctrl-C: leaves defer starting new actions
     #: checks a motion a leaf re-plans at run time: ``guard(path, plan, object)`` -> None or the refusal
     geometry_guard: Any = None

@@ -11,7 +11,7 @@ closing of a valve, the arrival of a probe reading), so that a simulated clock c
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import py_trees
@@ -22,6 +22,9 @@ from bt_lab.run import events as ev
 
 from . import registry
 from .context import RunContext
+
+if TYPE_CHECKING:
+    from threading import Thread
 
 __all__ = [
     "BenchLeaf",
@@ -315,7 +318,7 @@ class DispenseLeaf(BenchLeaf):
         self.requested_ml = self.requested_volume_ml()
         self.volume_ml = self.requested_ml
         replay = self.ctx.replay
-        rest = getattr(replay, "rest", {}).get(self.action_id) if replay is not None else None
+        rest = replay.rest.get(self.action_id) if replay is not None else None
         if rest is not None:
             self.volume_ml = float(rest)
         self.dispenser = self.bench.dispensers[self.reagent]
@@ -422,6 +425,8 @@ class CaptureLeaf(BenchLeaf):
     A camera frame can take a while (a RealSense waits for its next frame) and the colour segmentation
     ~0.1 s, so both run on a worker thread started in ``initialise``; ``update`` polls it."""
 
+    _worker: Thread | None = None
+
     kind = "image"
 
     def start(self) -> None:
@@ -452,6 +457,7 @@ class CaptureLeaf(BenchLeaf):
         self._worker.start()
 
     def poll(self) -> Status:
+        assert self._worker is not None, "a capture polled has its worker"
         if self._worker.is_alive():
             return Status.RUNNING
         if "error" in self._result:
@@ -475,8 +481,7 @@ class CaptureLeaf(BenchLeaf):
 
     def waiting_on_wall(self) -> bool:
         """True while the worker runs: the runner then waits in real time and leaves the clock alone."""
-        worker = getattr(self, "_worker", None)
-        return bool(worker is not None and worker.is_alive())
+        return bool(self._worker is not None and self._worker.is_alive())
 
     def work_deadline(self) -> float | None:
         return self.ctx.now()  # the worker's result is wanted at once: no time passes for it
@@ -528,8 +533,7 @@ class _ProbeRead(BenchLeaf):
         self.probe.cancel()
 
     def work_deadline(self) -> float | None:
-        deadline = getattr(self.probe, "next_deadline", None)
-        t = deadline() if callable(deadline) else None
+        t = self.probe.next_deadline()
         return t if t is not None else self.requested_at + self.ctx.probe_timeout_s
 
 

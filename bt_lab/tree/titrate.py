@@ -150,6 +150,7 @@ class TitrationRead(MeasureLeaf):
     def initialise(self) -> None:
         super().initialise()
         if self._replayed:  # read before the run was resumed: the journaled value and total
+            assert self.ctx.replay is not None, "a replayed leaf belongs to a resumed run"
             e = self.ctx.replay.measurements[self.action_id]
             self.titration.read(float(e.get("titrant_ml", 0.0)), float(e["value"]))
 
