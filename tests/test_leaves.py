@@ -140,6 +140,16 @@ def test_skill_leaf_plans_with_the_lab_pose_and_runs_the_motion(run_context, sim
     assert fin["kind"] == "motion" and fin["skill"] == "pick" and fin["object"] == "beaker_pick"
 
 
+def test_a_skill_or_a_capture_on_a_lab_without_its_device_fails_saying_so(run_context, sim_clock):
+    run_context.bench.robot, run_context.bench.camera = None, None
+    pick = tree(run_context, "  pick: {object: beaker_pick}\n")
+    assert tick_until(pick, sim_clock, Status.FAILURE) == Status.FAILURE
+    assert "pick needs an arm, and the lab has none" in pick.feedback_message
+    capture = tree(run_context, "  capture: {name: x}\n")
+    assert tick_until(capture, sim_clock, Status.FAILURE) == Status.FAILURE
+    assert "capture x: the lab has no camera" in capture.feedback_message
+
+
 def test_skill_leaf_names_a_second_demonstration(run_context, sim_clock):
     root = tree(run_context, "  stirrer: {object: stir_plate, skill: stirrer_magnetite}\n")
     assert tick_until(root, sim_clock) == Status.SUCCESS

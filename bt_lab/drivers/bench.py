@@ -41,6 +41,10 @@ class MotionReport(Protocol):
     def state(self) -> object: ...
     @property
     def reason(self) -> str: ...
+    @property
+    def running(self) -> bool: ...
+    @property
+    def done(self) -> bool: ...
 
 
 class Arm(Protocol):
@@ -52,6 +56,7 @@ class Arm(Protocol):
     def next_deadline(self) -> float | None: ...
     def stop(self) -> None: ...
     def close(self) -> None: ...
+    def expect_grasp(self, width_m: float | None) -> None: ...
 
 
 class Board(Protocol):
@@ -76,7 +81,13 @@ class Relay(Protocol):
 
 
 class DispenserLike(Protocol):
-    """A reagent's dispenser (``bt_lab.drivers.dispenser.Dispenser``): start, poll, cancel, never blocking."""
+    """A reagent's dispenser (``bt_lab.drivers.dispenser.Dispenser``): start, poll, cancel, never blocking.
+    ``fill_ml`` is the reservoir's tracked fill, ``last_volume_ml`` what the current or last dose delivered,
+    and ``on_valve`` (None, or ``on_valve(event, **fields)``) hears each valve opening and closing."""
+
+    fill_ml: float
+    last_volume_ml: float
+    on_valve: Callable[..., None] | None
 
     @property
     def busy(self) -> bool: ...

@@ -24,6 +24,7 @@ Units: mL, mL/s, seconds; valve openings are whole milliseconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -196,7 +197,7 @@ class Dispenser:
         #: ``before_ml`` and ``up_to_ml``, the dose's volume before it and if it runs to its end), once the
         #: board confirmed it (``valve_opened``) and once a closing is known (``valve_closed``: ``by``
         #: host|board, ``delivered_ml``), so that a journal can rebuild a dose
-        self.on_valve = None
+        self.on_valve: Callable[..., None] | None = None
 
     @property
     def busy(self) -> bool:

@@ -76,6 +76,7 @@ class MockRobot(_Recording):
         self._end: float | None = None
         self._state = "idle"
         self._reason = ""
+        self.expected_grasp_m: float | None = None
 
     def q(self) -> np.ndarray:
         self.poll()
@@ -103,6 +104,11 @@ class MockRobot(_Recording):
 
     def next_deadline(self) -> float | None:
         return self._end if self._state == "running" else None
+
+    def expect_grasp(self, width_m: float | None) -> None:
+        """The grasp width the next motion's close should end at (kept in ``expected_grasp_m``; a mock
+        hand never misses)."""
+        self.expected_grasp_m = width_m
 
     def stop(self) -> None:
         self._call("stop")
@@ -177,6 +183,7 @@ class MockDispenser(_Recording):
                  listener: Callable[[str, float], None] | None = None):
         super().__init__()
         self.clock, self.name, self.flow = clock, name, flow_ml_per_s
+        self.on_valve: Callable[..., None] | None = None  # a mock has no valve to tell of
         self.listener = listener
         self.fill_ml = fill_ml
         self.last_volume_ml = 0.0

@@ -26,6 +26,8 @@ from .context import RunContext
 if TYPE_CHECKING:
     from threading import Thread
 
+    from bt_lab.drivers.bench import Arm, Bench
+
 __all__ = [
     "BenchLeaf",
     "SkillLeaf",
@@ -213,7 +215,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         return Status.FAILURE
 
     @property
-    def bench(self):
+    def bench(self) -> Bench:
         return self.ctx.bench
 
 
@@ -254,8 +256,15 @@ class SkillLeaf(BenchLeaf):
     def make_plan(self, q_start):
         return plan_skill(self.ctx.skills, self.ctx.panda, self.bench.lab, self.spec, q_start)
 
-    def start(self) -> None:
+    @property
+    def robot(self) -> Arm:
         robot = self.bench.robot
+        if robot is None:
+            raise RuntimeError(f"{self.skill_name} needs an arm, and the lab has none")
+        return robot
+
+    def start(self) -> None:
+        robot = self.robot
         q = robot.q()
         plan = self.ctx.plans.get(self.spec.path)
         replanned = plan is None or not plan.success or np.abs(plan.joint_path[0] - q).max() > 1e-6
@@ -274,28 +283,27 @@ class SkillLeaf(BenchLeaf):
                           deviation_chord=plan.max_deviation_chord)
         self.ctx.recorder.motion(self.action_id, plan.joint_path, plan.events, skill=self.skill_name,
                                  object=self.object)
-        expect_grasp = getattr(robot, "expect_grasp", None)
-        if expect_grasp is not None and any(action == "close" for _, action in plan.events):
+        if any(action == "close" for _, action in plan.events):
             # A close that ends much narrower than the thing's grasp width missed it (bt_lab.config.grasp).
-            expect_grasp(expected_grasp_width_m(self.bench.lab, self.object))
+            robot.expect_grasp(expected_grasp_width_m(self.bench.lab, self.object))
         robot.start(plan.joint_path, plan.events)
 
     def poll(self) -> Status:
-        status = self.bench.robot.poll()
+        status = self.robot.poll()
         if status.running:
             return Status.RUNNING
         if status.done:
             self.finish_action(skill=self.skill_name, object=self.object,
-                               q_end=np.asarray(self.bench.robot.q()).round(6).tolist())
+                               q_end=np.asarray(self.robot.q()).round(6).tolist())
             spill = self.spilled()
             return Status.SUCCESS if spill is None else self.fail(f"{self.skill_name} at {self.object}: {spill}")
         return self.fail(f"{self.skill_name} at {self.object}: the arm reported {status.reason}")
 
     def cancel(self) -> None:
-        self.bench.robot.stop()
+        self.robot.stop()
 
     def work_deadline(self) -> float | None:
-        return self.bench.robot.next_deadline()
+        return self.robot.next_deadline()
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -437,7 +445,11 @@ class CaptureLeaf(BenchLeaf):
         self.taken_at = self.ctx.now()  # the frame's time, whenever the worker is done with it
         self.start_action(name=self.name, vial=self.vial)
         self._result: dict[str, Any] = {}
-        camera, click = self.bench.camera, self.bench.vials.get(self.vial)
+        camera, click = self.bench.camera, self.bench.vials.get(self.vial) if self.vial is not None else None
+        if camera is None:
+            raise RuntimeError(f"capture {self.name}: the lab has no camera")
+        if self.vial is not None and click is None:
+            raise RuntimeError(f"capture {self.name}: the lab has no click point for vial {self.vial!r}")
 
         def work():
             try:
@@ -449,6 +461,7 @@ class CaptureLeaf(BenchLeaf):
                 if self.vial is not None:
                     from bt_lab.drivers.colour import vial_colour
 
+                    assert click is not None, "a vial's click point was found before the worker started"
                     self._result["lab"] = tuple(float(x) for x in vial_colour(image, click))
             except Exception as exc:  # handed to update(), which fails the leaf with it
                 self._result["error"] = exc
