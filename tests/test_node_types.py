@@ -187,3 +187,73 @@ def test_preflight_counts_a_user_type_by_its_record_not_its_name(lab):
     finally:
         for name in ("drip_test", "again_test"):
             registry.REGISTRY.pop(name, None)
+
+
+def _succeed(spec, ctx, loops, build_child):
+    return py_trees.behaviours.Success(name=spec.name)
+
+
+@pytest.mark.parametrize("params, kind, why", [
+    # the volume may be left out of a node: pre-flight would have no number to count (it raised TypeError)
+    ((registry.Param("reagent", "reagent", required=True), registry.Param("volume", "volume")), "action",
+     "'volume' is optional"),
+    # a reagent that may be left out, or that is not a lab's reagent: the dose went uncounted
+    ((registry.Param("reagent", "reagent"), registry.Param("volume", "volume", required=True)), "action",
+     "'reagent' is optional"),
+    ((registry.Param("reagent", "string", required=True), registry.Param("volume", "volume", required=True)),
+     "action", "'reagent' is a string"),
+    # a composite that doses: the walk counted its volume and never visited its children
+    ((registry.Param("reagent", "reagent", required=True), registry.Param("volume", "volume", required=True),
+      registry.Param("children", "children", required=True)), "composite", "a composite"),
+])
+def test_register_refuses_a_dose_pre_flight_cannot_count(params, kind, why):
+    t = registry.NodeType("dose_odd_test", kind, "d", params, build=_succeed, doses="volume")
+    try:
+        with pytest.raises(ValueError, match="doses") as info:
+            registry.register(t)
+        assert why in str(info.value)
+    finally:
+        registry.REGISTRY.pop("dose_odd_test", None)
+
+
+@pytest.mark.parametrize("params, kind, why", [
+    # times that is not a whole number: int('abc') raised in pre-flight, 2.5 rounds were counted as 2
+    ((registry.Param("times", "string", required=True), registry.Param("do", "child", required=True)),
+     "decorator", "'times' is a string"),
+    ((registry.Param("times", "number", required=True), registry.Param("do", "child", required=True)),
+     "decorator", "'times' is a number"),
+    ((registry.Param("until", "condition", required=True), registry.Param("at_most", "number"),
+      registry.Param("do", "child", required=True)), "decorator", "'at_most' is a number"),
+    # a loop that says by neither times nor until how often it runs: counted one round, silently
+    ((registry.Param("rounds", "int", required=True), registry.Param("do", "child", required=True)),
+     "decorator", "neither"),
+    # a loop with no children to run again
+    ((registry.Param("times", "int", required=True),), "action", "an action"),
+])
+def test_register_refuses_a_loop_pre_flight_cannot_count(params, kind, why):
+    t = registry.NodeType("loop_odd_test", kind, "d", params, build=_succeed, loop=True)
+    try:
+        with pytest.raises(ValueError, match="loop") as info:
+            registry.register(t)
+        assert why in str(info.value)
+    finally:
+        registry.REGISTRY.pop("loop_odd_test", None)
+
+
+def test_a_loop_given_no_rounds_is_checked_for_one_round_with_a_warning(lab):
+    """A plugin loop whose ``times`` and ``until`` are both optional, written with neither: pre-flight counts
+    one round (what else could it count) and says so, as it does for ``until`` without ``at_most``."""
+    from bt_lab.run.volumes import check_volumes
+
+    again = registry.NodeType(
+        "again_maybe_test", "decorator", "d",
+        (registry.Param("times", "int", minimum=1), registry.Param("do", "child", required=True)),
+        build=lambda spec, ctx, loops, build_child: build_child(spec.children[0], loops), loop=True)
+    registry.register(again)
+    try:
+        text = "protocol: t\ntree:\n  again_maybe_test:\n    do:\n      dispense: {reagent: NaOH, volume: 10 mL}\n"
+        check = check_volumes(loads_protocol(text, lab=lab), lab)
+        assert check.ok and check.reservoirs["NaOH"] == pytest.approx(440.0)
+        assert any("checked for one round only" in w.message for w in check.warnings), check.warnings
+    finally:
+        registry.REGISTRY.pop("again_maybe_test", None)

@@ -227,6 +227,9 @@ class _Walk:
                                                      "on a reading"))
         else:
             rounds = int(times) if times is not None else 1
+            if times is None and any(n.type == "pour" or _doses(n) for n in spec.walk()):
+                self.out.warnings.append(Problem(*self.where(spec), f"{spec.name}: neither times nor until: the "
+                                                 "volumes were checked for one round only"))
         body = spec.children
         outer = self.round_note
         for k in range(rounds):

@@ -195,10 +195,8 @@ def register(node_type: NodeType) -> NodeType:
     for p in node_type.params:
         if p.type not in PARAM_TYPES:
             raise ValueError(f"{node_type.name}.{p.name}: unknown parameter type {p.type!r}")
-    dose = node_type.param(node_type.doses) if node_type.doses is not None else None
-    if node_type.doses is not None and (dose is None or dose.type != "volume" or node_type.param("reagent") is None):
-        raise ValueError(f"node type {node_type.name!r}: doses={node_type.doses!r} names no volume parameter, "
-                         "or the type has no 'reagent' parameter")
+    _check_doses(node_type)
+    _check_loop(node_type)
     if isinstance(node_type.describe, str):
         _check_template(node_type)
     elif node_type.describe is not None and not callable(node_type.describe):
@@ -211,6 +209,60 @@ def register(node_type: NodeType) -> NodeType:
     for alias in node_type.aliases:
         ALIASES[alias] = node_type.name
     return node_type
+
+
+def _given(p: Param) -> bool:
+    """Whether every node of the type has a value for ``p``: it is required, or has a default."""
+    return p.required or p.default is not None
+
+
+def _check_doses(t: NodeType) -> None:
+    """``doses`` is what pre-flight's volume walk counts: an action whose every node names a lab's reagent
+    and a volume (a value it could not read would stop the walk, or leave the dose uncounted)."""
+    if t.doses is None:
+        return
+    dose, reagent = t.param(t.doses), t.param("reagent")
+    why = None
+    if dose is None or dose.type != "volume":
+        why = "names no volume parameter"
+    elif reagent is None:
+        why = "has no 'reagent' parameter"
+    elif t.kind != "action":
+        why = f"is on {'an' if t.kind[0] in 'aeiou' else 'a'} {t.kind}: only an action doses (its children " \
+              "would go unchecked)"
+    elif not _given(dose) or isinstance(dose.default, str):
+        why = f"'{dose.name}' is optional: make it required (or give it a default in mL)"
+    elif reagent.type != "reagent":
+        why = f"'reagent' is a {reagent.type}, not a reagent of the lab (Param type 'reagent')"
+    elif not _given(reagent):
+        why = "'reagent' is optional: make it required"
+    if why is not None:
+        raise ValueError(f"node type {t.name!r}: doses={t.doses!r} {why}")
+
+
+def _check_loop(t: NodeType) -> None:
+    """``loop`` is how pre-flight counts rounds: ``times`` (a whole number), or ``until``/``while`` (a
+    condition) with ``at_most`` (a whole number); a loop is a decorator or a composite (it has children)."""
+    if not t.loop:
+        return
+    why = None
+    if t.kind not in ("decorator", "composite"):
+        why = f"is on {'an' if t.kind[0] in 'aeiou' else 'a'} {t.kind}: a loop runs its children again"
+    else:
+        for name in ("times", "at_most"):
+            p = t.param(name)
+            if p is not None and p.type != "int":
+                why = f"'{name}' is a {p.type}: pre-flight counts its rounds, a whole number (Param type 'int')"
+                break
+        else:
+            conds = [p for p in t.params if p.name in ("until", "while")]
+            if any(p.type != "condition" for p in conds):
+                why = "'until'/'while' is not a condition"
+            elif t.param("times") is None and not conds:
+                why = ("has neither 'times' nor 'until'/'while': pre-flight could not tell how many rounds it "
+                       "runs")
+    if why is not None:
+        raise ValueError(f"node type {t.name!r}: loop=True {why}")
 
 
 def _check_template(t: NodeType) -> None:
