@@ -257,3 +257,26 @@ def test_a_loop_given_no_rounds_is_checked_for_one_round_with_a_warning(lab):
         assert any("checked for one round only" in w.message for w in check.warnings), check.warnings
     finally:
         registry.REGISTRY.pop("again_maybe_test", None)
+
+
+@pytest.mark.parametrize("reads", ["skills", "panda"])
+def test_a_build_that_reads_the_skills_or_the_arm_is_not_checked_without_them(lab, reads):
+    """Like the bench, the skill library and the arm are not open when a protocol is read (validate, run,
+    resume) or shown: a plugin build that reads them is not checked so (it was: a names list or None stood
+    for them, and 'list' object has no attribute 'get' refused, exit 2, a protocol that runs), and
+    ``bt-lab show`` shows the node by its name."""
+    from bt_lab.cli import _display_tree
+
+    def build(spec, ctx, loops, build_child):
+        getattr(ctx, reads).get("pick") if reads == "skills" else ctx.panda.tcp  # noqa: B018
+        return py_trees.behaviours.Success(name=spec.name)
+
+    registry.register(registry.NodeType("reads_robot_test", "action", "d", (registry.Param("x", "string"),),
+                                        build=build))
+    try:
+        text = "protocol: t\ntree:\n  sequence:\n    - reads_robot_test: {x: a}\n    - wait: 2 s\n"
+        protocol = loads_protocol(text, lab=lab, skills=["pick", "pour"])
+        shown = py_trees.display.unicode_tree(_display_tree(protocol.root))
+        assert "reads_robot_test" in shown and "wait 2 s" in shown
+    finally:
+        registry.REGISTRY.pop("reads_robot_test", None)

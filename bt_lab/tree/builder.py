@@ -27,6 +27,7 @@ from .context import Built, Recorder, RunContext
 if TYPE_CHECKING:
     from bt_lab.drivers.bench import Bench
     from bt_lab.learning.library import SkillLibrary
+    from bt_lab.robot.panda import Panda
 
     from .loader import NodeSpec
 
@@ -78,7 +79,8 @@ def build_tree(spec, ctx: RunContext, loops: tuple[str, ...] = (), index: Built 
 
 
 class _BenchNotOpen(Exception):
-    """What a leaf meets if it reads the bench while ``check_builds`` builds its tree (no device is open)."""
+    """What a leaf meets if it reads the bench (or the skill library, or the arm) while ``check_builds``
+    builds its tree (no device is open)."""
 
 
 class _NoBench:
@@ -88,8 +90,11 @@ class _NoBench:
 
 def unopened_context(skills: SkillLibrary | None = None) -> RunContext:
     """A context for building a tree without opening any device (``check_builds``, ``bt-lab show``): a
-    leaf that reads its bench while it is built raises ``_BenchNotOpen``; nothing is ticked."""
-    return RunContext(bench=cast("Bench", _NoBench()), skills=skills, panda=None, recorder=Recorder())
+    leaf that reads its bench while it is built raises ``_BenchNotOpen``; so does one that reads the skill
+    library (unless ``skills`` is given) or the arm, which are not loaded either; nothing is ticked."""
+    return RunContext(bench=cast("Bench", _NoBench()),
+                      skills=skills if skills is not None else cast("SkillLibrary", _NoBench()),
+                      panda=cast("Panda", _NoBench()), recorder=Recorder())
 
 
 def check_builds(root, skills=None) -> list[Problem]:
@@ -99,7 +104,7 @@ def check_builds(root, skills=None) -> list[Problem]:
     so: then nothing is said. Built-in types build from any valid spec, so a tree of them is not built."""
     if all(spec.type in registry.BUILT_IN for spec in root.walk()):
         return []
-    ctx = unopened_context(skills)
+    ctx = unopened_context()  # (``skills`` is the loader's collection of names, not a library)
     try:
         build_tree(root, ctx)
     except BuildFailed as exc:

@@ -190,7 +190,7 @@ class RunContext:
     """Shared by the leaves of one run. ``rounds`` holds the current round of every loop node, by path."""
 
     bench: Bench
-    skills: SkillLibrary | None  # None: a tree built to be shown or checked, which plans nothing
+    skills: SkillLibrary | None  # None: plans nothing (builder.unopened_context: reading it is "not open")
     panda: Panda | None
     recorder: Recorder = field(default_factory=Recorder)
     start_time: float = 0.0
