@@ -145,6 +145,44 @@ def test_journal_lines_of_the_wrong_shape_are_skipped_like_torn_ones(tmp_path, c
     assert "Traceback" not in capsys.readouterr().err
 
 
+def _killed_run(tmp_path, capsys) -> tuple[Path, list[str]]:
+    folder = tmp_path / "run"
+    assert main(["run", "trees/pick_pour_place.yaml", "--out", str(folder), "--quiet"]) == 0
+    lines = (folder / "journal.jsonl").read_text().splitlines()[:-3]  # "killed" near the end
+    capsys.readouterr()
+    return folder, lines
+
+
+@pytest.mark.parametrize("bad", ["not json at all", '{"time": 5}', "action_id is a number"])
+def test_a_bad_line_inside_the_journal_stops_the_resume_located_and_the_journal_is_kept(tmp_path, capsys, bad):
+    """Only the last line can be torn by a kill: a bad line before it (a hand edit, a damaged disk) is not
+    skipped and the journal not rewritten without it; resume says where, exit 2, and changes nothing."""
+    folder, lines = _killed_run(tmp_path, capsys)
+    n = next(i for i, line in enumerate(lines) if '"event": "action_started"' in line)
+    lines[n] = lines[n].replace('"action_id": "', '"action_id": 7, "x": "') if bad.startswith("action_id") else bad
+    text = "\n".join(lines) + "\n"
+    (folder / "journal.jsonl").write_text(text)
+    code = main(["resume", str(folder), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err, err
+    assert f"{folder / 'journal.jsonl'}:{n + 1}:1: " in err, err
+    assert (folder / "journal.jsonl").read_text() == text
+
+
+@pytest.mark.parametrize("line", ['{"time": 1.0, "event": "run_started", "protocol": 5}',
+                                  '{"time": 2.0, "event": "motion_path", "action_id": "root/0", "file": 5}',
+                                  '{"time": 2.0, "event": "action_finished", "action_id": ["x"], "kind": 3}',
+                                  '{"time": 2.0, "event": "measurement", "probe": "ph", "value": "high"}'])
+def test_a_journal_field_of_the_wrong_type_is_a_bad_line_not_a_crash(tmp_path, capsys, line):
+    folder, lines = _killed_run(tmp_path, capsys)
+    (folder / "journal.jsonl").write_text("\n".join(lines[:4] + [line] + lines[4:]) + "\n")
+    for command in (["report", str(folder)], ["view", str(folder)], ["resume", str(folder), "--quiet"]):
+        code = main(command)
+        err = capsys.readouterr().err
+        assert code in (0, 2) and "Traceback" not in err, (command, err)
+    assert code == 2 and "journal.jsonl:5:1: " in err, err
+
+
 def test_a_sigterm_just_after_run_started_still_ends_with_safe_state(tmp_path):
     """The signal arrives the moment ``run_started`` is written (a recorder hook sends it to itself)."""
     folder = tmp_path / "run"

@@ -172,6 +172,40 @@ def _field_names(cls) -> tuple[str, ...]:
 
 _FIELDS: dict[type, tuple[str, ...]] = {}
 
+#: the JSON values each annotation of a field takes (a number is any int or float but a bool)
+_JSON_TYPES: dict[str, tuple[type, ...]] = {"str": (str,), "float": (int, float), "int": (int,), "bool": (bool,),
+                                            "list": (list,), "dict": (dict,), "None": (type(None),)}
+_TYPES: dict[type, dict[str, tuple[tuple[type, ...], str]]] = {}
+
+
+def _field_types(cls) -> dict[str, tuple[tuple[type, ...], str]]:
+    """Each field's accepted JSON types and their words, from its annotation (``float | None``); a field
+    annotated ``Any`` (or anything else) is not checked."""
+    found = _TYPES.get(cls)
+    if found is None:
+        found = {}
+        for f in dataclasses.fields(cls):
+            if f.name in ("time", "extra"):
+                continue
+            words = [w.strip() for w in str(f.type).split("|")]
+            if all(w in _JSON_TYPES for w in words):
+                found[f.name] = (tuple(t for w in words for t in _JSON_TYPES[w]), " or ".join(words))
+        _TYPES[cls] = found
+    return found
+
+
+def _wrong_type(cls, given: Mapping[str, Any]) -> str:
+    """The first field of ``given`` whose JSON value its annotation does not take, as a problem; ''."""
+    for name, (types, words) in _field_types(cls).items():
+        if name not in given:
+            continue
+        value = given[name]
+        if isinstance(value, bool) and bool not in types:  # JSON's true is no number
+            return f"'{name}' must be {words}, not {json.dumps(value)}"
+        if not isinstance(value, types):
+            return f"'{name}' must be {words}, not {json.dumps(value, default=str)[:40]}"
+    return ""
+
 
 @dataclass(frozen=True, kw_only=True, repr=False)
 class UnknownEvent(Event):
@@ -664,7 +698,8 @@ def parse(line: AnyEvent) -> Event:
 
     Keys the schema does not know go to ``extra``; a name it does not know gives ``UnknownEvent``.
     Raises ``EventError`` on a line of the wrong shape: not an object, no string ``event``, a ``time``
-    that is not a finite number, a required field missing."""
+    that is not a finite number, a required field missing, a field whose value its annotation does not
+    take (a number for ``path: str``, a text for ``value: float``; ``Any`` fields take anything)."""
     if isinstance(line, Event):
         return line
     if isinstance(line, (str, bytes)):
@@ -687,6 +722,9 @@ def parse(line: AnyEvent) -> Event:
     names = _field_names(cls)
     given = {k: v for k, v in line.items() if k in names and k != "time"}
     extra = {k: v for k, v in line.items() if k not in names and k != "event"}
+    wrong = _wrong_type(cls, given)
+    if wrong:
+        raise EventError(f"{name}: {wrong}")
     try:
         return cls(time=time, extra=extra, **given)
     except TypeError as exc:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from bt_lab.config.located import Problem
 from bt_lab.tree.context import NodeLine, Recorder
 
 from . import events as ev
@@ -238,6 +239,25 @@ def read_journal(folder) -> list[dict]:
         if well_formed(event):  # a line of the wrong shape is skipped like a torn one
             out.append(event)
     return out
+
+
+def journal_problems(folder) -> list[Problem]:
+    """The lines of a journal, but its last, that are not events (not JSON, or what ``events.parse``
+    refuses), each located (``journal.jsonl:LINE:1``). A kill tears only the last line, which
+    ``read_journal`` skips; a bad line before it is a hand edit or a damaged file, and a resume that
+    skipped it would lose it (and could do again what it recorded)."""
+    path = Path(folder) / "journal.jsonl"
+    if not path.exists():
+        return []
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    problems = []
+    for n, line in enumerate(lines[:-1], start=1):
+        try:
+            ev.parse(line)
+        except ev.EventError as exc:
+            problems.append(Problem(str(path), n, 1, f"not a journal event ({exc}); only the last line can "
+                                    "be torn by a kill: mend or remove this line, then resume again"))
+    return problems
 
 
 def well_formed(event) -> bool:
