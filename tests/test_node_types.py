@@ -207,13 +207,17 @@ def _succeed(spec, ctx, loops, build_child):
       registry.Param("children", "children", required=True)), "composite", "a composite"),
 ])
 def test_register_refuses_a_dose_pre_flight_cannot_count(params, kind, why):
-    t = registry.NodeType("dose_odd_test", kind, "d", params, build=_succeed, doses="volume")
+    _refused(registry.NodeType("dose_odd_test", kind, "d", params, build=_succeed, doses="volume"), "doses", why)
+
+
+def _refused(t: registry.NodeType, flag: str, why: str) -> None:
+    """``register(t)`` raises a ValueError naming ``flag`` and saying ``why``, and registers nothing."""
     try:
-        with pytest.raises(ValueError, match="doses") as info:
+        with pytest.raises(ValueError, match=flag) as info:
             registry.register(t)
         assert why in str(info.value)
     finally:
-        registry.REGISTRY.pop("dose_odd_test", None)
+        assert registry.REGISTRY.pop(t.name, None) is None
 
 
 @pytest.mark.parametrize("params, kind, why", [
@@ -231,13 +235,7 @@ def test_register_refuses_a_dose_pre_flight_cannot_count(params, kind, why):
     ((registry.Param("times", "int", required=True),), "action", "an action"),
 ])
 def test_register_refuses_a_loop_pre_flight_cannot_count(params, kind, why):
-    t = registry.NodeType("loop_odd_test", kind, "d", params, build=_succeed, loop=True)
-    try:
-        with pytest.raises(ValueError, match="loop") as info:
-            registry.register(t)
-        assert why in str(info.value)
-    finally:
-        registry.REGISTRY.pop("loop_odd_test", None)
+    _refused(registry.NodeType("loop_odd_test", kind, "d", params, build=_succeed, loop=True), "loop", why)
 
 
 def test_a_loop_given_no_rounds_is_checked_for_one_round_with_a_warning(lab):

@@ -29,7 +29,7 @@ from bt_lab.tree.context import NodeLine, Recorder
 from . import events as ev
 from .datafiles import COLOUR_COLUMNS, TITRATION_COLUMNS, ColourFile, Titration, TitrationFile
 
-__all__ = ["JournalRecorder", "read_journal", "read_events", "well_formed", "write_clean_journal",
+__all__ = ["JournalRecorder", "read_journal", "read_journal_checked", "read_events", "write_clean_journal",
            "image_name", "TITRATION_COLUMNS", "COLOUR_COLUMNS"]
 
 
@@ -227,44 +227,31 @@ def read_events(folder) -> list[ev.Event]:
 def read_journal(folder) -> list[dict]:
     """Every complete line of a run's journal as its dict (a torn last line, from a kill, is skipped, and
     so is a line of the wrong shape: one ``events.parse`` refuses)."""
+    return read_journal_checked(folder)[0]
+
+
+def read_journal_checked(folder) -> tuple[list[dict], list[Problem]]:
+    """``read_journal``'s lines, and the lines but the last that it skipped, each a located problem
+    (``journal.jsonl:LINE:1``), in one read. A kill tears only the last line; a bad line before it is a
+    hand edit or a damaged file, and a resume that skipped it would lose it (and could do again what it
+    recorded)."""
     out: list[dict] = []
+    problems: list[Problem] = []
     path = Path(folder) / "journal.jsonl"
     if not path.exists():
-        return out
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        return out, problems
+    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    for n, line in enumerate(lines, start=1):
         try:
             event = json.loads(line)
-        except json.JSONDecodeError:
+            ev.parse(event)
+        except (json.JSONDecodeError, ev.EventError) as exc:
+            if n < len(lines):
+                why = exc if isinstance(exc, ev.EventError) else f"not JSON: {exc}"
+                problems.append(Problem(str(path), n, 1, f"not a journal event ({why}); only the last line "
+                                        "can be torn by a kill: mend or remove this line, then resume again"))
             continue
-        if well_formed(event):  # a line of the wrong shape is skipped like a torn one
-            out.append(event)
-    return out
+        out.append(event)
+    return out, problems
 
 
-def journal_problems(folder) -> list[Problem]:
-    """The lines of a journal, but its last, that are not events (not JSON, or what ``events.parse``
-    refuses), each located (``journal.jsonl:LINE:1``). A kill tears only the last line, which
-    ``read_journal`` skips; a bad line before it is a hand edit or a damaged file, and a resume that
-    skipped it would lose it (and could do again what it recorded)."""
-    path = Path(folder) / "journal.jsonl"
-    if not path.exists():
-        return []
-    lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
-    problems = []
-    for n, line in enumerate(lines[:-1], start=1):
-        try:
-            ev.parse(line)
-        except ev.EventError as exc:
-            problems.append(Problem(str(path), n, 1, f"not a journal event ({exc}); only the last line can "
-                                    "be torn by a kill: mend or remove this line, then resume again"))
-    return problems
-
-
-def well_formed(event) -> bool:
-    """A journal line as the run writes it: what ``events.parse`` takes (an object with a string ``event``,
-    a finite ``time``, its event's required fields)."""
-    try:
-        ev.parse(event)
-    except ev.EventError:
-        return False
-    return True

@@ -44,7 +44,7 @@ from .console import Console, StepGate, hms, tick_status
 from .events import ABSENT
 from .fingerprint import changed_parts, fingerprint, translate_events, tree_diff
 from .geometry import geometry_fields, protocol_guard, resume_guard
-from .journal import JournalRecorder, journal_problems, read_journal, write_clean_journal
+from .journal import JournalRecorder, read_journal, read_journal_checked, write_clean_journal
 from .lock import RunFolderLock
 from .preflight import preflight
 from .runner import Runner, RunOutcome
@@ -779,10 +779,9 @@ def resume_run(folder, interrupted: str | None = None, out=None, err=None, speed
 
 
 def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, accept_changes=False, as_json=False):
-    problems = journal_problems(folder)
+    events, problems = read_journal_checked(folder)
     if problems:  # a bad line inside the journal is not skipped (the journal is rewritten from what is read)
         raise ConfigError(problems)
-    events = read_journal(folder)
     if not events:
         raise ConfigError([Problem(str(folder / "journal.jsonl"), 1, 1, "no journal: not a run folder")])
     replay = Replay.from_events(events)

@@ -52,10 +52,14 @@ def _is_fixed_container(lab, name: str) -> bool:
     return name == "flask" or name.endswith("_flask")
 
 
-def _doses(spec) -> bool:
-    """Whether ``spec``'s node type adds a reagent (its record's ``doses``)."""
-    t = registry.node_type(spec.type)
-    return t is not None and t.doses is not None
+def _changes_volumes(spec) -> bool:
+    """Whether a node below ``spec`` (or ``spec``) moves liquid: a pour, or a type that adds a reagent (its
+    record's ``doses``)."""
+    for n in spec.walk():
+        t = registry.node_type(n.type)
+        if n.type == "pour" or (t is not None and t.doses is not None):
+            return True
+    return False
 
 
 def vessel_capacity_ml(lab, name: str) -> float | None:
@@ -213,7 +217,7 @@ class _Walk:
         until = p.get("until") or p.get("while")
         if times is None and until is not None:
             at_most = p.get("at_most")
-            changes = any(n.type == "pour" or _doses(n) for n in spec.walk())
+            changes = _changes_volumes(spec)
             if at_most is None:
                 rounds = 1
                 if changes:
@@ -227,7 +231,7 @@ class _Walk:
                                                      "on a reading"))
         else:
             rounds = int(times) if times is not None else 1
-            if times is None and any(n.type == "pour" or _doses(n) for n in spec.walk()):
+            if times is None and _changes_volumes(spec):
                 self.out.warnings.append(Problem(*self.where(spec), f"{spec.name}: neither times nor until: the "
                                                  "volumes were checked for one round only"))
         body = spec.children

@@ -88,23 +88,22 @@ class _NoBench:
         raise _BenchNotOpen(name)
 
 
-def unopened_context(skills: SkillLibrary | None = None) -> RunContext:
+def unopened_context() -> RunContext:
     """A context for building a tree without opening any device (``check_builds``, ``bt-lab show``): a
     leaf that reads its bench while it is built raises ``_BenchNotOpen``; so does one that reads the skill
-    library (unless ``skills`` is given) or the arm, which are not loaded either; nothing is ticked."""
-    return RunContext(bench=cast("Bench", _NoBench()),
-                      skills=skills if skills is not None else cast("SkillLibrary", _NoBench()),
+    library or the arm, which are not loaded either; nothing is ticked."""
+    return RunContext(bench=cast("Bench", _NoBench()), skills=cast("SkillLibrary", _NoBench()),
                       panda=cast("Panda", _NoBench()), recorder=Recorder())
 
 
-def check_builds(root, skills=None) -> list[Problem]:
+def check_builds(root) -> list[Problem]:
     """Build the tree of ``root`` once, without a bench, when it uses a node type of the user's own (a
     plugin's, ``registry.BUILT_IN`` aside): a ``build`` that raises or returns no behaviour is a located
     problem before any device is opened. A leaf that reads the bench while it is built cannot be checked
     so: then nothing is said. Built-in types build from any valid spec, so a tree of them is not built."""
     if all(spec.type in registry.BUILT_IN for spec in root.walk()):
         return []
-    ctx = unopened_context()  # (``skills`` is the loader's collection of names, not a library)
+    ctx = unopened_context()
     try:
         build_tree(root, ctx)
     except BuildFailed as exc:

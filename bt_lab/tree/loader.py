@@ -215,7 +215,7 @@ def read_protocol(path: str, problems: Problems, lab: Lab | str | None = None,
     if any(spec.type not in registry.BUILT_IN for spec in protocol.root.walk()):
         from bt_lab.tree.builder import check_builds  # a plugin's build, tried once (imports py_trees)
 
-        problems.extend(check_builds(protocol.root, skills))
+        problems.extend(check_builds(protocol.root))
         if len(problems) > before:
             return None
     return protocol
