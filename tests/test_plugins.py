@@ -294,3 +294,22 @@ def test_a_plugin_that_raises_after_registering_leaves_no_type_behind_when_read_
         assert messages[0] == "plugin module 'half_nodes' failed to import: RuntimeError: half written", messages
         assert not any("already registered" in m for m in messages)
         assert registry.node_type("pulse") is None
+
+
+def test_a_leaf_that_acts_without_an_action_kind_fails_saying_what_to_set(tmp_path):
+    """A plugin leaf calling start_action with no ``action_kind`` (or with the name ``kind``, which the
+    node type's record uses for composite/decorator/action/condition/skill) fails its node with a reason
+    that says what to set, not a bare AssertionError; the run ends safe, exit 1."""
+    source = EXAMPLE.read_text()
+    assert '    action_kind = "relay"' in source
+    for line in ("", '    kind = "relay"'):
+        (tmp_path / "pulse_nodes.py").write_text(source.replace('    action_kind = "relay"', line))
+        (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+        shutil.rmtree(tmp_path / "run", ignore_errors=True)
+        done = bt_lab("run", "pulse.yaml", "--out", "run", "--quiet", cwd=tmp_path)
+        assert done.returncode == 1, done.stdout + done.stderr
+        assert "Traceback" not in done.stderr
+        failed = [e for e in journal(tmp_path / "run") if e["event"] == "leaf_failed"]
+        assert failed and "PulseLeaf acts (start_action) but names no action_kind" in failed[0]["reason"], failed
+        assert "AssertionError" not in failed[0]["reason"]
+        assert journal(tmp_path / "run")[-1]["event"] == "safe_state"

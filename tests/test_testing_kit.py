@@ -21,7 +21,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 class PurgeLine(BenchLeaf):
     """A user's leaf: flush a dispenser's line with `ml` mL into the waste, then switch the heater off."""
 
-    kind = "dispense"
+    action_kind = "dispense"
 
     def __init__(self, spec, ctx, reagent, ml):
         super().__init__(spec, ctx)

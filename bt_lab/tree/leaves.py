@@ -60,8 +60,11 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     ``update``) and ``cancel()`` (from ``terminate`` when interrupted). ``loops`` are the paths of the
     loop nodes around this leaf, for its ``action_id``."""
 
-    #: journal kind of the action, or None for leaves that change nothing in the world
-    kind: str | None = None
+    #: what the leaf's action is (``motion``, ``dispense``, ``relay``, ``image``; the ``kind`` of its
+    #: action lines in the journal), or None for a leaf that changes nothing in the world. Not ``kind``:
+    #: ``spec.kind`` is the node type's (composite, decorator, action, condition, skill) and a probe's
+    #: ``kind`` is what it reads (ph, temperature).
+    action_kind: str | None = None
 
     def __init__(self, spec, ctx: RunContext, loops: tuple[str, ...] = ()):
         super().__init__(name=spec.name)
@@ -86,7 +89,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
             self._replayed = True
             self.feedback_message = "done before the run was resumed"
             return
-        if self.kind is not None and self.ctx.pausing:
+        if self.action_kind is not None and self.ctx.pausing:
             self._deferred = True  # a pause was asked for: start no new action until it is lifted
             self.feedback_message = "paused"
             return
@@ -101,7 +104,7 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     def already_done(self) -> bool:
         """Whether a resumed run finished this action before (then it is not done again)."""
         replay = self.ctx.replay
-        return bool(replay is not None and self.kind is not None and replay.finished_ok(self.action_id))
+        return bool(replay is not None and self.action_kind is not None and replay.finished_ok(self.action_id))
 
     def update(self) -> Status:
         if self._replayed:
@@ -163,19 +166,26 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
         return self.ctx.action_id(self.spec.path, self.loops)
 
     def start_action(self, **fields: Any) -> None:
-        assert self.kind is not None, "a leaf that acts names its kind"
+        kind = self._acting_kind()
         self._spills_seen = len(self.bench.spills())
         fields, own = self._own_fields("action_started", fields)
-        self.ctx.recorder.action_started(self.action_id, self.kind, path=self.spec.path, own=own, **fields)
+        self.ctx.recorder.action_started(self.action_id, kind, path=self.spec.path, own=own, **fields)
         self._action_open = True
         self.ctx.last_change = self.ctx.now()
 
     def finish_action(self, ok: bool = True, **fields: Any) -> None:
-        assert self.kind is not None, "a leaf that acts names its kind"
+        kind = self._acting_kind()
         self._action_open = False
         self.ctx.last_change = self.ctx.now()
         fields, own = self._own_fields("action_finished", fields)
-        self.ctx.recorder.action_finished(self.action_id, self.kind, ok=ok, path=self.spec.path, own=own, **fields)
+        self.ctx.recorder.action_finished(self.action_id, kind, ok=ok, path=self.spec.path, own=own, **fields)
+
+    def _acting_kind(self) -> str:
+        if self.action_kind is None:
+            raise TypeError(f"{type(self).__name__} acts (start_action) but names no action_kind: set it on the "
+                            "class (e.g. action_kind = \"relay\"), so the action is journaled with a stable id "
+                            "and a resumed run does not do it twice")
+        return self.action_kind
 
     def _own_fields(self, event: str, fields: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any] | None]:
         """A user node type's fields the journal's schema lacks (a plugin's record of its action) go on the
@@ -245,7 +255,7 @@ class SkillLeaf(BenchLeaf):
     else plans from the arm's current joints; then starts the motion with the plan's gripper events.
     SUCCESS when the motion ended; FAILURE with the planner's reason or the arm's."""
 
-    kind = "motion"
+    action_kind = "motion"
 
     def __init__(self, spec, ctx, loops=()):
         super().__init__(spec, ctx, loops)
@@ -319,7 +329,7 @@ class DispenseLeaf(BenchLeaf):
     ``estimated`` when the valve could not be confirmed closed (a lost board). A resumed run told to
     deliver ``rest`` of a cut dose (``replay.rest``) asks only for the missing volume."""
 
-    kind = "dispense"
+    action_kind = "dispense"
 
     def start(self) -> None:
         self.reagent = self.spec.params["reagent"]
@@ -411,7 +421,7 @@ class DispenseLeaf(BenchLeaf):
 class RelayLeaf(BenchLeaf):
     """Switches a relay on or off; SUCCESS once the board confirms the new state."""
 
-    kind = "relay"
+    action_kind = "relay"
 
     def start(self) -> None:
         self.relay = self.bench.relays[self.spec.params["name"]]
@@ -435,7 +445,7 @@ class CaptureLeaf(BenchLeaf):
 
     _worker: Thread | None = None
 
-    kind = "image"
+    action_kind = "image"
 
     def start(self) -> None:
         import threading

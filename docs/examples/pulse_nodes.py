@@ -15,7 +15,7 @@ class PulseLeaf(BenchLeaf):
     """Starts in ``start()`` (from initialise), polls in ``poll()`` (from update), never sleeps; the runner
     jumps a simulated clock to ``work_deadline()``; ``cancel()`` leaves the relay off when interrupted."""
 
-    kind = "relay"  # it changes the world: journaled as an action with a stable id
+    action_kind = "relay"  # it changes the world: journaled as an action with a stable id
 
     def start(self) -> None:
         self.relay = self.bench.relays[self.spec.params["name"]]
