@@ -259,12 +259,13 @@ def test_step_asks_once_per_action_not_once_per_tick():
     gate = StepGate(ctx, root, read_line=lambda: "\n", say=asked.append)
     ctx.recorder.subscribe(gate.on_event)  # the event stream (bt_lab.run.events)
     runner.pause_control = gate
-    runner.stop_requested = lambda: gate.stop
+    # a gate that never finds the held leaf would hold the run for ever: give up, and fail, instead
+    runner.stop_requested = lambda: gate.stop or runner.ticks > 20_000
     try:
         outcome = runner.run()
     finally:
         bench.close()
-    assert outcome.status == "success"
+    assert outcome.status == "success", (outcome, asked[-1:])
     started = [e for e in ctx.recorder.events if e["event"] == "action_started"]
     assert gate.presses == len(started) > 50
     assert runner.ticks > 4 * gate.presses  # a key press per tick would be many more (381 before)

@@ -754,8 +754,10 @@ class StepGate:
         """The leaves holding back an action start (deferred by the pause)."""
         from py_trees.common import Status
 
-        return [n for n in self.root.iterate() if n.status == Status.RUNNING and not n.children
-                and getattr(type(n), "kind", None) is not None and n.feedback_message == "paused"]
+        from bt_lab.tree.leaves import BenchLeaf
+
+        return [n for n in self.root.iterate() if isinstance(n, BenchLeaf) and n.status == Status.RUNNING
+                and n.action_kind is not None and n.feedback_message == "paused"]
 
     def on_event(self, event: Any) -> None:
         """A subscriber of the journal's events: an action that starts closes the gate at once, so a
