@@ -21,9 +21,12 @@ __all__ = ["Clock", "SimulatedClock", "ScaledClock", "WallClock", "hms"]
 
 
 class Clock(ABC):
-    """The interface: ``now()`` in seconds, ``sleep_until(t)``, and ``jumps`` (whether it can skip ahead)."""
+    """The interface: ``now()`` in seconds, ``sleep_until(t)``, ``jumps`` (whether it can skip ahead: its
+    ``sleep_until`` returns at once, the clock moved to ``t``) and ``speed`` (lab seconds per wall second
+    while it sleeps in real time)."""
 
-    jumps = False
+    jumps: bool = False
+    speed: float = 1.0
 
     @abstractmethod
     def now(self) -> float: ...

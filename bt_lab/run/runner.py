@@ -17,6 +17,7 @@ from typing import Any
 
 from py_trees.common import Status
 
+from bt_lab.clock import Clock
 from bt_lab.tree.context import next_deadline_of
 from bt_lab.tree.control import Beside, Internal, Step, deepest_reason
 
@@ -95,7 +96,7 @@ def failure_reason(root) -> str:
 class Runner:
     """Ticks ``root`` until it succeeds or fails. ``progress`` (a callable) is told after every tick."""
 
-    def __init__(self, root, clock, *, idle_step: float = 0.05, wall_nap: float = 0.2, progress=None,
+    def __init__(self, root, clock: Clock, *, idle_step: float = 0.05, wall_nap: float = 0.2, progress=None,
                  stop_requested=lambda: False, extra_deadline=None, before_tick=None, flush=None, visitors=()):
         self.root = root
         self.clock = clock
@@ -168,11 +169,11 @@ class Runner:
         deadline = self.next_deadline()
         if deadline is None:
             deadline = now + self.idle_step
-        if getattr(self.clock, "jumps", False):
+        if self.clock.jumps:
             # always move a little, so that a leaf polling with deadline <= now cannot spin forever
-            self.clock.advance_to(max(deadline, now + 1e-3))
+            self.clock.sleep_until(max(deadline, now + 1e-3))
         else:
-            self.clock.sleep_until(min(max(deadline, now), now + self.wall_nap * getattr(self.clock, "speed", 1.0)))
+            self.clock.sleep_until(min(max(deadline, now), now + self.wall_nap * self.clock.speed))
 
     def run(self) -> RunOutcome:
         started = self.clock.now()
