@@ -12,8 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-c", "import sys; from bt_lab.cli import main; sys.exit(main())"]
 
 
-def run(*args, **kw):
-    return subprocess.run(CLI + list(args), cwd=ROOT, capture_output=True, text=True, timeout=120, **kw)
+def run(*args, timeout=120, **kw):
+    return subprocess.run(CLI + list(args), cwd=ROOT, capture_output=True, text=True, timeout=timeout, **kw)
 
 
 def test_help_and_version(capsys):
@@ -206,3 +206,19 @@ def test_a_scaled_run_counts_no_compute_time_as_lab_time(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["durations"]["run_clock_s"] == 600.0
+
+
+def test_a_scaled_run_moves_on_when_a_leaf_is_not_ready_at_its_own_deadline(tmp_path):
+    """A 0.9 s wait, then a pH read of 1 s latency: the probe's deadline is 0.9 + 1.0 = 1.9 s, but at 1.9
+    its poll saw 1.9 - 0.9 = 0.9999999999999999 < 1.0 and said not yet; the runner asked the scaled clock
+    to sleep until 1.9, which is now, so the clock never moved and the run spun at 100% CPU for ever."""
+    proto = tmp_path / "p.yaml"
+    proto.write_text("protocol: p\ntree:\n  sequence:\n    - wait: {duration: 0.9 s}\n"
+                     "    - measure: {probe: ph}\n")
+    try:
+        r = run("run", str(proto), "--out", str(tmp_path / "run"), "--speed", "60", "--quiet", timeout=60)
+    except subprocess.TimeoutExpired:
+        raise AssertionError("a --speed 60 run of a 2 s protocol did not end within 60 s") from None
+    assert r.returncode == 1, r.stderr  # the simulated flask is empty: the measure fails, as without --speed
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["durations"]["run_clock_s"] < 10

@@ -249,3 +249,38 @@ def test_a_pause_defers_new_actions_and_lets_running_ones_finish(run_context, si
     run_context.pausing = False
     assert tick_until(root, sim_clock) == Status.SUCCESS
     assert feso4.called("start") == [("start", 4.0)]
+
+
+@pytest.mark.parametrize("make_clock", ["simulated", "scaled"])
+def test_the_runner_moves_the_clock_past_a_leaf_not_ready_at_its_own_deadline(make_clock):
+    """A leaf whose deadline is now but which is ready only after it (float rounding, a device a hair
+    late): a scaled clock moves only when the runner sleeps, so a sleep until 'now' left it standing and
+    the run spun for ever. The runner moves any clock on by at least its least step."""
+    import py_trees
+
+    from bt_lab.clock import ScaledClock, SimulatedClock
+    from bt_lab.run.runner import MIN_STEP_S, Runner
+
+    clock = SimulatedClock() if make_clock == "simulated" else ScaledClock(speed=1000.0)
+
+    class Late(py_trees.behaviour.Behaviour):
+        due = 0.5
+
+        def update(self):
+            return Status.SUCCESS if clock.now() > self.due else Status.RUNNING
+
+        def next_deadline(self):
+            return self.due
+
+    runner = Runner(Late("late"), clock)
+    runner.tick()
+    while clock.now() < Late.due:
+        runner.wait()
+        runner.tick()
+    for _ in range(3):
+        if runner.root.status == Status.SUCCESS:
+            break
+        runner.wait()
+        runner.tick()
+    assert runner.root.status == Status.SUCCESS
+    assert Late.due < clock.now() <= Late.due + 3 * MIN_STEP_S + 0.2

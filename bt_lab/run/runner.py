@@ -93,6 +93,10 @@ def failure_reason(root) -> str:
     return reason or f"{root.name} failed"
 
 
+#: the least the runner moves the clock between two ticks while every running leaf waits, s
+MIN_STEP_S = 1e-3
+
+
 class Runner:
     """Ticks ``root`` until it succeeds or fails. ``progress`` (a callable) is told after every tick."""
 
@@ -169,11 +173,12 @@ class Runner:
         deadline = self.next_deadline()
         if deadline is None:
             deadline = now + self.idle_step
-        if self.clock.jumps:
-            # always move a little, so that a leaf polling with deadline <= now cannot spin forever
-            self.clock.sleep_until(max(deadline, now + 1e-3))
-        else:
-            self.clock.sleep_until(min(max(deadline, now), now + self.wall_nap * self.clock.speed))
+        # always move a little: a leaf not ready at its own deadline (a float sum that rounds below it)
+        # must not be ticked again at the same instant for ever (a jumping or a scaled clock moves only here)
+        target = max(deadline, now + MIN_STEP_S)
+        if not self.clock.jumps:
+            target = min(target, now + self.wall_nap * self.clock.speed)
+        self.clock.sleep_until(target)
 
     def run(self) -> RunOutcome:
         started = self.clock.now()

@@ -101,7 +101,7 @@ class SimulatedProbe(Probe):
     def poll(self) -> Reading | None:
         if self._requested_at is None:
             return None
-        if self._clock.now() - self._requested_at < self.latency_s:
+        if self._clock.now() < self._requested_at + self.latency_s:  # the sum next_deadline gives the runner
             return None
         self._requested_at = None
         return self._measure()
