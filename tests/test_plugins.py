@@ -3,6 +3,7 @@ entry points. Each case runs ``bt-lab`` in a process of its own, so no test sees
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -297,12 +298,11 @@ def test_a_plugin_that_raises_after_registering_leaves_no_type_behind_when_read_
 
 
 def test_a_leaf_that_acts_without_an_action_kind_fails_saying_what_to_set(tmp_path):
-    """A plugin leaf calling start_action with no ``action_kind`` (or with the name ``kind``, which the
-    node type's record uses for composite/decorator/action/condition/skill) fails its node with a reason
-    that says what to set, not a bare AssertionError; the run ends safe, exit 1."""
+    """A plugin leaf calling start_action with no ``action_kind`` fails its node with a reason that says
+    what to set, not a bare AssertionError; the run ends safe, exit 1."""
     source = EXAMPLE.read_text()
     assert '    action_kind = "relay"' in source
-    for line in ("", '    kind = "relay"'):
+    for line in ("",):
         (tmp_path / "pulse_nodes.py").write_text(source.replace('    action_kind = "relay"', line))
         (tmp_path / "pulse.yaml").write_text(PROTOCOL)
         shutil.rmtree(tmp_path / "run", ignore_errors=True)
@@ -313,3 +313,19 @@ def test_a_leaf_that_acts_without_an_action_kind_fails_saying_what_to_set(tmp_pa
         assert failed and "PulseLeaf acts (start_action) but names no action_kind" in failed[0]["reason"], failed
         assert "AssertionError" not in failed[0]["reason"]
         assert journal(tmp_path / "run")[-1]["event"] == "safe_state"
+
+
+def test_a_leaf_that_sets_kind_the_old_name_is_refused_at_validate_not_when_it_first_acts(tmp_path):
+    """A leaf written before its action became ``action_kind`` sets ``kind = "relay"``: it passed validate
+    and plan and failed hours into the run, when it first acted. Now its module is refused where the
+    protocol names it (exit 2, located, nothing run), saying what to write."""
+    source = EXAMPLE.read_text()
+    (tmp_path / "pulse_nodes.py").write_text(source.replace('    action_kind = "relay"', '    kind = "relay"'))
+    (tmp_path / "pulse.yaml").write_text(PROTOCOL)
+    for command in (("validate", "pulse.yaml"), ("run", "pulse.yaml", "--out", "run", "--quiet")):
+        done = bt_lab(*command, cwd=tmp_path)
+        assert done.returncode == 2, done.stdout + done.stderr
+        assert "Traceback" not in done.stderr
+        assert re.search(r"pulse\.yaml:2:\d+: plugin module 'pulse_nodes' failed to import: TypeError: PulseLeaf "
+                         r"sets kind = 'relay', .*write action_kind = 'relay'", done.stderr), done.stderr
+    assert not (tmp_path / "run" / "journal.jsonl").exists()

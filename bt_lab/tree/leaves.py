@@ -66,6 +66,14 @@ class BenchLeaf(py_trees.behaviour.Behaviour):
     #: ``kind`` is what it reads (ph, temperature).
     action_kind: str | None = None
 
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "kind" in vars(cls) and cls.action_kind is None:
+            # a leaf written before the name moved: refused where its module is imported (a plugin's is
+            # at validate), not hours into a run when it first acts
+            raise TypeError(f"{cls.__name__} sets kind = {vars(cls)['kind']!r}, which bt-lab does not read on a "
+                            f"leaf: a leaf's action is action_kind (write action_kind = {vars(cls)['kind']!r})")
+
     def __init__(self, spec, ctx: RunContext, loops: tuple[str, ...] = ()):
         super().__init__(name=spec.name)
         self.spec = spec
