@@ -154,3 +154,34 @@ def test_an_interrupted_relay_marked_done_is_switched_back_on(tmp_path, capsys):
     assert {"relay": "heater", "on": True}.items() <= next(
         e for e in events if e["event"] == "restored" and e.get("relay") == "heater").items()
     assert events[-1]["event"] == "safe_state"
+
+
+@pytest.mark.parametrize("saved, where, message", [
+    ('{"format": "bt-lab sim world", "version": 99}', ":1:1: ", "version 99"),
+    ("garbage", ":1:1: ", "not valid JSON"),
+    ("\udcff\udcfe", ":1:1: ", "not UTF-8 text"),
+])
+def test_a_bad_saved_world_is_refused_before_the_resume_writes_anything(tmp_path, capsys, saved, where, message):
+    """A resume with a saved simulated world it cannot read (another bt-lab's version, a broken file) wrote
+    the operator's decision and run_resumed, then failed the run (exit 1) for good: mended, the folder said
+    'this run ended (failed ...): nothing to resume'. It is now refused as a bad journal line is: located,
+    exit 2, the journal as it was; mended, the resume goes on."""
+    full = tmp_path / "full"
+    assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
+    lines = (full / "journal.jsonl").read_text().splitlines()
+    cut = next(i for i, line in enumerate(lines)
+               if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n")
+    good = json.loads((full / "sim_state.json").read_text())
+    bad = saved.replace("bt-lab sim world", str(good.get("format")))
+    (killed / "sim_state.json").write_bytes(bad.encode("utf-8", "surrogateescape"))  # the last: not UTF-8
+    before = (killed / "journal.jsonl").read_bytes()
+    capsys.readouterr()
+    assert main(["resume", str(killed), "--quiet", "--interrupted", "done"]) == 2
+    err = capsys.readouterr().err
+    assert f"sim_state.json{where}" in err and message in err and "Traceback" not in err, err
+    assert (killed / "journal.jsonl").read_bytes() == before
+    (killed / "sim_state.json").write_text(json.dumps(good))
+    assert main(["resume", str(killed), "--quiet", "--interrupted", "done"]) == 0

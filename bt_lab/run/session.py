@@ -805,6 +805,8 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                                    f"this run ended ({last_end.status}"
                                    f"{': ' + last_end.reason if last_end.reason else ''}); "
                                    "there is nothing to resume: start a new run")])
+    if (folder / "sim_state.json").exists():  # the simulated world the run left, before anything is written
+        persistence.check_file(folder / "sim_state.json")
     pending = replay.interrupted
     if pending and interrupted is None:
         raise Interrupted(pending, events)

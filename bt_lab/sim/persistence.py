@@ -112,12 +112,7 @@ def restore(world: SimWorld, state: dict) -> None:
     found malformed halfway leaves the world half restored: build a new one). A half-restored world is
     never written: the world's ``on_change`` hook hears of the restore once, when it is whole.
     """
-    if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
-        given = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise ValueError(f"not a saved simulated world (format {given!r})")
-    if state.get("version") != SNAPSHOT_VERSION:
-        raise ValueError(f"saved simulated world has version {state.get('version')!r}; this bt-lab reads "
-                         f"version {SNAPSHOT_VERSION}")
+    _check_header(state)
     saved = set(state.get("things", {}))
     if saved != set(world.things):
         raise ValueError("the saved world's things differ from the lab's: saved only "
@@ -270,19 +265,46 @@ def persist_to(world: SimWorld, path) -> WorldFile | None:
         return file
 
 
-def restore_from_file(world: SimWorld, path) -> None:
-    """``restore`` from a file ``persist_to`` wrote. Raises ``ConfigError`` (path:line:col: message)
-    for a missing, unreadable or foreign file."""
+def _check_header(state: Any) -> None:
+    if not isinstance(state, dict) or state.get("format") != SNAPSHOT_FORMAT:
+        given = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"not a saved simulated world (format {given!r})")
+    if state.get("version") != SNAPSHOT_VERSION:
+        raise ValueError(f"saved simulated world has version {state.get('version')!r}; this bt-lab reads "
+                         f"version {SNAPSHOT_VERSION}")
+
+
+def check_file(path) -> None:
+    """What ``restore_from_file`` would refuse before it needs a world: the file unreadable, not JSON, or
+    not a saved world of this bt-lab's version. A resume asks this before it writes anything, so such a
+    file is bad input (exit 2, the journal as it was), not a failed run. Raises ``ConfigError``."""
     path = Path(path)
+    try:
+        _check_header(_read(path))
+    except ValueError as exc:
+        raise ConfigError([Problem(str(path), 1, 1, str(exc))]) from None
+
+
+def _read(path: Path) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError([Problem(str(path), 1, 1,
                                    f"cannot read the saved simulated world: {exc.strerror or exc}")]) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError([Problem(str(path), 1, 1, f"not a saved simulated world (not UTF-8 text: {exc.reason} "
+                                   f"at byte {exc.start})")]) from None
     try:
-        state = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError([Problem(str(path), exc.lineno, exc.colno, f"not valid JSON: {exc.msg}")]) from None
+
+
+def restore_from_file(world: SimWorld, path) -> None:
+    """``restore`` from a file ``persist_to`` wrote. Raises ``ConfigError`` (path:line:col: message)
+    for a missing, unreadable or foreign file."""
+    path = Path(path)
+    state = _read(path)
     try:
         restore(world, state)
     except ValueError as exc:
