@@ -1,6 +1,6 @@
 """``bt-lab init DIR``: a starter project to edit, made from the shipped files.
 
-DIR gets the simulated lab (``devices/sim_lab.yaml``), the skill library (``skills/``), the three shipped
+DIR gets the simulated lab (``devices/sim_lab.yaml``), the skill library (``skills/``), the shipped
 protocols (``trees/``) and a short ``README.md``. Inside DIR, ``bt-lab run trees/magnetite.yaml`` uses
 them: the default lab and skill library are the working directory's own when it has them
 (``bt_lab.shipped.project_path``). A DIR that holds anything is refused unless ``force`` (then the
