@@ -185,3 +185,23 @@ def test_a_bad_saved_world_is_refused_before_the_resume_writes_anything(tmp_path
     assert (killed / "journal.jsonl").read_bytes() == before
     (killed / "sim_state.json").write_text(json.dumps(good))
     assert main(["resume", str(killed), "--quiet", "--interrupted", "done"]) == 0
+
+
+def test_resume_json_prints_every_line_this_session_writes_the_decisions_included(tmp_path, capsys):
+    """docs/runs.md: --json is 'every event of this session ... exactly the journal's fields'. A resume's
+    decision about the cut action (interrupted_marked_done) went into the journal but not onto stdout."""
+    full = tmp_path / "full"
+    assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
+    lines = (full / "journal.jsonl").read_text().splitlines()
+    cut = next(i for i, line in enumerate(lines)
+               if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n")
+    (killed / "sim_state.json").write_text((full / "sim_state.json").read_text())
+    capsys.readouterr()
+    assert main(["resume", str(killed), "--json", "--interrupted", "done"]) == 0
+    printed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    written = read_journal(killed)[cut + 1:]
+    assert written[0]["event"] == "interrupted_marked_done"
+    assert printed == written

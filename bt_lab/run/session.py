@@ -398,7 +398,10 @@ def _run_in(folder, options, lab, skills, protocol, clock, out, err, replay, vol
         signals.__exit__(None, None, None)
         raise
     if replay is not None:
-        console.prime(replay.events)  # the tree, the totals and the rounds so far
+        ours = {id(line) for line in replay.session_lines}
+        console.prime([e for e in replay.events if id(e) not in ours])  # the tree, the totals, the rounds so far
+        for line in replay.session_lines:  # what this resume wrote before the run: shown as this session's
+            console(line)
     recorder.subscribe(console)  # the console is a subscriber of the journal's event stream
     if replay is None:
         from .report import tree_snapshot
@@ -869,6 +872,8 @@ def _resume_locked(folder, lock, interrupted, out, err, speed, quiet, faults, ac
                 decisions.append(ev.InterruptedRedo(time=t, action_id=aid, kind=cast(str, a.get("kind"))).to_json())
         # the decision goes into the journal (after its torn tail, if a kill left one) before anything else
         write_clean_journal(folder, raw + head + decisions)
+        replay.session_lines = head + decisions
     elif head:
         write_clean_journal(folder, raw + head)
+        replay.session_lines = head
     return run_protocol(options, out=out, err=err, replay=replay, folder=folder, lock=lock)

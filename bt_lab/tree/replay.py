@@ -45,6 +45,9 @@ class Replay:
     run_started: dict = field(default_factory=dict)
     last_time: float = 0.0
     events: list[dict] = field(default_factory=list)
+    #: the lines the resume itself wrote before the run (its decisions about cut actions, a new tree): the
+    #: console shows them as this session's, not as the run's past
+    session_lines: list[dict] = field(default_factory=list)
 
     @classmethod
     def from_events(cls, events: list[dict]) -> Replay:
