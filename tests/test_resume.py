@@ -136,7 +136,9 @@ def test_a_dispense_cut_short_by_an_abort_is_not_redone_silently(tmp_path, capsy
     assert [e["action_id"] for e in events if e["event"] == "interrupted_marked_done"] == [cut[0]["action_id"]]
 
 
-def test_an_interrupted_relay_marked_done_is_switched_back_on(tmp_path, capsys):
+def killed_at_heater_on(tmp_path: Path, tail: str = "") -> tuple[Path, Path, int]:
+    """A magnetite run, and a copy of it cut just after the heater's switch-on started (its journal to that
+    line, then ``tail``; its saved world): (the full run's folder, the cut one's, the cut line's index)."""
     full = tmp_path / "full"
     assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
     lines = (full / "journal.jsonl").read_text().splitlines()
@@ -144,8 +146,13 @@ def test_an_interrupted_relay_marked_done_is_switched_back_on(tmp_path, capsys):
                if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
     killed = tmp_path / "killed"
     killed.mkdir()
-    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + '\n{"time": 9, "ev')  # torn tail
+    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n" + tail)
     (killed / "sim_state.json").write_text((full / "sim_state.json").read_text())
+    return full, killed, cut
+
+
+def test_an_interrupted_relay_marked_done_is_switched_back_on(tmp_path, capsys):
+    _, killed, _ = killed_at_heater_on(tmp_path, tail='{"time": 9, "ev')  # a torn tail
     capsys.readouterr()
     assert main(["resume", str(killed), "--quiet", "--interrupted", "done"]) == 0
     events = read_journal(killed)
@@ -166,14 +173,7 @@ def test_a_bad_saved_world_is_refused_before_the_resume_writes_anything(tmp_path
     the operator's decision and run_resumed, then failed the run (exit 1) for good: mended, the folder said
     'this run ended (failed ...): nothing to resume'. It is now refused as a bad journal line is: located,
     exit 2, the journal as it was; mended, the resume goes on."""
-    full = tmp_path / "full"
-    assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
-    lines = (full / "journal.jsonl").read_text().splitlines()
-    cut = next(i for i, line in enumerate(lines)
-               if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
-    killed = tmp_path / "killed"
-    killed.mkdir()
-    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n")
+    full, killed, _ = killed_at_heater_on(tmp_path)
     good = json.loads((full / "sim_state.json").read_text())
     bad = saved.replace("bt-lab sim world", str(good.get("format")))
     (killed / "sim_state.json").write_bytes(bad.encode("utf-8", "surrogateescape"))  # the last: not UTF-8
@@ -190,15 +190,7 @@ def test_a_bad_saved_world_is_refused_before_the_resume_writes_anything(tmp_path
 def test_resume_json_prints_every_line_this_session_writes_the_decisions_included(tmp_path, capsys):
     """docs/runs.md: --json is 'every event of this session ... exactly the journal's fields'. A resume's
     decision about the cut action (interrupted_marked_done) went into the journal but not onto stdout."""
-    full = tmp_path / "full"
-    assert main(["run", "trees/magnetite.yaml", "--out", str(full), "--quiet"]) == 0
-    lines = (full / "journal.jsonl").read_text().splitlines()
-    cut = next(i for i, line in enumerate(lines)
-               if '"action_started"' in line and '"relay": "heater"' in line and '"on": true' in line)
-    killed = tmp_path / "killed"
-    killed.mkdir()
-    (killed / "journal.jsonl").write_text("\n".join(lines[:cut + 1]) + "\n")
-    (killed / "sim_state.json").write_text((full / "sim_state.json").read_text())
+    _, killed, cut = killed_at_heater_on(tmp_path)
     capsys.readouterr()
     assert main(["resume", str(killed), "--json", "--interrupted", "done"]) == 0
     printed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
